@@ -1,0 +1,759 @@
+//! MACAEnv: N UAVs flying a pre-planned horizontal path while M point obstacles cross the
+//! arena (SPEC A1).
+//!
+//! One step: obstacles move, then each UAV turns by `a_i * yaw_max` and moves `speed * dt`
+//! along its new heading; collisions are judged (end points, or swept segments); the global
+//! reward of Eq. 1 is paid; the episode terminates on a collision or once every obstacle has
+//! left the arena, and is truncated at `max_steps`. Observations of every UAV are written into
+//! one buffer owned by the environment (no allocation per step).
+
+use nalgebra::Vector2;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use crate::eas::{EasDecision, EasParams, Entity, LocalView, eas};
+use crate::energy::EnergyMeter;
+use crate::error::{ScenarioError, SimError};
+use crate::layout::ObsLayout;
+use crate::metrics::EpisodeMetrics;
+use crate::rng::{derive_seed, purpose};
+use crate::scenario::{Aim, CollisionCheck, Deviation, ObstacleCount, Scenario, Sides};
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// A UAV came within a safeguard distance (terminated).
+    Collision,
+    /// Every obstacle left the arena without a collision (terminated, success).
+    Cleared,
+    /// `max_steps` reached (truncated: the value of the last state still bootstraps).
+    Timeout,
+}
+
+/// What collided.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Collision {
+    /// UAV `uav` within d_obs of obstacle `obstacle`.
+    UavObstacle {
+        /// UAV index.
+        uav: usize,
+        /// Obstacle index.
+        obstacle: usize,
+        /// The distance that was judged (end point or swept minimum), metres.
+        distance: f64,
+    },
+    /// UAVs `a` and `b` within d_v2v of each other.
+    UavUav {
+        /// First UAV index.
+        a: usize,
+        /// Second UAV index.
+        b: usize,
+        /// The distance that was judged, metres.
+        distance: f64,
+    },
+}
+
+/// The result of one step. Borrows the environment's observation buffer.
+#[derive(Debug, Clone, Copy)]
+pub struct Step<'a> {
+    /// Observations of every UAV after the step, `n_uavs x dim`, row-major.
+    pub obs: &'a [f32],
+    /// Observation dimension (row length of `obs`).
+    pub dim: usize,
+    /// Global reward R_t of Eq. 1.
+    pub reward: f64,
+    /// The episode ended by a collision or by clearing every obstacle.
+    pub terminated: bool,
+    /// The episode was cut at `max_steps`.
+    pub truncated: bool,
+    /// Set when the episode ended with this step.
+    pub outcome: Option<Outcome>,
+    /// Collisions of this step (empty unless `outcome` is `Collision`).
+    pub collisions: &'a [Collision],
+}
+
+impl Step<'_> {
+    /// Observation of UAV `i`.
+    pub fn obs_of(&self, i: usize) -> &[f32] {
+        &self.obs[i * self.dim..(i + 1) * self.dim]
+    }
+
+    /// Whether the episode ended.
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// One UAV's state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UavState {
+    /// Position, metres.
+    pub pos: Vector2<f64>,
+    /// Heading, radians in (-pi, pi].
+    pub heading: f64,
+    /// Velocity of the last move (the spawn velocity before the first), m/s.
+    pub vel: Vector2<f64>,
+    /// Spawn point: the pre-planned path starts here.
+    pub start: Vector2<f64>,
+}
+
+/// One obstacle's state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObstacleState {
+    /// Position, metres.
+    pub pos: Vector2<f64>,
+    /// Constant velocity, m/s.
+    pub vel: Vector2<f64>,
+    /// Seen by some UAV (used when detections are shared).
+    pub detected: bool,
+}
+
+/// The running statistics of the current episode.
+#[derive(Debug, Clone, Copy)]
+struct Stats {
+    min_obs: f64,
+    min_uav: f64,
+    energy_j: f64,
+    ret: f64,
+    eas_interventions: u32,
+}
+
+/// The MACAEnv simulator. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct MacaEnv {
+    sc: Scenario,
+    layout: ObsLayout,
+    eas_params: EasParams,
+    energy: EnergyMeter,
+    yaw_max: f64,
+    seed: u64,
+    t: u32,
+    done: bool,
+    outcome: Option<Outcome>,
+    uavs: Vec<UavState>,
+    obstacles: Vec<ObstacleState>,
+    obs: Vec<f32>,
+    collisions: Vec<Collision>,
+    /// Pairwise UAV-UAV distances, n x n.
+    d_uu: Vec<f64>,
+    /// UAV-obstacle distances, n x m.
+    d_uo: Vec<f64>,
+    /// Scratch for the nearest-first slot selection.
+    scratch: Vec<(f64, usize)>,
+    prev_pos: Vec<Vector2<f64>>,
+    prev_obs_pos: Vec<Vector2<f64>>,
+    view: LocalView,
+    stats: Stats,
+}
+
+/// Wraps an angle to (-pi, pi].
+fn wrap_angle(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let mut a = a % TAU;
+    if a <= -PI {
+        a += TAU;
+    } else if a > PI {
+        a -= TAU;
+    }
+    a
+}
+
+/// Minimum distance between two points moving linearly from `a0`/`b0` to `a1`/`b1` over the
+/// same interval.
+fn swept_distance(a0: Vector2<f64>, a1: Vector2<f64>, b0: Vector2<f64>, b1: Vector2<f64>) -> f64 {
+    let r0 = b0 - a0;
+    let dr = (b1 - a1) - r0;
+    let len2 = dr.norm_squared();
+    let s = if len2 > 0.0 {
+        (-r0.dot(&dr) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (r0 + dr * s).norm()
+}
+
+impl MacaEnv {
+    /// An environment for `scenario` (validated here), reset with seed 0.
+    pub fn new(scenario: Scenario) -> Result<Self, ScenarioError> {
+        scenario.validate()?;
+        let n = scenario.n_uavs;
+        let m = scenario.n_obstacles;
+        let layout = scenario.layout();
+        let mut env = Self {
+            layout,
+            eas_params: EasParams::from_scenario(&scenario),
+            energy: EnergyMeter::new(&scenario.energy),
+            yaw_max: scenario.yaw_max_deg.to_radians(),
+            seed: 0,
+            t: 0,
+            done: false,
+            outcome: None,
+            uavs: Vec::with_capacity(n),
+            obstacles: Vec::with_capacity(m),
+            obs: vec![0.0; n * layout.dim],
+            collisions: Vec::new(),
+            d_uu: vec![0.0; n * n],
+            d_uo: vec![0.0; n * m],
+            scratch: Vec::with_capacity(n.max(m)),
+            prev_pos: vec![Vector2::zeros(); n],
+            prev_obs_pos: vec![Vector2::zeros(); m],
+            view: LocalView::default(),
+            stats: Stats {
+                min_obs: 0.0,
+                min_uav: 0.0,
+                energy_j: 0.0,
+                ret: 0.0,
+                eas_interventions: 0,
+            },
+            sc: scenario,
+        };
+        env.reset(0);
+        Ok(env)
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.sc
+    }
+
+    /// The observation layout.
+    pub fn layout(&self) -> ObsLayout {
+        self.layout
+    }
+
+    /// Swarm size N.
+    pub fn n_uavs(&self) -> usize {
+        self.sc.n_uavs
+    }
+
+    /// Seed of the current episode.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// Steps taken in the current episode.
+    pub fn t(&self) -> u32 {
+        self.t
+    }
+
+    /// Whether the current episode has ended.
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+
+    /// How the current episode ended, if it has.
+    pub fn outcome(&self) -> Option<Outcome> {
+        self.outcome
+    }
+
+    /// UAV states.
+    pub fn uavs(&self) -> &[UavState] {
+        &self.uavs
+    }
+
+    /// Obstacle states (this episode's count).
+    pub fn obstacles(&self) -> &[ObstacleState] {
+        &self.obstacles
+    }
+
+    /// Current observations, `n_uavs x dim`.
+    pub fn observations(&self) -> &[f32] {
+        &self.obs
+    }
+
+    /// Pre-planned position of UAV `i` at the current step: (x0 + v t dt, y0).
+    pub fn planned_position(&self, i: usize) -> Vector2<f64> {
+        let u = &self.uavs[i];
+        u.start + Vector2::new(self.sc.uav_speed * self.sc.dt * f64::from(self.t), 0.0)
+    }
+
+    /// Replaces the state with a hand-made one at step `t` (tests, tools, replays of logged
+    /// states). `uavs` must hold one state per UAV and `obstacles` between 1 and
+    /// `n_obstacles` states; positions and velocities must be finite.
+    pub fn set_state(
+        &mut self,
+        uavs: &[UavState],
+        obstacles: &[ObstacleState],
+        t: u32,
+    ) -> Result<&[f32], SimError> {
+        let invalid = |reason: String| {
+            SimError::Scenario(ScenarioError::Invalid {
+                field: "state".to_owned(),
+                reason,
+            })
+        };
+        if uavs.len() != self.sc.n_uavs {
+            return Err(invalid(format!(
+                "{} UAV states for {} UAVs",
+                uavs.len(),
+                self.sc.n_uavs
+            )));
+        }
+        if obstacles.is_empty() || obstacles.len() > self.sc.n_obstacles {
+            return Err(invalid(format!(
+                "{} obstacle states, expected 1..={}",
+                obstacles.len(),
+                self.sc.n_obstacles
+            )));
+        }
+        let finite = |v: &Vector2<f64>| v.x.is_finite() && v.y.is_finite();
+        if !uavs
+            .iter()
+            .all(|u| finite(&u.pos) && finite(&u.vel) && finite(&u.start))
+            || !uavs.iter().all(|u| u.heading.is_finite())
+            || !obstacles.iter().all(|o| finite(&o.pos) && finite(&o.vel))
+        {
+            return Err(invalid(
+                "non-finite position, velocity or heading".to_owned(),
+            ));
+        }
+        self.uavs.clear();
+        self.uavs.extend(uavs.iter().map(|u| UavState {
+            heading: wrap_angle(u.heading),
+            ..*u
+        }));
+        self.obstacles.clear();
+        self.obstacles.extend_from_slice(obstacles);
+        self.t = t;
+        self.done = false;
+        self.outcome = None;
+        self.collisions.clear();
+        self.compute_distances();
+        self.track_minima();
+        self.build_observations();
+        Ok(&self.obs)
+    }
+
+    /// Starts the episode `seed`: the swarm on its circle heading +x, obstacles at their
+    /// jittered spawn points. Returns the first observations.
+    pub fn reset(&mut self, seed: u64) -> &[f32] {
+        let sc = &self.sc;
+        let mut rng = StdRng::seed_from_u64(derive_seed(&[seed, purpose::SPAWN]));
+        self.seed = seed;
+        self.t = 0;
+        self.done = false;
+        self.outcome = None;
+        self.collisions.clear();
+        self.uavs.clear();
+        let v0 = Vector2::new(sc.uav_speed, 0.0);
+        for p in sc.spawn_points() {
+            let pos = Vector2::new(p[0], p[1]);
+            self.uavs.push(UavState {
+                pos,
+                heading: 0.0,
+                vel: v0,
+                start: pos,
+            });
+        }
+        let centroid = self
+            .uavs
+            .iter()
+            .fold(Vector2::zeros(), |acc, u| acc + u.pos)
+            / sc.n_uavs as f64;
+        let count = match sc.obstacles.count {
+            ObstacleCount::Fixed => sc.n_obstacles,
+            ObstacleCount::Random => rng.random_range(1..=sc.n_obstacles),
+        };
+        self.obstacles.clear();
+        let o = &sc.obstacles;
+        for _ in 0..count {
+            let side = match o.sides {
+                Sides::Right => 0,
+                Sides::Any => rng.random_range(0..3u8),
+            };
+            let jitter = if o.jitter > 0.0 {
+                rng.random_range(-o.jitter..=o.jitter)
+            } else {
+                0.0
+            };
+            let (pos, heading) = match side {
+                0 => (
+                    Vector2::new(o.right[0], o.right[1] + jitter),
+                    std::f64::consts::PI,
+                ),
+                1 => (
+                    Vector2::new(o.top[0] + jitter, o.top[1]),
+                    -std::f64::consts::FRAC_PI_2,
+                ),
+                _ => (
+                    Vector2::new(o.bottom[0] + jitter, o.bottom[1]),
+                    std::f64::consts::FRAC_PI_2,
+                ),
+            };
+            let heading = match o.aim {
+                Aim::Straight => heading,
+                Aim::Swarm => {
+                    let d = centroid - pos;
+                    d.y.atan2(d.x)
+                }
+            };
+            let vel = Vector2::new(heading.cos(), heading.sin()) * o.speed;
+            self.obstacles.push(ObstacleState {
+                pos,
+                vel,
+                detected: false,
+            });
+        }
+        self.stats = Stats {
+            min_obs: f64::INFINITY,
+            min_uav: f64::INFINITY,
+            energy_j: 0.0,
+            ret: 0.0,
+            eas_interventions: 0,
+        };
+        self.compute_distances();
+        self.track_minima();
+        self.build_observations();
+        &self.obs
+    }
+
+    /// Advances one step with the joint action `actions` (one value in [-1, 1] per UAV).
+    ///
+    /// A wrong length, a NaN or an action outside [-1, 1] is an error and leaves the
+    /// environment untouched; so is stepping an episode that has ended.
+    pub fn step(&mut self, actions: &[f32]) -> Result<Step<'_>, SimError> {
+        if self.done {
+            return Err(SimError::EpisodeOver);
+        }
+        let n = self.sc.n_uavs;
+        if actions.len() != n {
+            return Err(SimError::ActionLength {
+                got: actions.len(),
+                want: n,
+            });
+        }
+        if let Some((agent, &value)) = actions
+            .iter()
+            .enumerate()
+            .find(|(_, a)| !(a.is_finite() && a.abs() <= 1.0))
+        {
+            return Err(SimError::InvalidAction { agent, value });
+        }
+        let dt = self.sc.dt;
+        let speed = self.sc.uav_speed;
+        for (k, ob) in self.obstacles.iter_mut().enumerate() {
+            self.prev_obs_pos[k] = ob.pos;
+            ob.pos += ob.vel * dt;
+        }
+        let mut energy = 0.0;
+        for (i, (u, &a)) in self.uavs.iter_mut().zip(actions).enumerate() {
+            self.prev_pos[i] = u.pos;
+            let prev_vel = u.vel;
+            u.heading = wrap_angle(u.heading + f64::from(a) * self.yaw_max);
+            let (s, c) = u.heading.sin_cos();
+            u.vel = Vector2::new(c, s) * speed;
+            u.pos += u.vel * dt;
+            energy += self.energy.power_w(prev_vel, u.vel, dt) * dt;
+        }
+        self.t += 1;
+        self.stats.energy_j += energy;
+        self.compute_distances();
+        self.track_minima();
+        self.judge_collisions();
+
+        let mut reward = 0.0;
+        let d_max = self.sc.reward.d_max;
+        let plan_dx = speed * dt * f64::from(self.t);
+        for (u, &a) in self.uavs.iter().zip(actions) {
+            let dev = match self.sc.reward.deviation {
+                Deviation::TimeIndexed => (u.pos - (u.start + Vector2::new(plan_dx, 0.0))).norm(),
+                Deviation::Lateral => (u.pos.y - u.start.y).abs(),
+            };
+            // The pre-planned heading is 0 (+x), so <v/|v|, v_plan/|v_plan|> = cos(psi).
+            reward += u.heading.cos() - f64::from(a.abs()) - dev / d_max;
+        }
+        let collided = !self.collisions.is_empty();
+        if collided {
+            reward -= self.sc.reward.collision_penalty;
+        }
+        let (w, h) = (self.sc.arena_width, self.sc.arena_height);
+        let all_left = self
+            .obstacles
+            .iter()
+            .all(|o| o.pos.x < 0.0 || o.pos.x > w || o.pos.y < 0.0 || o.pos.y > h);
+        let outcome = if collided {
+            Some(Outcome::Collision)
+        } else if all_left {
+            Some(Outcome::Cleared)
+        } else if self.t >= self.sc.max_steps {
+            Some(Outcome::Timeout)
+        } else {
+            None
+        };
+        self.outcome = outcome;
+        self.done = outcome.is_some();
+        self.stats.ret += reward;
+        self.build_observations();
+        Ok(Step {
+            obs: &self.obs,
+            dim: self.layout.dim,
+            reward,
+            terminated: matches!(outcome, Some(Outcome::Collision | Outcome::Cleared)),
+            truncated: outcome == Some(Outcome::Timeout),
+            outcome,
+            collisions: &self.collisions,
+        })
+    }
+
+    /// Runs EAS for every UAV on the proposed joint action, in place; `changed[i]` tells
+    /// whether UAV i's action was replaced. The candidates are seeded from (episode seed,
+    /// step, UAV), so the episode stays reproducible. Returns how many actions changed.
+    pub fn apply_eas(&mut self, actions: &mut [f32], changed: &mut [bool]) -> usize {
+        let mut count = 0;
+        for i in 0..self.sc.n_uavs.min(actions.len()).min(changed.len()) {
+            let d = self.eas_decision(i, actions[i]);
+            actions[i] = d.action;
+            changed[i] = d.changed;
+            count += usize::from(d.changed);
+        }
+        self.stats.eas_interventions += count as u32;
+        count
+    }
+
+    /// The EAS decision for UAV `i` proposing `action` at the current step.
+    pub fn eas_decision(&mut self, i: usize, action: f32) -> EasDecision {
+        let mut view = std::mem::take(&mut self.view);
+        self.local_view_into(i, &mut view);
+        let seed = derive_seed(&[self.seed, purpose::EAS, u64::from(self.t), i as u64]);
+        let d = eas(&view, action, &self.eas_params, seed);
+        self.view = view;
+        d
+    }
+
+    /// What UAV `i` senses now: entities within the sensing radius (plus shared detections).
+    pub fn local_view_into(&self, i: usize, view: &mut LocalView) {
+        let n = self.sc.n_uavs;
+        let m = self.obstacles.len();
+        let r = self.sc.sensing.radius;
+        let u = &self.uavs[i];
+        view.heading = u.heading;
+        view.speed = self.sc.uav_speed;
+        view.neighbors.clear();
+        view.obstacles.clear();
+        for j in 0..n {
+            if j != i && self.d_uu[i * n + j] <= r {
+                let v = &self.uavs[j];
+                view.neighbors.push(Entity {
+                    rel: v.pos - u.pos,
+                    vel: v.vel,
+                });
+            }
+        }
+        let cols = self.sc.n_obstacles;
+        for k in 0..m {
+            let ob = &self.obstacles[k];
+            if self.d_uo[i * cols + k] <= r || (self.sc.sensing.share_detections && ob.detected) {
+                view.obstacles.push(Entity {
+                    rel: ob.pos - u.pos,
+                    vel: ob.vel,
+                });
+            }
+        }
+    }
+
+    /// The running metrics of the current episode (final once it has ended).
+    pub fn episode_metrics(&self) -> EpisodeMetrics {
+        EpisodeMetrics {
+            seed: self.seed,
+            outcome: self.outcome,
+            length: self.t,
+            episode_return: self.stats.ret,
+            min_dist_obstacle: self.stats.min_obs,
+            min_dist_uav: (self.sc.n_uavs >= 2).then_some(self.stats.min_uav),
+            energy_kj: self.stats.energy_j / self.sc.n_uavs as f64 / 1000.0,
+            eas_interventions: self.stats.eas_interventions,
+        }
+    }
+
+    fn compute_distances(&mut self) {
+        let n = self.sc.n_uavs;
+        let cols = self.sc.n_obstacles;
+        for i in 0..n {
+            let pi = self.uavs[i].pos;
+            for j in (i + 1)..n {
+                let d = (self.uavs[j].pos - pi).norm();
+                self.d_uu[i * n + j] = d;
+                self.d_uu[j * n + i] = d;
+            }
+            for (k, ob) in self.obstacles.iter().enumerate() {
+                self.d_uo[i * cols + k] = (ob.pos - pi).norm();
+            }
+        }
+        if self.sc.sensing.share_detections {
+            let r = self.sc.sensing.radius;
+            for (k, ob) in self.obstacles.iter_mut().enumerate() {
+                if (0..n).any(|i| self.d_uo[i * cols + k] <= r) {
+                    ob.detected = true;
+                }
+            }
+        }
+    }
+
+    fn track_minima(&mut self) {
+        let n = self.sc.n_uavs;
+        let cols = self.sc.n_obstacles;
+        let m = self.obstacles.len();
+        for i in 0..n {
+            for j in (i + 1)..n {
+                self.stats.min_uav = self.stats.min_uav.min(self.d_uu[i * n + j]);
+            }
+            for k in 0..m {
+                self.stats.min_obs = self.stats.min_obs.min(self.d_uo[i * cols + k]);
+            }
+        }
+    }
+
+    fn judge_collisions(&mut self) {
+        self.collisions.clear();
+        let n = self.sc.n_uavs;
+        let cols = self.sc.n_obstacles;
+        let swept = self.sc.safety.check == CollisionCheck::Swept;
+        let (d_obs, d_v2v) = (self.sc.safety.d_obs, self.sc.safety.d_v2v);
+        for i in 0..n {
+            for (k, ob) in self.obstacles.iter().enumerate() {
+                let mut d = self.d_uo[i * cols + k];
+                if swept {
+                    d = d.min(swept_distance(
+                        self.prev_pos[i],
+                        self.uavs[i].pos,
+                        self.prev_obs_pos[k],
+                        ob.pos,
+                    ));
+                    self.stats.min_obs = self.stats.min_obs.min(d);
+                }
+                if d <= d_obs {
+                    self.collisions.push(Collision::UavObstacle {
+                        uav: i,
+                        obstacle: k,
+                        distance: d,
+                    });
+                }
+            }
+            for j in (i + 1)..n {
+                let mut d = self.d_uu[i * n + j];
+                if swept {
+                    d = d.min(swept_distance(
+                        self.prev_pos[i],
+                        self.uavs[i].pos,
+                        self.prev_pos[j],
+                        self.uavs[j].pos,
+                    ));
+                    self.stats.min_uav = self.stats.min_uav.min(d);
+                }
+                if d <= d_v2v {
+                    self.collisions.push(Collision::UavUav {
+                        a: i,
+                        b: j,
+                        distance: d,
+                    });
+                }
+            }
+        }
+    }
+
+    fn build_observations(&mut self) {
+        let n = self.sc.n_uavs;
+        let cols = self.sc.n_obstacles;
+        let m = self.obstacles.len();
+        let lay = self.layout;
+        let dim = lay.dim;
+        let r = self.sc.sensing.radius;
+        let inv_r = 1.0 / r;
+        let inv_v = 1.0 / self.sc.uav_speed;
+        let inv_dmax = 1.0 / self.sc.reward.d_max;
+        let (inv_w, inv_h) = (1.0 / self.sc.arena_width, 1.0 / self.sc.arena_height);
+        let plan_dx = self.sc.uav_speed * self.sc.dt * f64::from(self.t);
+        let lateral = self.sc.reward.deviation == Deviation::Lateral;
+        let share = self.sc.sensing.share_detections;
+        self.obs.fill(0.0);
+        for i in 0..n {
+            let u = self.uavs[i];
+            let row = &mut self.obs[i * dim..(i + 1) * dim];
+            let dev_x = if lateral {
+                0.0
+            } else {
+                u.pos.x - (u.start.x + plan_dx)
+            };
+            let dev_y = u.pos.y - u.start.y;
+            let (s, c) = u.heading.sin_cos();
+            row[..8].copy_from_slice(&[
+                (u.pos.x * inv_w) as f32,
+                (u.pos.y * inv_h) as f32,
+                c as f32,
+                s as f32,
+                1.0,
+                0.0,
+                (dev_x * inv_dmax) as f32,
+                (dev_y * inv_dmax) as f32,
+            ]);
+            // Neighbours, nearest first, within the sensing radius.
+            self.scratch.clear();
+            for j in 0..n {
+                let d = self.d_uu[i * n + j];
+                if j != i && d <= r {
+                    self.scratch.push((d, j));
+                }
+            }
+            self.scratch
+                .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            for (slot, &(d, j)) in self.scratch.iter().take(lay.k_neighbors).enumerate() {
+                let v = &self.uavs[j];
+                let off = lay.neighbor_offset(slot);
+                write_slot(
+                    &mut row[off..off + 6],
+                    v.pos - u.pos,
+                    v.vel,
+                    d,
+                    inv_r,
+                    inv_v,
+                );
+            }
+            self.scratch.clear();
+            for k in 0..m {
+                let d = self.d_uo[i * cols + k];
+                if d <= r || (share && self.obstacles[k].detected) {
+                    self.scratch.push((d, k));
+                }
+            }
+            self.scratch
+                .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            for (slot, &(d, k)) in self.scratch.iter().take(lay.k_obstacles).enumerate() {
+                let ob = &self.obstacles[k];
+                let off = lay.obstacle_offset(slot);
+                write_slot(
+                    &mut row[off..off + 6],
+                    ob.pos - u.pos,
+                    ob.vel,
+                    d,
+                    inv_r,
+                    inv_v,
+                );
+            }
+        }
+    }
+}
+
+#[inline]
+fn write_slot(
+    slot: &mut [f32],
+    rel: Vector2<f64>,
+    vel: Vector2<f64>,
+    d: f64,
+    inv_r: f64,
+    inv_v: f64,
+) {
+    slot.copy_from_slice(&[
+        1.0,
+        (rel.x * inv_r) as f32,
+        (rel.y * inv_r) as f32,
+        (vel.x * inv_v) as f32,
+        (vel.y * inv_v) as f32,
+        (d * inv_r) as f32,
+    ]);
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,79 @@
+//! The observation layout: which value sits where in a UAV's observation vector (SPEC A1/B2).
+//!
+//! Ego block (8): `x/W, y/H, cos psi, sin psi, planned direction (2), (x - x_plan)/D_max,
+//! (y - y_plan)/D_max`; then `k_neighbors` neighbour slots and `k_obstacles` obstacle slots,
+//! nearest first, each `[present, dx/R, dy/R, vx/v, vy/v, d/R]`, empty slots all zero.
+//! The layout is a serde value so a learner can refuse a worker whose layout differs.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Values in the ego block.
+pub const EGO_DIM: usize = 8;
+/// Values in one neighbour or obstacle slot.
+pub const SLOT_DIM: usize = 6;
+/// Version of the layout definition; bump it when the meaning of any value changes.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// Shape of one UAV's observation vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct ObsLayout {
+    /// Version of the layout definition ([`LAYOUT_VERSION`]).
+    pub version: u32,
+    /// Values in the ego block.
+    pub ego: usize,
+    /// Neighbour slots.
+    pub k_neighbors: usize,
+    /// Obstacle slots.
+    pub k_obstacles: usize,
+    /// Values per slot.
+    pub slot: usize,
+    /// Total dimension.
+    pub dim: usize,
+}
+
+/// Two layouts differ; the message says how.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("observation layout mismatch: expected {expected:?}, got {got:?}")]
+pub struct LayoutMismatch {
+    /// The layout this side uses.
+    pub expected: ObsLayout,
+    /// The layout the other side sent.
+    pub got: ObsLayout,
+}
+
+impl ObsLayout {
+    /// The layout with `k_neighbors` and `k_obstacles` slots.
+    pub fn new(k_neighbors: usize, k_obstacles: usize) -> Self {
+        Self {
+            version: LAYOUT_VERSION,
+            ego: EGO_DIM,
+            k_neighbors,
+            k_obstacles,
+            slot: SLOT_DIM,
+            dim: EGO_DIM + SLOT_DIM * (k_neighbors + k_obstacles),
+        }
+    }
+
+    /// Offset of neighbour slot `k` in the vector.
+    pub fn neighbor_offset(&self, k: usize) -> usize {
+        self.ego + self.slot * k
+    }
+
+    /// Offset of obstacle slot `k` in the vector.
+    pub fn obstacle_offset(&self, k: usize) -> usize {
+        self.ego + self.slot * (self.k_neighbors + k)
+    }
+
+    /// `Ok` when `other` is this layout.
+    pub fn check_compatible(&self, other: &ObsLayout) -> Result<(), LayoutMismatch> {
+        if self == other {
+            Ok(())
+        } else {
+            Err(LayoutMismatch {
+                expected: *self,
+                got: *other,
+            })
+        }
+    }
+}

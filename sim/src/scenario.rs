@@ -1,0 +1,634 @@
+//! Scenarios: every parameter of MACAEnv in one serde value (SPEC A1).
+//!
+//! A scenario comes from a name (`2u1o`, `3u1o`, `4u2o`, any `<N>u<M>o`) or from a TOML file
+//! in which every field is optional and defaults to the paper preset. [`Scenario::validate`]
+//! rejects values that cannot describe a physical episode (negative speeds, a swarm that spawns
+//! already in collision, ...) with an error that names the offending field.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ScenarioError;
+use crate::layout::ObsLayout;
+
+/// Which sides of the arena obstacles may enter from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sides {
+    /// Only the right side (the paper's experiments).
+    Right,
+    /// Right, top or bottom, drawn uniformly per obstacle.
+    Any,
+}
+
+/// Where a freshly spawned obstacle points.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Aim {
+    /// Straight across the arena: 180 deg from the right, -90 from the top, +90 from the bottom.
+    Straight,
+    /// Towards the centroid of the swarm at spawn time.
+    Swarm,
+}
+
+/// How many obstacles an episode has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObstacleCount {
+    /// Always `n_obstacles` (default).
+    Fixed,
+    /// Uniform in `1..=n_obstacles` per episode (the authors' C0 code).
+    Random,
+}
+
+/// How collisions are judged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollisionCheck {
+    /// Distances at the end point of each step (the paper's and the code's check).
+    Endpoints,
+    /// Minimum distance along the straight segments flown during the step. Catches two
+    /// UAVs that pass through each other between two end points (closing speed 10 m/step
+    /// exceeds 2 d_v2v).
+    Swept,
+}
+
+/// Which deviation from the pre-planned path the reward and the observation measure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Deviation {
+    /// Distance to the pre-planned position at time t, (x0 + v t, y0) (paper Eq. 1).
+    TimeIndexed,
+    /// Lateral offset |y - y0| only (the authors' code).
+    Lateral,
+}
+
+/// Obstacle spawning.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObstacleSpawn {
+    /// Obstacle speed in m/s (constant).
+    pub speed: f64,
+    /// Sides obstacles enter from.
+    pub sides: Sides,
+    /// Heading at spawn.
+    pub aim: Aim,
+    /// Fixed count or random count per episode.
+    pub count: ObstacleCount,
+    /// Spawn point on the right side; y is jittered.
+    pub right: [f64; 2],
+    /// Spawn point on the top side; x is jittered.
+    pub top: [f64; 2],
+    /// Spawn point on the bottom side; x is jittered.
+    pub bottom: [f64; 2],
+    /// Half-width of the uniform jitter along the side, in metres (SPEC: U[-50, 50]).
+    pub jitter: f64,
+}
+
+impl Default for ObstacleSpawn {
+    fn default() -> Self {
+        Self {
+            speed: 5.0,
+            sides: Sides::Right,
+            aim: Aim::Straight,
+            count: ObstacleCount::Fixed,
+            right: [250.0, 150.0],
+            top: [150.0, 250.0],
+            bottom: [150.0, 50.0],
+            jitter: 50.0,
+        }
+    }
+}
+
+/// Safeguard distances and how they are checked.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Safety {
+    /// UAV-obstacle safeguard distance d_obs in metres; a distance <= d_obs is a collision.
+    pub d_obs: f64,
+    /// UAV-UAV safeguard distance d_v2v in metres; a distance <= d_v2v is a collision.
+    pub d_v2v: f64,
+    /// End points only, or swept segments.
+    pub check: CollisionCheck,
+}
+
+impl Default for Safety {
+    fn default() -> Self {
+        Self {
+            d_obs: 20.0,
+            d_v2v: 5.0,
+            check: CollisionCheck::Endpoints,
+        }
+    }
+}
+
+/// What each UAV senses (the observation layout follows from it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Sensing {
+    /// Radius of the all-round sensing disc in metres.
+    pub radius: f64,
+    /// Neighbour slots in the observation (nearest first).
+    pub k_neighbors: usize,
+    /// Obstacle slots in the observation (nearest first).
+    pub k_obstacles: usize,
+    /// Once any UAV has seen an obstacle every UAV observes it at any range (the authors'
+    /// implicit communication, off in the paper preset).
+    pub share_detections: bool,
+}
+
+impl Default for Sensing {
+    fn default() -> Self {
+        Self {
+            radius: 50.0,
+            k_neighbors: 3,
+            k_obstacles: 2,
+            share_detections: false,
+        }
+    }
+}
+
+/// Reward (Eq. 1) parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    /// D_max in metres: normalises the deviation term (and the deviation in the observation).
+    pub d_max: f64,
+    /// C: subtracted from the global reward on a collision step (0 in the paper's experiments).
+    pub collision_penalty: f64,
+    /// Time-indexed (paper) or lateral (code) deviation.
+    pub deviation: Deviation,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            d_max: 150.0,
+            collision_penalty: 0.0,
+            deviation: Deviation::TimeIndexed,
+        }
+    }
+}
+
+/// The energy model of SPEC A5 (ours: the E2Coop paper's formula is not public).
+///
+/// P_t = (m |(a_x, a_y, g)|)^1.5 / (FM sqrt(2 rho A)) + 0.5 rho CdS |v|^3 + P_comm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnergyModel {
+    /// Vehicle mass m in kg.
+    pub mass_kg: f64,
+    /// Gravity g in m/s^2.
+    pub gravity: f64,
+    /// Air density rho in kg/m^3.
+    pub air_density: f64,
+    /// Total rotor disc area A in m^2 (4 x 10-inch rotors).
+    pub rotor_area_m2: f64,
+    /// Rotor figure of merit FM.
+    pub figure_of_merit: f64,
+    /// Drag area C_D S in m^2.
+    pub drag_area_m2: f64,
+    /// Communication power in W: 0 for MACA (no communication), 2 W for E2Coop.
+    pub comm_power_w: f64,
+}
+
+impl Default for EnergyModel {
+    fn default() -> Self {
+        Self {
+            mass_kg: 1.0,
+            gravity: 9.81,
+            air_density: 1.225,
+            rotor_area_m2: 0.203,
+            figure_of_merit: 0.7,
+            drag_area_m2: 0.02,
+            comm_power_w: 0.0,
+        }
+    }
+}
+
+/// Parameters of the emergency avoidance scheme (SPEC A4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EasConfig {
+    /// Candidates drawn when the proposed action is infeasible (K_exe).
+    pub samples: usize,
+    /// Standard deviation sigma_exe of the candidates around the proposed action.
+    pub sigma: f64,
+    /// Candidates closer than this are duplicates.
+    pub dedup_tol: f64,
+}
+
+impl Default for EasConfig {
+    fn default() -> Self {
+        Self {
+            samples: 20,
+            sigma: 1.0,
+            dedup_tol: 1e-6,
+        }
+    }
+}
+
+/// Every parameter of one MACAEnv configuration.
+///
+/// The defaults are SPEC A1's `paper` preset for 3U1O; [`Scenario::named`] builds the other
+/// named scenarios. Serialises to TOML and JSON, so it travels in traces, checkpoints and the
+/// worker registration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Scenario {
+    /// Label used in reports (`3u1o`, or the name given in a TOML file; a file without one
+    /// gets `<N>u<M>o`).
+    #[serde(default)]
+    pub name: String,
+    /// Swarm size N.
+    pub n_uavs: usize,
+    /// Obstacle count M (the maximum when `obstacles.count = "random"`).
+    pub n_obstacles: usize,
+    /// Arena width in metres (x from 0 to width). Used to normalise x and to decide when an
+    /// obstacle has left.
+    pub arena_width: f64,
+    /// Arena height in metres (y from 0 to height).
+    pub arena_height: f64,
+    /// Time step in seconds.
+    pub dt: f64,
+    /// UAV speed in m/s (constant; also the velocity scale of the observation).
+    pub uav_speed: f64,
+    /// Yaw change for |a| = 1, in degrees (a in [-1, 1] turns by a * yaw_max_deg).
+    pub yaw_max_deg: f64,
+    /// Centre of the spawn circle.
+    pub spawn_center: [f64; 2],
+    /// Radius r of the spawn circle.
+    pub spawn_radius: f64,
+    /// Episode truncation, in steps.
+    pub max_steps: u32,
+    /// Obstacle spawning.
+    pub obstacles: ObstacleSpawn,
+    /// Safeguard distances.
+    pub safety: Safety,
+    /// Sensing and observation slots.
+    pub sensing: Sensing,
+    /// Reward parameters.
+    pub reward: RewardConfig,
+    /// Energy model.
+    pub energy: EnergyModel,
+    /// EAS parameters.
+    pub eas: EasConfig,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Self {
+            name: "3u1o".to_owned(),
+            n_uavs: 3,
+            n_obstacles: 1,
+            arena_width: 300.0,
+            arena_height: 300.0,
+            dt: 1.0,
+            uav_speed: 5.0,
+            yaw_max_deg: 45.0,
+            spawn_center: [50.0, 150.0],
+            spawn_radius: 50.0,
+            max_steps: 100,
+            obstacles: ObstacleSpawn::default(),
+            safety: Safety::default(),
+            sensing: Sensing::default(),
+            reward: RewardConfig::default(),
+            energy: EnergyModel::default(),
+            eas: EasConfig::default(),
+        }
+    }
+}
+
+/// Largest swarm or obstacle count accepted; far beyond what the observation slots can show,
+/// and small enough that a typo (`3000u1o`) is caught.
+pub const MAX_ENTITIES: usize = 256;
+
+impl Scenario {
+    /// The scenario named `<N>u<M>o` (case-insensitive), e.g. `3u1o` or `8u4o`.
+    ///
+    /// Swarms of up to 4 UAVs with up to 2 obstacles use K_n = 3, K_o = 2 (dimension 38);
+    /// larger ones K_n = K_o = 4 (dimension 56), as SPEC B2 recommends.
+    pub fn named(name: &str) -> Result<Self, ScenarioError> {
+        let unknown = || ScenarioError::UnknownName {
+            name: name.to_owned(),
+        };
+        let lower = name.trim().to_ascii_lowercase();
+        let rest = lower.strip_suffix('o').ok_or_else(unknown)?;
+        let (n, m) = rest.split_once('u').ok_or_else(unknown)?;
+        let all_digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+        if !all_digits(n) || !all_digits(m) {
+            return Err(unknown());
+        }
+        let n_uavs: usize = n.parse().map_err(|_| unknown())?;
+        let n_obstacles: usize = m.parse().map_err(|_| unknown())?;
+        let (k_neighbors, k_obstacles) = if n_uavs <= 4 && n_obstacles <= 2 {
+            (3, 2)
+        } else {
+            (4, 4)
+        };
+        let scenario = Self {
+            name: lower.clone(),
+            n_uavs,
+            n_obstacles,
+            sensing: Sensing {
+                k_neighbors,
+                k_obstacles,
+                ..Sensing::default()
+            },
+            ..Self::default()
+        };
+        scenario.validate()?;
+        Ok(scenario)
+    }
+
+    /// Parses a TOML document; missing fields take the paper preset's values, unknown fields
+    /// are errors. A missing `name` becomes `<N>u<M>o`.
+    pub fn from_toml_str(text: &str) -> Result<Self, ScenarioError> {
+        let mut scenario: Self = toml::from_str(text).map_err(|e| ScenarioError::Toml {
+            message: e.to_string(),
+        })?;
+        if scenario.name.trim().is_empty() {
+            scenario.name = format!("{}u{}o", scenario.n_uavs, scenario.n_obstacles);
+        }
+        scenario.validate()?;
+        Ok(scenario)
+    }
+
+    /// Reads a TOML scenario file.
+    pub fn from_toml_file(path: &Path) -> Result<Self, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_toml_str(&text).map_err(|e| match e {
+            ScenarioError::Toml { message } => ScenarioError::Toml {
+                message: format!("{}: {message}", path.display()),
+            },
+            other => other,
+        })
+    }
+
+    /// A name (`3u1o`) or a path to a `.toml` file, as the CLI's `--scenario` takes it.
+    pub fn resolve(arg: &str) -> Result<Self, ScenarioError> {
+        let path = Path::new(arg);
+        if arg.ends_with(".toml") || arg.contains('/') || path.is_file() {
+            Self::from_toml_file(path)
+        } else {
+            Self::named(arg)
+        }
+    }
+
+    /// The scenario as a TOML document (every field written out).
+    pub fn to_toml_string(&self) -> String {
+        // Serialising plain data with string keys cannot fail.
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// The observation layout this scenario produces.
+    pub fn layout(&self) -> ObsLayout {
+        ObsLayout::new(self.sensing.k_neighbors, self.sensing.k_obstacles)
+    }
+
+    /// Spawn points of the swarm: a circle of radius r around the centre, at angles
+    /// -90 deg + 360 deg * k / N (float coordinates).
+    pub fn spawn_points(&self) -> Vec<[f64; 2]> {
+        let n = self.n_uavs;
+        (0..n)
+            .map(|k| {
+                let ang = (-90.0 + 360.0 * k as f64 / n as f64).to_radians();
+                [
+                    self.spawn_center[0] + self.spawn_radius * ang.cos(),
+                    self.spawn_center[1] + self.spawn_radius * ang.sin(),
+                ]
+            })
+            .collect()
+    }
+
+    /// Checks every field; the error names the field and says what would be valid.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        let bad = |field: &str, reason: String| {
+            Err(ScenarioError::Invalid {
+                field: field.to_owned(),
+                reason,
+            })
+        };
+        let positive = |field: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                bad(field, format!("must be a finite number > 0, got {v}"))
+            }
+        };
+        let non_negative = |field: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                bad(field, format!("must be a finite number >= 0, got {v}"))
+            }
+        };
+        let finite2 = |field: &str, v: [f64; 2]| -> Result<(), ScenarioError> {
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                bad(field, format!("must be two finite numbers, got {v:?}"))
+            }
+        };
+        if self.n_uavs == 0 || self.n_uavs > MAX_ENTITIES {
+            return bad(
+                "n_uavs",
+                format!("must be in 1..={MAX_ENTITIES}, got {}", self.n_uavs),
+            );
+        }
+        if self.n_obstacles == 0 || self.n_obstacles > MAX_ENTITIES {
+            return bad(
+                "n_obstacles",
+                format!("must be in 1..={MAX_ENTITIES}, got {}", self.n_obstacles),
+            );
+        }
+        positive("arena_width", self.arena_width)?;
+        positive("arena_height", self.arena_height)?;
+        positive("dt", self.dt)?;
+        positive("uav_speed", self.uav_speed)?;
+        if !(self.yaw_max_deg.is_finite() && self.yaw_max_deg > 0.0 && self.yaw_max_deg <= 180.0) {
+            return bad(
+                "yaw_max_deg",
+                format!("must be in (0, 180], got {}", self.yaw_max_deg),
+            );
+        }
+        finite2("spawn_center", self.spawn_center)?;
+        non_negative("spawn_radius", self.spawn_radius)?;
+        if self.max_steps == 0 {
+            return bad("max_steps", "must be at least 1".to_owned());
+        }
+        let o = &self.obstacles;
+        positive("obstacles.speed", o.speed)?;
+        finite2("obstacles.right", o.right)?;
+        finite2("obstacles.top", o.top)?;
+        finite2("obstacles.bottom", o.bottom)?;
+        non_negative("obstacles.jitter", o.jitter)?;
+        non_negative("safety.d_obs", self.safety.d_obs)?;
+        non_negative("safety.d_v2v", self.safety.d_v2v)?;
+        positive("sensing.radius", self.sensing.radius)?;
+        if self.sensing.k_neighbors > MAX_ENTITIES || self.sensing.k_obstacles > MAX_ENTITIES {
+            return bad(
+                "sensing.k_neighbors/k_obstacles",
+                format!("must be at most {MAX_ENTITIES}"),
+            );
+        }
+        positive("reward.d_max", self.reward.d_max)?;
+        non_negative("reward.collision_penalty", self.reward.collision_penalty)?;
+        let e = &self.energy;
+        positive("energy.mass_kg", e.mass_kg)?;
+        non_negative("energy.gravity", e.gravity)?;
+        positive("energy.air_density", e.air_density)?;
+        positive("energy.rotor_area_m2", e.rotor_area_m2)?;
+        positive("energy.figure_of_merit", e.figure_of_merit)?;
+        non_negative("energy.drag_area_m2", e.drag_area_m2)?;
+        non_negative("energy.comm_power_w", e.comm_power_w)?;
+        if self.eas.samples == 0 || self.eas.samples > 10_000 {
+            return bad(
+                "eas.samples",
+                format!("must be in 1..=10000, got {}", self.eas.samples),
+            );
+        }
+        positive("eas.sigma", self.eas.sigma)?;
+        non_negative("eas.dedup_tol", self.eas.dedup_tol)?;
+        self.check_spawn_separation()
+    }
+
+    /// A swarm that spawns already in collision (UAVs closer than d_v2v, or an obstacle spawn
+    /// point within d_obs of a UAV) cannot describe an avoidance episode.
+    fn check_spawn_separation(&self) -> Result<(), ScenarioError> {
+        let pts = self.spawn_points();
+        if self.n_uavs >= 2 {
+            let spacing =
+                2.0 * self.spawn_radius * (std::f64::consts::PI / self.n_uavs as f64).sin();
+            if spacing <= self.safety.d_v2v {
+                return Err(ScenarioError::Invalid {
+                    field: "spawn_radius".to_owned(),
+                    reason: format!(
+                        "{} UAVs on a circle of radius {} m are {spacing:.2} m apart, within \
+                         safety.d_v2v = {} m, so the swarm spawns in collision; raise \
+                         spawn_radius above {:.2} m",
+                        self.n_uavs,
+                        self.spawn_radius,
+                        self.safety.d_v2v,
+                        self.safety.d_v2v
+                            / (2.0 * (std::f64::consts::PI / self.n_uavs as f64).sin())
+                    ),
+                });
+            }
+        }
+        let o = &self.obstacles;
+        let mut sides: Vec<(&str, [f64; 2], usize)> = vec![("obstacles.right", o.right, 1)];
+        if o.sides == Sides::Any {
+            sides.push(("obstacles.top", o.top, 0));
+            sides.push(("obstacles.bottom", o.bottom, 0));
+        }
+        for (field, base, axis) in sides {
+            for p in &pts {
+                // Closest point of the jitter segment to the UAV's spawn point.
+                let mut q = base;
+                q[axis] = p[axis].clamp(base[axis] - o.jitter, base[axis] + o.jitter);
+                let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+                if d <= self.safety.d_obs {
+                    return Err(ScenarioError::Invalid {
+                        field: field.to_owned(),
+                        reason: format!(
+                            "an obstacle may spawn {d:.2} m from the UAV spawned at \
+                             ({:.1}, {:.1}), within safety.d_obs = {} m: move the spawn point \
+                             or shrink obstacles.jitter",
+                            p[0], p[1], self.safety.d_obs
+                        ),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: [f64; 2], b: [f64; 2]) -> bool {
+        (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9
+    }
+
+    #[test]
+    fn spawn_points_match_hand_computed_values() {
+        // N = 2: angles -90, 90 -> (50, 100), (50, 200).
+        let p = Scenario::named("2u1o").unwrap().spawn_points();
+        assert!(
+            close(p[0], [50.0, 100.0]) && close(p[1], [50.0, 200.0]),
+            "{p:?}"
+        );
+        // N = 3: angles -90, 30, 150 -> (50, 100), (50 + 25 sqrt 3, 175), (50 - 25 sqrt 3, 175).
+        let p = Scenario::named("3u1o").unwrap().spawn_points();
+        let h = 25.0 * 3f64.sqrt();
+        assert!(close(p[0], [50.0, 100.0]), "{p:?}");
+        assert!(close(p[1], [50.0 + h, 175.0]), "{p:?}");
+        assert!(close(p[2], [50.0 - h, 175.0]), "{p:?}");
+        // N = 4: angles -90, 0, 90, 180 -> (50, 100), (100, 150), (50, 200), (0, 150).
+        let p = Scenario::named("4u2o").unwrap().spawn_points();
+        let want = [[50.0, 100.0], [100.0, 150.0], [50.0, 200.0], [0.0, 150.0]];
+        for (a, b) in p.iter().zip(want) {
+            assert!(close(*a, b), "{p:?}");
+        }
+    }
+
+    #[test]
+    fn names_parse_and_pick_the_layout() {
+        let s = Scenario::named("4U2O").unwrap();
+        assert_eq!((s.n_uavs, s.n_obstacles, s.layout().dim), (4, 2, 38));
+        let s = Scenario::named("8u4o").unwrap();
+        assert_eq!((s.n_uavs, s.n_obstacles, s.layout().dim), (8, 4, 56));
+        for bad in ["", "3u", "u1o", "3x1o", "3u1", "-3u1o", "3u1o2", "three"] {
+            assert!(
+                matches!(Scenario::named(bad), Err(ScenarioError::UnknownName { .. })),
+                "{bad}"
+            );
+        }
+        assert!(matches!(
+            Scenario::named("0u1o"),
+            Err(ScenarioError::Invalid { field, .. }) if field == "n_uavs"
+        ));
+    }
+
+    #[test]
+    fn toml_round_trip_and_defaults() {
+        let s = Scenario::named("4u2o").unwrap();
+        let back = Scenario::from_toml_str(&s.to_toml_string()).unwrap();
+        assert_eq!(s, back);
+        let s = Scenario::from_toml_str("n_uavs = 2\n[obstacles]\nsides = \"any\"\n").unwrap();
+        assert_eq!(s.name, "2u1o");
+        assert_eq!(s.obstacles.sides, Sides::Any);
+        assert_eq!(s.obstacles.speed, 5.0);
+    }
+
+    #[test]
+    fn bad_toml_names_the_field() {
+        let e = Scenario::from_toml_str("uav_speed = -5.0").unwrap_err();
+        assert!(e.to_string().contains("uav_speed"), "{e}");
+        let e = Scenario::from_toml_str("[obstacles]\nspeed = -1.0").unwrap_err();
+        assert!(e.to_string().contains("obstacles.speed"), "{e}");
+        let e = Scenario::from_toml_str("uav_sped = 5.0").unwrap_err();
+        assert!(e.to_string().contains("uav_sped"), "{e}");
+        let e = Scenario::from_toml_str("n_uavs = [").unwrap_err();
+        assert!(matches!(e, ScenarioError::Toml { .. }), "{e}");
+        let e = Scenario::from_toml_str("uav_speed = \"fast\"").unwrap_err();
+        assert!(e.to_string().contains("uav_speed"), "{e}");
+    }
+
+    #[test]
+    fn spawning_in_collision_is_refused() {
+        // 3 UAVs on a 2 m circle are 3.46 m apart, within d_v2v = 5 m.
+        let e = Scenario::from_toml_str("spawn_radius = 2.0").unwrap_err();
+        assert!(e.to_string().contains("spawn_radius"), "{e}");
+        // An obstacle spawn point on top of the swarm.
+        let e = Scenario::from_toml_str("[obstacles]\nright = [60.0, 110.0]").unwrap_err();
+        assert!(e.to_string().contains("obstacles.right"), "{e}");
+    }
+}
