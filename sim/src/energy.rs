@@ -38,9 +38,20 @@ impl EnergyMeter {
     /// Power in W while flying at `vel` after flying at `prev_vel` one step of `dt` earlier.
     #[inline]
     pub fn power_w(&self, prev_vel: Vector2<f64>, vel: Vector2<f64>, dt: f64) -> f64 {
+        self.power_at_speed_w(prev_vel, vel, vel.norm(), dt)
+    }
+
+    /// [`Self::power_w`] when `|vel| = speed` is known (the simulator's constant speed).
+    #[inline]
+    pub fn power_at_speed_w(
+        &self,
+        prev_vel: Vector2<f64>,
+        vel: Vector2<f64>,
+        speed: f64,
+        dt: f64,
+    ) -> f64 {
         let acc = (vel - prev_vel) / dt;
         let thrust = self.mass * (acc.norm_squared() + self.gravity * self.gravity).sqrt();
-        let speed = vel.norm();
         thrust * thrust.sqrt() * self.induced + self.drag * speed * speed * speed + self.comm
     }
 }

@@ -152,7 +152,13 @@ pub struct MacaEnv {
 /// Wraps an angle to (-pi, pi].
 fn wrap_angle(a: f64) -> f64 {
     use std::f64::consts::{PI, TAU};
-    let mut a = a % TAU;
+    // Headings stay in (-pi, pi] and one turn is at most pi, so one correction is the common
+    // case; the remainder only runs for hand-made states.
+    let mut a = if (-3.0 * PI..=3.0 * PI).contains(&a) {
+        a
+    } else {
+        a % TAU
+    };
     if a <= -PI {
         a += TAU;
     } else if a > PI {
@@ -272,7 +278,8 @@ impl MacaEnv {
 
     /// Replaces the state with a hand-made one at step `t` (tests, tools, replays of logged
     /// states). `uavs` must hold one state per UAV and `obstacles` between 1 and
-    /// `n_obstacles` states; positions and velocities must be finite.
+    /// `n_obstacles` states; positions and velocities must be finite. A UAV's velocity is
+    /// recomputed from its heading and the scenario's speed.
     pub fn set_state(
         &mut self,
         uavs: &[UavState],
@@ -311,9 +318,15 @@ impl MacaEnv {
             ));
         }
         self.uavs.clear();
-        self.uavs.extend(uavs.iter().map(|u| UavState {
-            heading: wrap_angle(u.heading),
-            ..*u
+        // The velocity always points along the heading at the scenario's speed.
+        let speed = self.sc.uav_speed;
+        self.uavs.extend(uavs.iter().map(|u| {
+            let heading = wrap_angle(u.heading);
+            UavState {
+                heading,
+                vel: Vector2::new(heading.cos(), heading.sin()) * speed,
+                ..*u
+            }
         }));
         self.obstacles.clear();
         self.obstacles.extend_from_slice(obstacles);
@@ -439,6 +452,7 @@ impl MacaEnv {
             ob.pos += ob.vel * dt;
         }
         let mut energy = 0.0;
+        let mut heading_reward = 0.0;
         for (i, (u, &a)) in self.uavs.iter_mut().zip(actions).enumerate() {
             self.prev_pos[i] = u.pos;
             let prev_vel = u.vel;
@@ -446,7 +460,9 @@ impl MacaEnv {
             let (s, c) = u.heading.sin_cos();
             u.vel = Vector2::new(c, s) * speed;
             u.pos += u.vel * dt;
-            energy += self.energy.power_w(prev_vel, u.vel, dt) * dt;
+            energy += self.energy.power_at_speed_w(prev_vel, u.vel, speed, dt) * dt;
+            // The pre-planned heading is 0 (+x), so <v/|v|, v_plan/|v_plan|> = cos(psi).
+            heading_reward += c;
         }
         self.t += 1;
         self.stats.energy_j += energy;
@@ -454,7 +470,7 @@ impl MacaEnv {
         self.track_minima();
         self.judge_collisions();
 
-        let mut reward = 0.0;
+        let mut reward = heading_reward;
         let d_max = self.sc.reward.d_max;
         let plan_dx = speed * dt * f64::from(self.t);
         for (u, &a) in self.uavs.iter().zip(actions) {
@@ -462,8 +478,7 @@ impl MacaEnv {
                 Deviation::TimeIndexed => (u.pos - (u.start + Vector2::new(plan_dx, 0.0))).norm(),
                 Deviation::Lateral => (u.pos.y - u.start.y).abs(),
             };
-            // The pre-planned heading is 0 (+x), so <v/|v|, v_plan/|v_plan|> = cos(psi).
-            reward += u.heading.cos() - f64::from(a.abs()) - dev / d_max;
+            reward -= f64::from(a.abs()) + dev / d_max;
         }
         let collided = !self.collisions.is_empty();
         if collided {
@@ -678,7 +693,8 @@ impl MacaEnv {
                 u.pos.x - (u.start.x + plan_dx)
             };
             let dev_y = u.pos.y - u.start.y;
-            let (s, c) = u.heading.sin_cos();
+            // The velocity of the last move points along the heading.
+            let (c, s) = (u.vel.x * inv_v, u.vel.y * inv_v);
             row[..8].copy_from_slice(&[
                 (u.pos.x * inv_w) as f32,
                 (u.pos.y * inv_h) as f32,

@@ -1,0 +1,194 @@
+//! `maca bench env`: simulator throughput on one thread, observations built every step.
+//!
+//! Two measurements: one [`MacaEnv`] stepped in a loop (reset on episode end, with a fresh
+//! seed), and an [`EnvPool`] of `--envs` environments stepped together into one buffer (what a
+//! rollout worker does). Actions come from a pre-drawn table of uniform values so the random
+//! number generator is not what is measured. Each figure is the median, min and max over
+//! `--repeats` windows of `--window-s` seconds, after one warm-up window.
+
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use maca_sim::{EnvPool, MacaEnv, Scenario};
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+
+use crate::args::BenchEnvArgs;
+
+/// Median, minimum and maximum of a rate.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub(crate) struct Spread {
+    pub(crate) median: f64,
+    pub(crate) min: f64,
+    pub(crate) max: f64,
+}
+
+impl Spread {
+    pub(crate) fn of(mut xs: Vec<f64>) -> Self {
+        xs.sort_by(f64::total_cmp);
+        let n = xs.len();
+        let median = if n == 0 {
+            f64::NAN
+        } else if n % 2 == 1 {
+            xs[n / 2]
+        } else {
+            0.5 * (xs[n / 2 - 1] + xs[n / 2])
+        };
+        Self {
+            median,
+            min: xs.first().copied().unwrap_or(f64::NAN),
+            max: xs.last().copied().unwrap_or(f64::NAN),
+        }
+    }
+
+    fn scaled(self, k: f64) -> Self {
+        Self {
+            median: self.median * k,
+            min: self.min * k,
+            max: self.max * k,
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct PoolReport {
+    envs: u32,
+    swarm_steps_per_s: Spread,
+    agent_steps_per_s: Spread,
+}
+
+#[derive(Debug, Serialize)]
+struct EnvReport {
+    scenario: String,
+    n_uavs: usize,
+    obs_dim: usize,
+    threads: u32,
+    profile: &'static str,
+    swarm_steps_per_s: Spread,
+    agent_steps_per_s: Spread,
+    pool: PoolReport,
+}
+
+/// Runs `work` (which returns swarm-steps done) in windows of `window`, returning the rate of
+/// each window after a warm-up one.
+fn rates(
+    repeats: u32,
+    window: Duration,
+    mut work: impl FnMut() -> Result<u64>,
+) -> Result<Vec<f64>> {
+    let mut out = Vec::with_capacity(repeats as usize);
+    for k in 0..=repeats {
+        let start = Instant::now();
+        let mut steps = 0u64;
+        while start.elapsed() < window {
+            steps += work()?;
+        }
+        if k > 0 {
+            out.push(steps as f64 / start.elapsed().as_secs_f64());
+        }
+    }
+    Ok(out)
+}
+
+pub(crate) fn env(args: &BenchEnvArgs) -> Result<()> {
+    if !(args.window_s.is_finite() && args.window_s > 0.0 && args.window_s <= 60.0) {
+        anyhow::bail!(
+            "--window-s must be in (0, 60] seconds, got {}",
+            args.window_s
+        );
+    }
+    let scenario = Scenario::resolve(&args.scenario)?;
+    let n = scenario.n_uavs;
+    if cfg!(debug_assertions) {
+        eprintln!("warning: debug build; benchmark numbers need `cargo run --release`");
+    }
+    let window = Duration::from_secs_f64(args.window_s);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
+    let table: Vec<f32> = (0..4096 * n)
+        .map(|_| rng.random_range(-1.0f32..=1.0))
+        .collect();
+    let joint = table.len() / n;
+
+    let mut env = MacaEnv::new(scenario.clone())?;
+    let mut seed = 0u64;
+    env.reset(seed);
+    let mut cursor = 0usize;
+    const BATCH: u64 = 512;
+    let single = rates(args.repeats, window, || {
+        for _ in 0..BATCH {
+            let a = &table[cursor * n..(cursor + 1) * n];
+            cursor = (cursor + 1) % joint;
+            if env.step(a)?.done() {
+                seed += 1;
+                env.reset(seed);
+            }
+        }
+        Ok(BATCH)
+    })?;
+
+    let envs = args.envs as usize;
+    let mut pool = EnvPool::new(scenario.clone(), envs, 0)?;
+    let per_call = envs * n;
+    let calls = (table.len() / per_call).max(1);
+    let pool_table: Vec<f32> = if table.len() >= per_call {
+        table.clone()
+    } else {
+        (0..per_call).map(|i| table[i % table.len()]).collect()
+    };
+    let mut k = 0usize;
+    let pooled = rates(args.repeats, window, || {
+        let a = &pool_table[k * per_call..(k + 1) * per_call];
+        k = (k + 1) % calls;
+        pool.step(a)?;
+        Ok(envs as u64)
+    })?;
+
+    let single = Spread::of(single);
+    let pooled = Spread::of(pooled);
+    let report = EnvReport {
+        scenario: scenario.name.clone(),
+        n_uavs: n,
+        obs_dim: scenario.layout().dim,
+        threads: 1,
+        profile: if cfg!(debug_assertions) {
+            "debug"
+        } else {
+            "release"
+        },
+        swarm_steps_per_s: single,
+        agent_steps_per_s: single.scaled(n as f64),
+        pool: PoolReport {
+            envs: args.envs,
+            swarm_steps_per_s: pooled,
+            agent_steps_per_s: pooled.scaled(n as f64),
+        },
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        let m = |s: Spread| {
+            format!(
+                "{:.3} M/s (min {:.3}, max {:.3})",
+                s.median / 1e6,
+                s.min / 1e6,
+                s.max / 1e6
+            )
+        };
+        println!(
+            "{} ({} UAVs, obs dim {}), one thread, {} build",
+            report.scenario, n, report.obs_dim, report.profile
+        );
+        println!("  single env  swarm-steps {}", m(report.swarm_steps_per_s));
+        println!("              agent-steps {}", m(report.agent_steps_per_s));
+        println!(
+            "  pool of {:<4}swarm-steps {}",
+            args.envs,
+            m(report.pool.swarm_steps_per_s)
+        );
+        println!(
+            "              agent-steps {}",
+            m(report.pool.agent_steps_per_s)
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,82 @@
+//! `maca eval`: the Fig. 5 row of a policy over seeded episodes.
+
+use anyhow::Result;
+use maca_sim::rollout::{evaluate, outcome_counts};
+use maca_sim::{EpisodeMetrics, EvalReport, Scenario};
+
+use crate::args::EvalArgs;
+use crate::rollout::scripted;
+
+pub(crate) fn run(args: &EvalArgs) -> Result<()> {
+    let scenario = Scenario::resolve(&args.scenario)?;
+    let mut policy = scripted(args.policy);
+    let (report, episodes) = evaluate(
+        &scenario,
+        policy.as_mut(),
+        args.episodes as usize,
+        args.first_seed,
+        args.eas.is_on(),
+    )?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print_table(&scenario, &report, &episodes);
+    }
+    Ok(())
+}
+
+fn print_table(scenario: &Scenario, r: &EvalReport, episodes: &[EpisodeMetrics]) {
+    let last = r.first_seed + r.episodes as u64 - 1;
+    println!(
+        "{} · {} · EAS {} · {} episodes (seeds {}..={last})",
+        r.scenario,
+        r.method,
+        if r.eas { "on" } else { "off" },
+        r.episodes,
+        r.first_seed
+    );
+    let pm = |m: &maca_sim::MeanStd| format!("{:.2} ± {:.2}", m.mean, m.std);
+    println!("  failure rate           {:.1} %", 100.0 * r.failure_rate);
+    println!(
+        "  min dist obstacle      {} m   (d_obs = {} m)",
+        pm(&r.min_dist_obstacle),
+        scenario.safety.d_obs
+    );
+    match &r.min_dist_uav {
+        Some(m) => println!(
+            "  min dist UAV           {} m   (d_v2v = {} m)",
+            pm(m),
+            scenario.safety.d_v2v
+        ),
+        None => println!("  min dist UAV           n/a (one UAV)"),
+    }
+    println!(
+        "  energy per UAV         {:.4} ± {:.4} kJ (our model, SPEC A5)",
+        r.energy_kj.mean, r.energy_kj.std
+    );
+    println!(
+        "  response time          {:.3} us per step, {:.3} us per UAV",
+        r.response_time_s.per_step * 1e6,
+        r.response_time_s.per_uav * 1e6
+    );
+    println!("  mean return            {:.3}", r.mean_return);
+    println!("  mean length            {:.1} steps", r.mean_length);
+    println!(
+        "  EAS interventions      {:.2} per episode",
+        r.mean_eas_interventions
+    );
+    let counts = outcome_counts(episodes)
+        .iter()
+        .map(|(o, c)| format!("{} {c}", format!("{o:?}").to_lowercase()))
+        .collect::<Vec<_>>()
+        .join(", ");
+    println!("  outcomes               {counts}");
+    let uav = r.min_dist_uav.as_ref().map_or("n/a".to_owned(), pm);
+    println!(
+        "Fig. 5 row: d_obs {} ; d_v2v {uav} | {:.0}% | {:.4} kJ | {:.6} s",
+        pm(&r.min_dist_obstacle),
+        100.0 * r.failure_rate,
+        r.energy_kj.mean,
+        r.response_time_s.per_step
+    );
+}

@@ -1,0 +1,273 @@
+//! `maca plot trajectory`: a Fig. 4-style PNG of one episode.
+//!
+//! UAV paths red with red squares (start, every 10 steps, end), obstacles blue dots, planned
+//! paths dashed, and at the step of closest UAV-obstacle approach the safeguard circles: d_obs
+//! around each obstacle (blue) and d_v2v around each UAV (red). A collision is marked with a
+//! black cross.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use maca_sim::Trace;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+use crate::args::PlotTrajectoryArgs;
+
+/// Font family name registered with plotters.
+const FONT: &str = "sans-serif";
+
+/// Registers a TrueType font with plotters (which draws text with ab_glyph and no system
+/// font lookup): `MACA_FONT` if set, else the usual DejaVu / Liberation locations.
+fn register_font() -> Result<()> {
+    let mut candidates: Vec<PathBuf> = Vec::new();
+    if let Some(p) = std::env::var_os("MACA_FONT") {
+        candidates.push(p.into());
+    }
+    for p in [
+        "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+        "/usr/share/fonts/TTF/DejaVuSans.ttf",
+        "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+        "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+        "/Library/Fonts/Arial.ttf",
+    ] {
+        candidates.push(p.into());
+    }
+    for path in &candidates {
+        if let Ok(bytes) = std::fs::read(path) {
+            // plotters keeps fonts for the life of the process.
+            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+            if plotters::style::register_font(FONT, FontStyle::Normal, bytes).is_ok() {
+                return Ok(());
+            }
+        }
+    }
+    bail!(
+        "no usable TrueType font found (tried {}): install fonts-dejavu-core or set \
+         MACA_FONT=/path/to/font.ttf",
+        candidates
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    )
+}
+
+/// Reads and checks a trace file: every step must hold the scenario's UAVs and finite
+/// coordinates, so a hand-edited or truncated file gets a clear error, not a broken picture.
+pub(crate) fn load_trace(path: &Path) -> Result<Trace> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let trace: Trace = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{} is not a trace JSON as written by `maca rollout --trace`",
+            path.display()
+        )
+    })?;
+    trace
+        .scenario
+        .validate()
+        .with_context(|| format!("{}: scenario", path.display()))?;
+    if trace.steps.is_empty() {
+        bail!("{}: the trace has no steps", path.display());
+    }
+    let n = trace.scenario.n_uavs;
+    for s in &trace.steps {
+        if s.uavs.len() != n {
+            bail!(
+                "{}: step {} has {} UAVs, the scenario {n}",
+                path.display(),
+                s.t,
+                s.uavs.len()
+            );
+        }
+        let finite = s.uavs.iter().all(|u| u.x.is_finite() && u.y.is_finite())
+            && s.obstacles
+                .iter()
+                .all(|o| o.x.is_finite() && o.y.is_finite());
+        if !finite {
+            bail!(
+                "{}: step {} has a non-finite coordinate",
+                path.display(),
+                s.t
+            );
+        }
+    }
+    Ok(trace)
+}
+
+pub(crate) fn trajectory(args: &PlotTrajectoryArgs) -> Result<()> {
+    let trace = load_trace(&args.trace)?;
+    register_font()?;
+    draw(&trace, &args.out, args.size)
+        .with_context(|| format!("drawing {}", args.out.display()))?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+fn circle(c: (f64, f64), r: f64) -> Vec<(f64, f64)> {
+    (0..=72)
+        .map(|k| {
+            let a = f64::from(k) * std::f64::consts::TAU / 72.0;
+            (c.0 + r * a.cos(), c.1 + r * a.sin())
+        })
+        .collect()
+}
+
+fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
+    let sc = &trace.scenario;
+    let n = sc.n_uavs;
+    // A square view over the arena and everything that flew outside it.
+    let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, sc.arena_width, 0.0f64, sc.arena_height);
+    for s in &trace.steps {
+        for (x, y) in s
+            .uavs
+            .iter()
+            .map(|u| (u.x, u.y))
+            .chain(s.obstacles.iter().map(|o| (o.x, o.y)))
+        {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+    }
+    let span = (x1 - x0).max(y1 - y0) + 20.0;
+    let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+    let (x0, x1, y0, y1) = (
+        cx - span / 2.0,
+        cx + span / 2.0,
+        cy - span / 2.0,
+        cy + span / 2.0,
+    );
+
+    // The step of closest UAV-obstacle approach, where the safeguard circles are drawn.
+    let closest = trace
+        .steps
+        .iter()
+        .map(|s| {
+            let d = s
+                .uavs
+                .iter()
+                .flat_map(|u| {
+                    s.obstacles
+                        .iter()
+                        .map(move |o| (u.x - o.x).hypot(u.y - o.y))
+                })
+                .fold(f64::INFINITY, f64::min);
+            (s, d)
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1));
+
+    let root = BitMapBackend::new(out, (size, size)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let last = trace.steps.last().map_or(0, |s| s.t);
+    let title = format!(
+        "{} seed {}: {} after {last} steps",
+        sc.name,
+        trace.seed,
+        format!("{:?}", trace.outcome).to_lowercase()
+    );
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, (FONT, 22))
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style((FONT, 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    chart.draw_series(std::iter::once(Rectangle::new(
+        [(0.0, 0.0), (sc.arena_width, sc.arena_height)],
+        BLACK.mix(0.4).stroke_width(1),
+    )))?;
+
+    let faded_red = RGBColor(220, 120, 120);
+    for i in 0..n {
+        let first = &trace.steps[0].uavs[i];
+        let end = &trace.steps[trace.steps.len() - 1].uavs[i];
+        let planned = chart.draw_series(DashedLineSeries::new(
+            vec![
+                (first.plan_x, first.plan_y),
+                (end.plan_x.max(first.plan_x + 1.0), end.plan_y),
+            ],
+            8,
+            6,
+            faded_red.stroke_width(1),
+        ))?;
+        if i == 0 {
+            planned.label("planned paths").legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], faded_red.stroke_width(1))
+            });
+        }
+        let path: Vec<(f64, f64)> = trace
+            .steps
+            .iter()
+            .map(|s| (s.uavs[i].x, s.uavs[i].y))
+            .collect();
+        let flown = chart.draw_series(LineSeries::new(path, RED.stroke_width(2)))?;
+        if i == 0 {
+            flown
+                .label("UAV paths")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
+        }
+        let marks = trace
+            .steps
+            .iter()
+            .filter(|s| s.t % 10 == 0 || s.t == last)
+            .map(|s| (s.uavs[i].x, s.uavs[i].y));
+        chart.draw_series(
+            marks.map(|p| EmptyElement::at(p) + Rectangle::new([(-4, -4), (4, 4)], RED.filled())),
+        )?;
+    }
+    let m = trace.steps[0].obstacles.len();
+    for k in 0..m {
+        let pts: Vec<(f64, f64)> = trace
+            .steps
+            .iter()
+            .filter_map(|s| s.obstacles.get(k).map(|o| (o.x, o.y)))
+            .collect();
+        let dots = chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, BLUE.filled())))?;
+        if k == 0 {
+            dots.label("obstacles")
+                .legend(|(x, y)| Circle::new((x + 10, y), 4, BLUE.filled()));
+        }
+    }
+    if let Some((s, _)) = closest {
+        let guard = chart.draw_series(s.obstacles.iter().map(|o| {
+            PathElement::new(
+                circle((o.x, o.y), sc.safety.d_obs),
+                BLUE.mix(0.8).stroke_width(1),
+            )
+        }))?;
+        guard
+            .label(format!("safeguards at t = {} (d_obs, d_v2v)", s.t))
+            .legend(|(x, y)| Circle::new((x + 10, y), 6, BLUE.mix(0.8).stroke_width(1)));
+        chart.draw_series(s.uavs.iter().map(|u| {
+            PathElement::new(
+                circle((u.x, u.y), sc.safety.d_v2v),
+                RED.mix(0.8).stroke_width(1),
+            )
+        }))?;
+    }
+    if let Some(end) = trace.steps.last().filter(|s| s.collision) {
+        chart.draw_series(
+            end.uavs
+                .iter()
+                .map(|u| Cross::new((u.x, u.y), 7, BLACK.stroke_width(2))),
+        )?;
+    }
+    chart
+        .configure_series_labels()
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.3))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}

@@ -1,0 +1,95 @@
+//! `maca rollout`: one seeded episode, optionally recorded as a trace.
+
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use maca_sim::rollout::{Policy, RandomPolicy, Straight, run_episode};
+use maca_sim::{EpisodeMetrics, MacaEnv, Scenario};
+
+use crate::args::{PolicyKind, RolloutArgs};
+
+/// The scripted policy `kind`.
+pub(crate) fn scripted(kind: PolicyKind) -> Box<dyn Policy> {
+    match kind {
+        PolicyKind::Straight => Box::new(Straight),
+        PolicyKind::Random => Box::new(RandomPolicy::default()),
+    }
+}
+
+pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
+    let scenario = Scenario::resolve(&args.scenario)?;
+    let mut env = MacaEnv::new(scenario.clone())?;
+    let mut policy = scripted(args.policy);
+    let run = run_episode(&mut env, policy.as_mut(), args.seed, args.eas.is_on(), true)?;
+    if let (Some(path), Some(trace)) = (&args.trace, &run.trace) {
+        write_json_atomically(path, trace)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&run.metrics)?);
+    } else {
+        print_summary(&scenario, policy.name(), args.eas.is_on(), &run.metrics);
+        if let Some(path) = &args.trace {
+            println!("trace written to {}", path.display());
+        }
+    }
+    Ok(())
+}
+
+fn print_summary(scenario: &Scenario, policy: &str, eas: bool, m: &EpisodeMetrics) {
+    let outcome = m
+        .outcome
+        .map_or("running".to_owned(), |o| format!("{o:?}").to_lowercase());
+    println!(
+        "{} seed {} · policy {policy} · EAS {}: {outcome} after {} steps",
+        scenario.name,
+        m.seed,
+        if eas { "on" } else { "off" },
+        m.length
+    );
+    println!("  return               {:.3}", m.episode_return);
+    println!(
+        "  min dist obstacle    {:.2} m (d_obs = {} m)",
+        m.min_dist_obstacle, scenario.safety.d_obs
+    );
+    if let Some(d) = m.min_dist_uav {
+        println!(
+            "  min dist UAV         {d:.2} m (d_v2v = {} m)",
+            scenario.safety.d_v2v
+        );
+    }
+    println!(
+        "  energy per UAV       {:.4} kJ (our model, SPEC A5)",
+        m.energy_kj
+    );
+    println!("  EAS interventions    {}", m.eas_interventions);
+}
+
+/// Writes `value` as JSON to a temporary file beside `path`, then renames it into place, so a
+/// reader never sees half a file.
+pub(crate) fn write_json_atomically<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let write = || -> Result<()> {
+        let mut f = std::io::BufWriter::new(
+            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?,
+        );
+        serde_json::to_writer(&mut f, value)?;
+        f.write_all(b"\n")?;
+        f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        std::fs::rename(&tmp, path)
+            .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+        Ok(())
+    };
+    write().inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })
+}

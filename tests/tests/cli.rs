@@ -1,0 +1,267 @@
+//! The `maca` CLI run as a real process: traces, eval JSON, plots, benchmarks, bad input.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use maca_tests::{maca, maca_err, maca_ok};
+use serde_json::Value;
+
+fn keys(v: &Value) -> Vec<&str> {
+    let mut k: Vec<&str> = v
+        .as_object()
+        .expect("object")
+        .keys()
+        .map(String::as_str)
+        .collect();
+    k.sort_unstable();
+    k
+}
+
+#[test]
+fn rollout_writes_the_trace_json_of_design_md() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.json");
+    let p = path.to_str().unwrap();
+    maca_ok(&[
+        "rollout",
+        "--scenario",
+        "3u1o",
+        "--seed",
+        "4",
+        "--policy",
+        "random",
+        "--eas",
+        "on",
+        "--trace",
+        p,
+    ]);
+    let t: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(keys(&t), ["dt", "outcome", "scenario", "seed", "steps"]);
+    assert_eq!(t["seed"], 4);
+    assert_eq!(t["dt"], 1.0);
+    assert_eq!(t["scenario"]["n_uavs"], 3);
+    assert!(["collision", "cleared", "timeout"].contains(&t["outcome"].as_str().unwrap()));
+    let steps = t["steps"].as_array().unwrap();
+    assert!(steps.len() >= 2);
+    let s0 = &steps[0];
+    assert_eq!(keys(s0), ["collision", "obstacles", "reward", "t", "uavs"]);
+    assert_eq!(s0["t"], 0);
+    assert_eq!(s0["reward"], 0.0);
+    assert_eq!(
+        keys(&s0["uavs"][0]),
+        [
+            "action",
+            "eas",
+            "heading_deg",
+            "plan_x",
+            "plan_y",
+            "policy_action",
+            "x",
+            "y"
+        ]
+    );
+    assert_eq!(keys(&s0["obstacles"][0]), ["vx", "vy", "x", "y"]);
+    assert_eq!(s0["uavs"][0]["x"], 50.0);
+    assert_eq!(s0["uavs"][0]["y"], 100.0);
+    for (k, s) in steps.iter().enumerate() {
+        assert_eq!(s["t"], k as u64);
+        for u in s["uavs"].as_array().unwrap() {
+            let a = u["action"].as_f64().unwrap();
+            assert!((-1.0..=1.0).contains(&a));
+            if u["eas"] == false {
+                assert_eq!(u["action"], u["policy_action"]);
+            }
+        }
+    }
+    // The same (scenario, seed) gives the same file.
+    let path2 = dir.path().join("t2.json");
+    maca_ok(&[
+        "rollout",
+        "--scenario",
+        "3u1o",
+        "--seed",
+        "4",
+        "--policy",
+        "random",
+        "--eas",
+        "on",
+        "--trace",
+        path2.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        std::fs::read(&path).unwrap(),
+        std::fs::read(&path2).unwrap()
+    );
+}
+
+#[test]
+fn eval_prints_the_fig5_row() {
+    let out = maca_ok(&[
+        "eval",
+        "--policy",
+        "straight",
+        "--scenario",
+        "3u1o",
+        "--episodes",
+        "100",
+        "--json",
+    ]);
+    let r: Value = serde_json::from_str(&out).unwrap();
+    for k in [
+        "scenario",
+        "method",
+        "eas",
+        "episodes",
+        "failure_rate",
+        "min_dist_obstacle",
+        "min_dist_uav",
+        "energy_kj",
+        "response_time_s",
+        "mean_return",
+    ] {
+        assert!(r.get(k).is_some(), "missing {k} in {out}");
+    }
+    assert_eq!(r["scenario"], "3u1o");
+    assert_eq!(r["method"], "straight");
+    assert_eq!(r["eas"], false);
+    assert_eq!(r["episodes"], 100);
+    let fr = r["failure_rate"].as_f64().unwrap();
+    assert!((0.45..0.7).contains(&fr), "{fr}");
+    assert!(r["response_time_s"]["per_step"].as_f64().unwrap() >= 0.0);
+    assert!(r["min_dist_obstacle"]["mean"].as_f64().unwrap() > 0.0);
+    // EAS on the same seeds changes the outcome of some episodes.
+    let on: Value = serde_json::from_str(&maca_ok(&[
+        "eval",
+        "--scenario",
+        "3u1o",
+        "--eas",
+        "on",
+        "--json",
+    ]))
+    .unwrap();
+    assert!(on["failure_rate"].as_f64().unwrap() < fr);
+    assert!(on["mean_eas_interventions"].as_f64().unwrap() > 0.0);
+    // The default output is a readable table.
+    let table = maca_ok(&["eval", "--scenario", "2u1o", "--episodes", "10"]);
+    assert!(
+        table.contains("failure rate") && table.contains("Fig. 5 row"),
+        "{table}"
+    );
+}
+
+#[test]
+fn plot_trajectory_writes_a_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let trace = dir.path().join("t.json");
+    let png = dir.path().join("t.png");
+    maca_ok(&[
+        "rollout",
+        "--scenario",
+        "4u2o",
+        "--seed",
+        "1",
+        "--eas",
+        "on",
+        "--trace",
+        trace.to_str().unwrap(),
+    ]);
+    maca_ok(&[
+        "plot",
+        "trajectory",
+        "--trace",
+        trace.to_str().unwrap(),
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(bytes.len() > 5_000);
+    // A file that is not a trace is refused with a clear message.
+    std::fs::write(&trace, "{\"steps\": 3}").unwrap();
+    let err = maca_err(&[
+        "plot",
+        "trajectory",
+        "--trace",
+        trace.to_str().unwrap(),
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(err.contains("not a trace JSON"), "{err}");
+}
+
+#[test]
+fn bench_env_prints_its_json() {
+    let out = maca_ok(&[
+        "bench",
+        "env",
+        "--scenario",
+        "3u1o",
+        "--json",
+        "--repeats",
+        "1",
+        "--window-s",
+        "0.02",
+        "--envs",
+        "8",
+    ]);
+    let r: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(r["scenario"], "3u1o");
+    for k in ["median", "min", "max"] {
+        assert!(r["swarm_steps_per_s"][k].as_f64().unwrap() > 0.0);
+        assert!(r["agent_steps_per_s"][k].as_f64().unwrap() > 0.0);
+        assert!(r["pool"]["swarm_steps_per_s"][k].as_f64().unwrap() > 0.0);
+    }
+    assert_eq!(r["pool"]["envs"], 8);
+}
+
+#[test]
+fn bad_input_gets_a_clear_error() {
+    let err = maca_err(&["eval", "--scenario", "3x1o"]);
+    assert!(err.contains("unknown scenario '3x1o'"), "{err}");
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        ("malformed.toml", "n_uavs = [", "malformed scenario TOML"),
+        ("negative.toml", "uav_speed = -5.0", "uav_speed"),
+        ("unknown.toml", "uav_sped = 5.0", "uav_sped"),
+        (
+            "crowded.toml",
+            "n_uavs = 6\nspawn_radius = 4.0",
+            "spawn_radius",
+        ),
+        (
+            "obstacle.toml",
+            "[obstacles]\nspeed = -1",
+            "obstacles.speed",
+        ),
+    ];
+    for (name, body, needle) in cases {
+        let p = dir.path().join(name);
+        std::fs::write(&p, body).unwrap();
+        let err = maca_err(&["rollout", "--scenario", p.to_str().unwrap()]);
+        assert!(err.contains(needle), "{name}: {err}");
+    }
+    let err = maca_err(&["rollout", "--scenario", "/nonexistent/s.toml"]);
+    assert!(err.contains("cannot read scenario file"), "{err}");
+    // Clap refuses bad flags with its usage error (exit 2).
+    let out = maca(&["eval", "--episodes", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = maca(&["rollout", "--eas", "maybe"]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn a_toml_scenario_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("wide.toml");
+    std::fs::write(&p, "name = \"wide\"\nn_uavs = 5\nn_obstacles = 3\n[obstacles]\nsides = \"any\"\naim = \"swarm\"\n").unwrap();
+    let out = maca_ok(&[
+        "eval",
+        "--scenario",
+        p.to_str().unwrap(),
+        "--episodes",
+        "5",
+        "--json",
+    ]);
+    let r: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(r["scenario"], "wide");
+    assert_eq!(r["episodes"], 5);
+}
