@@ -1,6 +1,20 @@
-//! `maca-policy`: the networks and the credit assignment of MACA.
+//! `maca-policy`: the networks and the credit assignment of MACA (SPEC A2, A3).
 //!
-//! Role (see `DESIGN.md`, SPEC A2/A3): the shared actor and the centralized critic in candle,
-//! weights to and from safetensors bytes, a plain-Rust actor forward for per-UAV decisions,
-//! and the MACA / COMA / Shapley advantages. Depends on `maca-sim` only for the observation
-//! layout; never on tokio, tonic or iceoryx2. Empty until the learner-core issue lands.
+//! - [`nets`]: the shared actor and the centralized critic in candle (CPU; the device is a
+//!   parameter), seeded initialisation, soft and hard target updates.
+//! - [`credit`]: MACA, COMA, Shapley and `none` advantages, each one batched critic pass.
+//! - [`plain`]: a plain-Rust actor forward for per-UAV decisions (no candle on that path).
+//! - [`weights`]: weights to and from safetensors bytes.
+//!
+//! Depends on `maca-sim` for the observation layout; never on tokio, tonic or iceoryx2.
+
+pub mod credit;
+pub mod error;
+pub mod nets;
+pub mod plain;
+pub mod weights;
+
+pub use credit::{Credit, QFunction};
+pub use error::PolicyError;
+pub use nets::{Actor, Critic, NetConfig};
+pub use plain::PlainActor;

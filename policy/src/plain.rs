@@ -1,0 +1,107 @@
+//! A plain-Rust actor forward for one observation: no candle, no allocation per call.
+//!
+//! This is the per-UAV decision path (the paper's onboard response time): a single
+//! observation through candle costs tens of microseconds of dispatch overhead, while this
+//! forward is a few microseconds. The dot products run over eight independent accumulators so
+//! the compiler vectorises them.
+
+use candle_core::Tensor;
+
+use crate::error::PolicyError;
+use crate::nets::NetConfig;
+
+/// Actor weights in row-major `[out][in]` order, as candle's `Linear` stores them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlainActor {
+    obs_dim: usize,
+    hidden: usize,
+    w1: Vec<f32>,
+    b1: Vec<f32>,
+    w2: Vec<f32>,
+    b2: Vec<f32>,
+    w3: Vec<f32>,
+    b3: f32,
+}
+
+/// Scratch buffers for [`PlainActor::forward`].
+#[derive(Debug, Clone, Default)]
+pub struct Scratch {
+    h1: Vec<f32>,
+    h2: Vec<f32>,
+}
+
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, ra) = a.as_chunks::<8>();
+    let (cb, rb) = b.as_chunks::<8>();
+    for (x, y) in ca.iter().zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ra.iter().zip(rb) {
+        tail += x * y;
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+fn dense_relu(w: &[f32], b: &[f32], x: &[f32], out: &mut Vec<f32>) {
+    out.clear();
+    let n_in = x.len();
+    out.extend(b.iter().zip(w.chunks_exact(n_in)).map(|(bias, row)| (dot(row, x) + bias).max(0.0)));
+}
+
+impl PlainActor {
+    /// Extracts the weights of a candle actor from its tensors, by the names in
+    /// [`crate::nets::ACTOR_TENSORS`].
+    pub fn from_tensors(
+        cfg: &NetConfig,
+        get: impl Fn(&str) -> Option<Tensor>,
+    ) -> Result<Self, PolicyError> {
+        let fetch = |name: &str, len: usize| -> Result<Vec<f32>, PolicyError> {
+            let t = get(name).ok_or_else(|| PolicyError::Weights(format!("missing tensor {name}")))?;
+            let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
+            if v.len() != len {
+                return Err(PolicyError::Weights(format!(
+                    "tensor {name} has {} values, expected {len}",
+                    v.len()
+                )));
+            }
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(PolicyError::Weights(format!("tensor {name} has non-finite values")));
+            }
+            Ok(v)
+        };
+        let (d, h) = (cfg.obs_dim, cfg.actor_hidden);
+        Ok(Self {
+            obs_dim: d,
+            hidden: h,
+            w1: fetch("l1.weight", h * d)?,
+            b1: fetch("l1.bias", h)?,
+            w2: fetch("l2.weight", h * h)?,
+            b2: fetch("l2.bias", h)?,
+            w3: fetch("out.weight", h)?,
+            b3: fetch("out.bias", 1)?[0],
+        })
+    }
+
+    /// Observation dimension.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// Mean action `tanh(...)` for one observation of length `obs_dim`.
+    pub fn forward(&self, obs: &[f32], scratch: &mut Scratch) -> f32 {
+        debug_assert_eq!(obs.len(), self.obs_dim);
+        dense_relu(&self.w1, &self.b1, obs, &mut scratch.h1);
+        dense_relu(&self.w2, &self.b2, &scratch.h1, &mut scratch.h2);
+        (dot(&self.w3, &scratch.h2) + self.b3).tanh()
+    }
+
+    /// Width of the hidden layers.
+    pub fn hidden(&self) -> usize {
+        self.hidden
+    }
+}
