@@ -1,5 +1,22 @@
-//! `maca-learner`: the central learner.
+//! `maca-learner`: the central learner (DESIGN.md).
 //!
-//! Role (see `DESIGN.md`): a sans-IO core (`ingest`, `train_step`, `snapshot`) owning replay,
-//! the Reverb-style rate limiter, the critic and its target, and the policy version; the gRPC
-//! service and the iceoryx2 endpoint only drive it. Empty until the learner-core issue lands.
+//! The core is sans-IO, like raft-rs `RawNode`: [`LearnerCore::ingest`] takes validated
+//! transition chunks into the FIFO [`replay::Replay`] under a Reverb-style
+//! [`limiter::RateLimiter`], [`LearnerCore::train_step`] runs one [`trainer::Trainer`] update
+//! (critic TD(0) with target critic and target actor, the actor step with MACA / COMA /
+//! Shapley / no credit, soft target updates) and publishes versioned actor weights, and
+//! [`checkpoint`] writes everything atomically. Transports (the in-process driver of
+//! `maca train`; gRPC and iceoryx2 later) only drive it.
+
+pub mod checkpoint;
+pub mod config;
+pub mod core;
+pub mod error;
+pub mod limiter;
+pub mod replay;
+pub mod trainer;
+
+pub use crate::config::{ActorUpdate, ExploreConfig, TrainConfig};
+pub use crate::core::{CoreCounters, Ingest, LearnerCore, PolicySnapshot};
+pub use crate::error::LearnerError;
+pub use crate::replay::TransitionChunk;

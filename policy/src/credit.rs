@@ -71,7 +71,10 @@ impl Credit {
         match name {
             "maca" => Some(Credit::Maca),
             "coma" => Some(Credit::Coma { k: 10, sigma: 0.1 }),
-            "shapley" => Some(Credit::Shapley { exact_max_n: 6, samples: 16 }),
+            "shapley" => Some(Credit::Shapley {
+                exact_max_n: 6,
+                samples: 16,
+            }),
             "none" => Some(Credit::None),
             _ => None,
         }
@@ -93,15 +96,23 @@ impl Credit {
 fn repeat_rows(t: &Tensor, copies: usize) -> Result<Tensor> {
     let mut dims = vec![copies];
     dims.extend_from_slice(t.dims());
-    let folded: Vec<usize> =
-        std::iter::once(copies * t.dims()[0]).chain(t.dims()[1..].iter().copied()).collect();
-    t.unsqueeze(0)?.broadcast_as(dims)?.contiguous()?.reshape(folded)
+    let folded: Vec<usize> = std::iter::once(copies * t.dims()[0])
+        .chain(t.dims()[1..].iter().copied())
+        .collect();
+    t.unsqueeze(0)?
+        .broadcast_as(dims)?
+        .contiguous()?
+        .reshape(folded)
 }
 
 /// Per-row masks `[R, N]` broadcast over the batch: `[R * B, N]`, mask-major.
 fn masks_over_batch(masks: &Tensor, b: usize) -> Result<Tensor> {
     let (r, n) = masks.dims2()?;
-    masks.unsqueeze(1)?.broadcast_as((r, b, n))?.contiguous()?.reshape((r * b, n))
+    masks
+        .unsqueeze(1)?
+        .broadcast_as((r, b, n))?
+        .contiguous()?
+        .reshape((r * b, n))
 }
 
 /// Per-agent advantages `[B, N]` of the joint actions `a [B, N]` in joint observations
@@ -131,7 +142,10 @@ pub fn advantages<R: Rng + ?Sized>(
             let base = coma_baseline(qf, obs, a, &noise)?;
             q_sa.unsqueeze(1)?.broadcast_sub(&base)?
         }
-        Credit::Shapley { exact_max_n, samples } => {
+        Credit::Shapley {
+            exact_max_n,
+            samples,
+        } => {
             let (masks, coef) = if n <= *exact_max_n {
                 shapley_exact_coalitions(n)
             } else {
@@ -158,7 +172,12 @@ pub fn maca_baseline(qf: &dyn QFunction, obs: &Tensor, a: &Tensor) -> Result<Ten
 /// `Q(s, (a_-i, clip(a_i + noise[i, k])))`, `[B, N]`, one critic pass of `N K B` rows. The
 /// centre `a_i` is held constant (detached), so in the deterministic update the baseline only
 /// moves with the other agents' actions.
-pub fn coma_baseline(qf: &dyn QFunction, obs: &Tensor, a: &Tensor, noise: &Tensor) -> Result<Tensor> {
+pub fn coma_baseline(
+    qf: &dyn QFunction,
+    obs: &Tensor,
+    a: &Tensor,
+    noise: &Tensor,
+) -> Result<Tensor> {
     let (b, n, _) = obs.dims3()?;
     let (_, k, _) = noise.dims3()?;
     let dev = obs.device();
@@ -185,7 +204,11 @@ fn factorial(k: usize) -> f64 {
 pub fn shapley_exact_coalitions(n: usize) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
     let count = 1usize << n;
     let masks: Vec<Vec<f32>> = (0..count)
-        .map(|s| (0..n).map(|j| if s >> j & 1 == 1 { 1.0 } else { 0.0 }).collect())
+        .map(|s| {
+            (0..n)
+                .map(|j| if s >> j & 1 == 1 { 1.0 } else { 0.0 })
+                .collect()
+        })
         .collect();
     let mut coef = vec![vec![0.0f32; count]; n];
     for (i, row) in coef.iter_mut().enumerate() {
@@ -250,7 +273,9 @@ pub fn shapley_values(
     let m = Tensor::from_vec(masks.concat(), (r, n), dev)?;
     let qflags = masks_over_batch(&m, b)?;
     let ones = Tensor::ones((r * b, n), DType::F32, dev)?;
-    let v = qf.q(&repeat_rows(obs, r)?, &ones, &repeat_rows(a, r)?, &qflags)?.reshape((r, b))?;
+    let v = qf
+        .q(&repeat_rows(obs, r)?, &ones, &repeat_rows(a, r)?, &qflags)?
+        .reshape((r, b))?;
     let c = Tensor::from_vec(coef.concat(), (n, r), dev)?;
     c.matmul(&v)?.t()?.contiguous()
 }
@@ -311,7 +336,10 @@ mod tests {
             }
         }
         let q: Vec<f32> = q_sa.to_vec1().unwrap();
-        assert!((q[0] - 5.375).abs() < 1e-6 && (q[1] - 14.0).abs() < 1e-6, "{q:?}");
+        assert!(
+            (q[0] - 5.375).abs() < 1e-6 && (q[1] - 14.0).abs() < 1e-6,
+            "{q:?}"
+        );
     }
 
     #[test]
@@ -321,7 +349,10 @@ mod tests {
         let sq = |_o: &Tensor, _p: &Tensor, a: &Tensor, _q: &Tensor| a.sqr()?.sum(1);
         let noise_v: Vec<f32> = (0..3 * 4 * 2).map(|k| (k as f32 - 11.0) * 0.05).collect();
         let noise = Tensor::from_vec(noise_v.clone(), (3, 4, 2), &Device::Cpu).unwrap();
-        let base: Vec<Vec<f32>> = coma_baseline(&sq, &obs, &a, &noise).unwrap().to_vec2().unwrap();
+        let base: Vec<Vec<f32>> = coma_baseline(&sq, &obs, &a, &noise)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
         let av: Vec<Vec<f32>> = a.to_vec2().unwrap();
         for b in 0..2 {
             let total: f32 = av[b].iter().map(|x| x * x).sum();
@@ -333,7 +364,11 @@ mod tests {
                     })
                     .sum::<f32>()
                     / 4.0;
-                assert!((base[b][i] - mean).abs() < 1e-5, "b {b} i {i}: {} vs {mean}", base[b][i]);
+                assert!(
+                    (base[b][i] - mean).abs() < 1e-5,
+                    "b {b} i {i}: {} vs {mean}",
+                    base[b][i]
+                );
             }
         }
     }
@@ -345,7 +380,11 @@ mod tests {
         let v: Vec<f32> = rows
             .iter()
             .map(|r| {
-                let s = r.iter().enumerate().map(|(j, &f)| usize::from(f > 0.5) << j).sum::<usize>();
+                let s = r
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &f)| usize::from(f > 0.5) << j)
+                    .sum::<usize>();
                 table[s]
             })
             .collect();
@@ -359,7 +398,10 @@ mod tests {
         // = 10/3; phi_2 = 1/3*3 + 1/6*4 + 1/6*4 + 1/3*6 = 13/3. They sum to v(N) - v({}).
         let (obs, a) = obs_and_actions();
         let mut rng = rand::rngs::StdRng::seed_from_u64(0);
-        let credit = Credit::Shapley { exact_max_n: 6, samples: 16 };
+        let credit = Credit::Shapley {
+            exact_max_n: 6,
+            samples: 16,
+        };
         let (phi, _) = advantages(&credit, &game, &obs, &a, &mut rng).unwrap();
         let phi: Vec<Vec<f32>> = phi.to_vec2().unwrap();
         for row in &phi {
@@ -374,8 +416,10 @@ mod tests {
         let (obs, a) = obs_and_actions();
         let mut rng = rand::rngs::StdRng::seed_from_u64(1);
         let (masks, coef) = shapley_sampled_coalitions(3, 4000, &mut rng);
-        let phi: Vec<Vec<f32>> =
-            shapley_values(&game, &obs, &a, &masks, &coef).unwrap().to_vec2().unwrap();
+        let phi: Vec<Vec<f32>> = shapley_values(&game, &obs, &a, &masks, &coef)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
         for (x, y) in phi[0].iter().zip([7.0f32 / 3.0, 10.0 / 3.0, 13.0 / 3.0]) {
             assert!((x - y).abs() < 0.1, "{phi:?}");
         }

@@ -29,11 +29,22 @@ pub struct NetConfig {
 impl NetConfig {
     /// The paper's sizes for `obs_dim` and `n_max`.
     pub fn paper(obs_dim: usize, n_max: usize) -> Self {
-        Self { obs_dim, n_max, actor_hidden: 256, critic_branch: 32, critic_hidden: 256 }
+        Self {
+            obs_dim,
+            n_max,
+            actor_hidden: 256,
+            critic_branch: 32,
+            critic_hidden: 256,
+        }
     }
 }
 
-fn linear(in_dim: usize, out_dim: usize, vb: VarBuilder, small_init: Option<f64>) -> Result<Linear> {
+fn linear(
+    in_dim: usize,
+    out_dim: usize,
+    vb: VarBuilder,
+    small_init: Option<f64>,
+) -> Result<Linear> {
     match small_init {
         None => candle_nn::linear(in_dim, out_dim, vb),
         Some(lim) => {
@@ -54,8 +65,14 @@ pub struct Actor {
 }
 
 /// Names of the actor's tensors in safetensors, in layer order.
-pub const ACTOR_TENSORS: [&str; 6] =
-    ["l1.weight", "l1.bias", "l2.weight", "l2.bias", "out.weight", "out.bias"];
+pub const ACTOR_TENSORS: [&str; 6] = [
+    "l1.weight",
+    "l1.bias",
+    "l2.weight",
+    "l2.bias",
+    "out.weight",
+    "out.bias",
+];
 
 impl Actor {
     /// Builds (or loads, depending on `vb`) the actor. The output layer starts small
@@ -92,7 +109,12 @@ impl Critic {
     /// Builds (or loads) the critic.
     pub fn new(cfg: &NetConfig, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
-            obs_branch: linear(cfg.n_max * (cfg.obs_dim + 1), cfg.critic_branch, vb.pp("obs"), None)?,
+            obs_branch: linear(
+                cfg.n_max * (cfg.obs_dim + 1),
+                cfg.critic_branch,
+                vb.pp("obs"),
+                None,
+            )?,
             act_branch: linear(cfg.n_max * 2, cfg.critic_branch, vb.pp("act"), None)?,
             h1: linear(2 * cfg.critic_branch, cfg.critic_hidden, vb.pp("h1"), None)?,
             h2: linear(cfg.critic_hidden, cfg.critic_hidden, vb.pp("h2"), None)?,
@@ -143,7 +165,9 @@ pub struct Owned<N> {
 
 impl<N: std::fmt::Debug> std::fmt::Debug for Owned<N> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Owned").field("net", &self.net).finish_non_exhaustive()
+        f.debug_struct("Owned")
+            .field("net", &self.net)
+            .finish_non_exhaustive()
     }
 }
 
@@ -169,20 +193,31 @@ pub fn new_critic(cfg: &NetConfig, device: &Device, seed: u64) -> Result<Owned<C
 /// values are near zero.
 pub fn init_seeded(vars: &VarMap, seed: u64) -> Result<()> {
     use rand::{Rng, SeedableRng};
-    let data = vars.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+    let data = vars
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
     let mut names: Vec<&String> = data.keys().collect();
     names.sort();
     let fan_in = |name: &str| -> usize {
         let w = name.replace(".bias", ".weight");
-        data.get(&w).and_then(|v| v.dims().get(1).copied()).unwrap_or(1)
+        data.get(&w)
+            .and_then(|v| v.dims().get(1).copied())
+            .unwrap_or(1)
     };
     for (k, name) in names.iter().enumerate() {
         let var = &data[*name];
-        let bound = if name.starts_with("out.") { 3e-3 } else { 1.0 / (fan_in(name) as f64).sqrt() };
-        let mut rng = rand::rngs::StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[seed, k as u64]));
+        let bound = if name.starts_with("out.") {
+            3e-3
+        } else {
+            1.0 / (fan_in(name) as f64).sqrt()
+        };
+        let mut rng =
+            rand::rngs::StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[seed, k as u64]));
         let n = var.elem_count();
-        let values: Vec<f32> =
-            (0..n).map(|_| rng.random_range(-bound..=bound) as f32).collect();
+        let values: Vec<f32> = (0..n)
+            .map(|_| rng.random_range(-bound..=bound) as f32)
+            .collect();
         var.set(&Tensor::from_vec(values, var.shape(), var.device())?)?;
     }
     Ok(())
@@ -190,8 +225,14 @@ pub fn init_seeded(vars: &VarMap, seed: u64) -> Result<()> {
 
 /// Copies every variable of `src` into `dst` (same names): a hard target update.
 pub fn copy_vars(dst: &VarMap, src: &VarMap) -> Result<()> {
-    let src = src.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
-    let dst = dst.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+    let src = src
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+    let dst = dst
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
     for (name, var) in dst.iter() {
         let s = src
             .get(name)
@@ -203,8 +244,14 @@ pub fn copy_vars(dst: &VarMap, src: &VarMap) -> Result<()> {
 
 /// Soft target update `dst <- tau src + (1 - tau) dst`.
 pub fn soft_update(dst: &VarMap, src: &VarMap, tau: f64) -> Result<()> {
-    let src = src.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
-    let dst = dst.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+    let src = src
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+    let dst = dst
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
     for (name, var) in dst.iter() {
         let s = src
             .get(name)

@@ -50,7 +50,11 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 fn dense_relu(w: &[f32], b: &[f32], x: &[f32], out: &mut Vec<f32>) {
     out.clear();
     let n_in = x.len();
-    out.extend(b.iter().zip(w.chunks_exact(n_in)).map(|(bias, row)| (dot(row, x) + bias).max(0.0)));
+    out.extend(
+        b.iter()
+            .zip(w.chunks_exact(n_in))
+            .map(|(bias, row)| (dot(row, x) + bias).max(0.0)),
+    );
 }
 
 impl PlainActor {
@@ -61,7 +65,8 @@ impl PlainActor {
         get: impl Fn(&str) -> Option<Tensor>,
     ) -> Result<Self, PolicyError> {
         let fetch = |name: &str, len: usize| -> Result<Vec<f32>, PolicyError> {
-            let t = get(name).ok_or_else(|| PolicyError::Weights(format!("missing tensor {name}")))?;
+            let t =
+                get(name).ok_or_else(|| PolicyError::Weights(format!("missing tensor {name}")))?;
             let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
             if v.len() != len {
                 return Err(PolicyError::Weights(format!(
@@ -70,7 +75,9 @@ impl PlainActor {
                 )));
             }
             if v.iter().any(|x| !x.is_finite()) {
-                return Err(PolicyError::Weights(format!("tensor {name} has non-finite values")));
+                return Err(PolicyError::Weights(format!(
+                    "tensor {name} has non-finite values"
+                )));
             }
             Ok(v)
         };

@@ -14,7 +14,10 @@ use crate::plain::PlainActor;
 pub fn to_bytes(groups: &[(&str, &VarMap)]) -> Result<Vec<u8>, PolicyError> {
     let mut tensors: Vec<(String, Tensor)> = Vec::new();
     for (prefix, vars) in groups {
-        let data = vars.data().lock().map_err(|_| PolicyError::Weights("poisoned lock".into()))?;
+        let data = vars
+            .data()
+            .lock()
+            .map_err(|_| PolicyError::Weights("poisoned lock".into()))?;
         for (name, var) in data.iter() {
             tensors.push((format!("{prefix}{name}"), var.as_tensor().clone()));
         }
@@ -37,7 +40,10 @@ pub fn load_into(
     tensors: &HashMap<String, Tensor>,
     prefix: &str,
 ) -> Result<(), PolicyError> {
-    let data = vars.data().lock().map_err(|_| PolicyError::Weights("poisoned lock".into()))?;
+    let data = vars
+        .data()
+        .lock()
+        .map_err(|_| PolicyError::Weights("poisoned lock".into()))?;
     let mut staged = Vec::with_capacity(data.len());
     for (name, var) in data.iter() {
         let key = format!("{prefix}{name}");
@@ -54,7 +60,9 @@ pub fn load_into(
         }
         let sum: f32 = t.abs()?.sum_all()?.to_scalar()?;
         if !sum.is_finite() {
-            return Err(PolicyError::Weights(format!("tensor {key} has non-finite values")));
+            return Err(PolicyError::Weights(format!(
+                "tensor {key} has non-finite values"
+            )));
         }
         staged.push((var, t));
     }
@@ -88,7 +96,10 @@ mod tests {
         let tensors = from_bytes(&bytes, &Device::Cpu).unwrap();
         load_into(&b.vars, &tensors, "actor.").unwrap();
         load_into(&d.vars, &tensors, "critic.").unwrap();
-        assert_eq!(to_bytes(&[("actor.", &b.vars), ("critic.", &d.vars)]).unwrap(), bytes);
+        assert_eq!(
+            to_bytes(&[("actor.", &b.vars), ("critic.", &d.vars)]).unwrap(),
+            bytes
+        );
     }
 
     #[test]
@@ -99,7 +110,11 @@ mod tests {
         let before = to_bytes(&[("", &other.vars)]).unwrap();
         let err = load_into(&other.vars, &from_bytes(&bytes, &Device::Cpu).unwrap(), "");
         assert!(matches!(err, Err(PolicyError::Weights(m)) if m.contains("shape")));
-        assert_eq!(to_bytes(&[("", &other.vars)]).unwrap(), before, "nothing was changed");
+        assert_eq!(
+            to_bytes(&[("", &other.vars)]).unwrap(),
+            before,
+            "nothing was changed"
+        );
         assert!(from_bytes(&bytes[..bytes.len() / 2], &Device::Cpu).is_err());
         assert!(from_bytes(b"garbage", &Device::Cpu).is_err());
     }
@@ -117,7 +132,9 @@ mod tests {
         }
         let plain = plain_actor_from_bytes(&cfg, &to_bytes(&[("", &a.vars)]).unwrap()).unwrap();
         let mut rng = rand::rngs::StdRng::seed_from_u64(3);
-        let obs: Vec<f32> = (0..64 * 38).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let obs: Vec<f32> = (0..64 * 38)
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect();
         let t = Tensor::from_vec(obs.clone(), (64, 38), &Device::Cpu).unwrap();
         let want: Vec<f32> = a.net.forward(&t).unwrap().to_vec1().unwrap();
         assert!(want.iter().any(|w| w.abs() > 0.3), "{want:?}");

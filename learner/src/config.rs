@@ -1,0 +1,214 @@
+//! Training configuration: every hyper-parameter of SPEC A3 with its default, validated.
+
+use maca_policy::Credit;
+use serde::{Deserialize, Serialize};
+
+use crate::error::LearnerError;
+use crate::limiter::LimiterConfig;
+
+/// How the actor is updated from the critic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActorUpdate {
+    /// Score function (paper Eq. 3): fresh Gaussian joint actions from the current policy,
+    /// `-mean(sum_i log pi(a_i|o_i) * stopgrad(A_i))`.
+    Pg,
+    /// Deterministic gradient through the critic (the authors' code): maximise
+    /// `sum_i A_i` evaluated at `a = mu(o)`.
+    Dpg,
+}
+
+/// Exploration of the acting side.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExploreConfig {
+    /// Probability of adding noise at the start (`dpg`).
+    pub eps_start: f64,
+    /// Probability after the schedule (`dpg`).
+    pub eps_end: f64,
+    /// Environment steps of the linear schedule.
+    pub eps_steps: u64,
+    /// Standard deviation of the added noise (`dpg`).
+    pub sigma: f64,
+}
+
+impl Default for ExploreConfig {
+    fn default() -> Self {
+        Self {
+            eps_start: 1.0,
+            eps_end: 0.1,
+            eps_steps: 50_000,
+            sigma: 0.1,
+        }
+    }
+}
+
+impl ExploreConfig {
+    /// Noise probability after `env_steps` environment steps.
+    pub fn epsilon(&self, env_steps: u64) -> f64 {
+        let f = (env_steps as f64 / self.eps_steps.max(1) as f64).min(1.0);
+        self.eps_start + (self.eps_end - self.eps_start) * f
+    }
+}
+
+/// Every training hyper-parameter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Credit assignment (`maca`, `coma`, `shapley`, `none`).
+    pub credit: Credit,
+    /// Actor update mode.
+    pub actor_update: ActorUpdate,
+    /// Discount.
+    pub gamma: f64,
+    /// Soft target update rate per update.
+    pub tau: f64,
+    /// Critic learning rate (Adam).
+    pub lr_critic: f64,
+    /// Actor learning rate (Adam).
+    pub lr_actor: f64,
+    /// Transitions per update.
+    pub batch: usize,
+    /// Replay capacity in transitions.
+    pub replay_capacity: usize,
+    /// Rate limiter.
+    pub limiter: LimiterConfig,
+    /// Standard deviation of the Gaussian policy (`pg`).
+    pub pg_sigma: f64,
+    /// Exploration on the acting side.
+    pub explore: ExploreConfig,
+    /// Whether EAS filters the actions during training.
+    pub eas_in_training: bool,
+    /// Master seed: network initialisation, sampling, environment seeds.
+    pub seed: u64,
+    /// Publish new actor weights every this many updates.
+    pub publish_every: u64,
+    /// Width of the actor's hidden layers.
+    pub actor_hidden: usize,
+    /// Width of the critic's hidden layers.
+    pub critic_hidden: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            credit: Credit::Maca,
+            actor_update: ActorUpdate::Dpg,
+            gamma: 0.99,
+            tau: 0.005,
+            lr_critic: 1e-3,
+            lr_actor: 1e-3,
+            batch: 256,
+            replay_capacity: 100_000,
+            limiter: LimiterConfig {
+                samples_per_insert: 8.0,
+                min_size: 2_000,
+                error_buffer: 4096.0,
+            },
+            pg_sigma: 0.1,
+            explore: ExploreConfig::default(),
+            eas_in_training: false,
+            seed: 0,
+            publish_every: 10,
+            actor_hidden: 256,
+            critic_hidden: 256,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), LearnerError> {
+        let bad = |field: &str, reason: String| {
+            Err(LearnerError::Config {
+                field: field.to_owned(),
+                reason,
+            })
+        };
+        let unit = |field: &str, v: f64, lo_open: bool| -> Result<(), LearnerError> {
+            let ok = v.is_finite() && v <= 1.0 && if lo_open { v > 0.0 } else { v >= 0.0 };
+            if ok {
+                Ok(())
+            } else {
+                bad(
+                    field,
+                    format!(
+                        "must be in {}0, 1], got {v}",
+                        if lo_open { "(" } else { "[" }
+                    ),
+                )
+            }
+        };
+        unit("gamma", self.gamma, false)?;
+        unit("tau", self.tau, true)?;
+        for (f, v) in [
+            ("lr_critic", self.lr_critic),
+            ("lr_actor", self.lr_actor),
+            ("pg_sigma", self.pg_sigma),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v < 1.0) {
+                return bad(f, format!("must be in (0, 1), got {v}"));
+            }
+        }
+        if self.batch == 0 || self.batch > 65_536 {
+            return bad("batch", format!("must be in 1..=65536, got {}", self.batch));
+        }
+        if self.replay_capacity < self.batch {
+            return bad(
+                "replay_capacity",
+                format!("must be at least the batch ({})", self.batch),
+            );
+        }
+        let l = &self.limiter;
+        if !(l.samples_per_insert.is_finite() && l.samples_per_insert > 0.0) {
+            return bad(
+                "limiter.samples_per_insert",
+                format!("must be > 0, got {}", l.samples_per_insert),
+            );
+        }
+        if !(l.error_buffer.is_finite() && l.error_buffer >= self.batch as f64) {
+            return bad(
+                "limiter.error_buffer",
+                format!(
+                    "must be at least the batch ({}) or no update could ever run, got {}",
+                    self.batch, l.error_buffer
+                ),
+            );
+        }
+        if l.min_size < self.batch as u64 || l.min_size as usize > self.replay_capacity {
+            return bad(
+                "limiter.min_size",
+                format!(
+                    "must be between the batch and the replay capacity, got {}",
+                    l.min_size
+                ),
+            );
+        }
+        unit("explore.eps_start", self.explore.eps_start, false)?;
+        unit("explore.eps_end", self.explore.eps_end, false)?;
+        if !(self.explore.sigma.is_finite() && self.explore.sigma >= 0.0) {
+            return bad(
+                "explore.sigma",
+                format!("must be >= 0, got {}", self.explore.sigma),
+            );
+        }
+        if self.publish_every == 0 {
+            return bad("publish_every", "must be at least 1".to_owned());
+        }
+        if self.actor_hidden == 0 || self.critic_hidden == 0 {
+            return bad(
+                "actor_hidden/critic_hidden",
+                "must be at least 1".to_owned(),
+            );
+        }
+        match self.credit {
+            Credit::Coma { k, sigma } if k == 0 || !(sigma.is_finite() && sigma > 0.0) => {
+                bad("credit", "coma needs k >= 1 and sigma > 0".to_owned())
+            }
+            Credit::Shapley { samples: 0, .. } => {
+                bad("credit", "shapley needs samples >= 1".to_owned())
+            }
+            _ => Ok(()),
+        }
+    }
+}

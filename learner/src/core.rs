@@ -1,0 +1,313 @@
+//! The sans-IO learner core: `ingest(chunk)`, `train_step()`, `snapshot()`.
+//!
+//! It owns replay, the rate limiter and the trainer, and knows nothing of threads, sockets or
+//! shared memory: the in-process driver of `maca train`, the gRPC service and the iceoryx2
+//! endpoint all drive this same value, so it is tested deterministically without any of them.
+
+use candle_core::Device;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainConfig;
+use crate::error::LearnerError;
+use crate::limiter::{LimiterState, RateLimiter};
+use crate::replay::{Batch, Replay, TransitionChunk};
+use crate::trainer::{Losses, Trainer};
+
+/// What happened to an ingested chunk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ingest {
+    /// Stored in replay.
+    Accepted,
+    /// Valid, but the rate limiter holds it back: train first, then offer it again.
+    Backpressure,
+}
+
+/// The newest actor weights.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicySnapshot {
+    /// Policy version (increments at each publish).
+    pub version: u64,
+    /// Actor weights as safetensors bytes.
+    pub actor: Vec<u8>,
+}
+
+/// Counters of the core, persisted in checkpoints.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct CoreCounters {
+    /// Updates done.
+    pub updates: u64,
+    /// Policy version.
+    pub policy_version: u64,
+    /// Transitions accepted into replay.
+    pub transitions: u64,
+    /// Chunks refused as invalid.
+    pub chunks_refused: u64,
+    /// Rate-limiter counters.
+    pub limiter: LimiterState,
+}
+
+/// The learner core.
+#[derive(Debug)]
+pub struct LearnerCore {
+    cfg: TrainConfig,
+    n: usize,
+    dim: usize,
+    replay: Replay,
+    limiter: RateLimiter,
+    trainer: Trainer,
+    rng: StdRng,
+    batch: Batch,
+    counters: CoreCounters,
+    last_losses: Losses,
+}
+
+impl LearnerCore {
+    /// A fresh core for `n` UAVs with `dim` observation values.
+    pub fn new(cfg: TrainConfig, n: usize, dim: usize) -> Result<Self, LearnerError> {
+        let trainer = Trainer::new(&cfg, n, dim, Device::Cpu)?;
+        Ok(Self {
+            replay: Replay::new(cfg.replay_capacity, n, dim),
+            limiter: RateLimiter::new(cfg.limiter),
+            rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 23])),
+            trainer,
+            n,
+            dim,
+            batch: Batch::default(),
+            counters: CoreCounters::default(),
+            last_losses: Losses::default(),
+            cfg,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// Counters.
+    pub fn counters(&self) -> CoreCounters {
+        CoreCounters {
+            limiter: self.limiter.state(),
+            updates: self.trainer.updates(),
+            ..self.counters
+        }
+    }
+
+    /// Transitions in replay.
+    pub fn replay_len(&self) -> usize {
+        self.replay.len()
+    }
+
+    /// Losses of the last update.
+    pub fn last_losses(&self) -> Losses {
+        self.last_losses
+    }
+
+    /// The trainer (weights, checkpoints).
+    pub fn trainer(&self) -> &Trainer {
+        &self.trainer
+    }
+
+    /// Validates `chunk` and stores it, unless the rate limiter says to wait. An invalid chunk
+    /// is counted and refused whole.
+    pub fn ingest(&mut self, chunk: &TransitionChunk) -> Result<Ingest, LearnerError> {
+        if let Err(e) = chunk.validate(self.n, self.dim) {
+            self.counters.chunks_refused += 1;
+            return Err(e);
+        }
+        if !self.limiter.try_insert(chunk.len() as u64) {
+            return Ok(Ingest::Backpressure);
+        }
+        self.replay.insert(chunk);
+        self.counters.transitions += chunk.len() as u64;
+        Ok(Ingest::Accepted)
+    }
+
+    /// Whether the limiter would allow an update now.
+    pub fn can_train(&self) -> bool {
+        self.limiter.can_sample(self.cfg.batch as u64)
+    }
+
+    /// One update if the limiter allows it; `Ok(None)` means "not yet" (replay too small or
+    /// the ratio would be exceeded). Returns a new snapshot when the publish period is reached.
+    pub fn train_step(&mut self) -> Result<Option<(Losses, Option<PolicySnapshot>)>, LearnerError> {
+        if !self.limiter.try_sample(self.cfg.batch as u64) {
+            return Ok(None);
+        }
+        self.replay
+            .sample_into(self.cfg.batch, &mut self.rng, &mut self.batch);
+        let losses = self.trainer.update(&self.batch)?;
+        self.last_losses = losses;
+        let snapshot = if self.trainer.updates() % self.cfg.publish_every == 0 {
+            Some(self.publish()?)
+        } else {
+            None
+        };
+        Ok(Some((losses, snapshot)))
+    }
+
+    /// Publishes the current actor as a new policy version.
+    pub fn publish(&mut self) -> Result<PolicySnapshot, LearnerError> {
+        self.counters.policy_version += 1;
+        self.snapshot()
+    }
+
+    /// The current actor at the current version.
+    pub fn snapshot(&self) -> Result<PolicySnapshot, LearnerError> {
+        Ok(PolicySnapshot {
+            version: self.counters.policy_version,
+            actor: self.trainer.actor_bytes()?,
+        })
+    }
+
+    /// Reports time the driver waited on the limiter.
+    pub fn add_wait(&mut self, insert_s: f64, sample_s: f64) {
+        self.limiter.add_wait(insert_s, sample_s);
+    }
+
+    /// Restores networks and counters from a checkpoint (replay starts empty and refills up to
+    /// the limiter's `min_size`, counted from the restored insert count).
+    pub fn restore(&mut self, weights: &[u8], counters: CoreCounters) -> Result<(), LearnerError> {
+        self.trainer.load_all_bytes(weights)?;
+        self.trainer.set_updates(counters.updates);
+        let mut lim = counters.limiter;
+        // Replay is not checkpointed: make the limiter wait for min_size fresh transitions.
+        lim.samples = ((lim.inserts as f64) * self.cfg.limiter.samples_per_insert) as u64;
+        lim.inserts = lim.inserts.max(self.cfg.limiter.min_size);
+        self.limiter = RateLimiter::with_state(self.cfg.limiter, lim);
+        self.counters = counters;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::limiter::LimiterConfig;
+    use maca_sim::{EnvPool, Scenario};
+
+    /// The in-process harness: the core plus simulated workers (env pools) over channels.
+    #[test]
+    fn harness_core_with_simulated_workers_over_channels() {
+        let sc = Scenario::named("3u1o").unwrap();
+        let (n, dim) = (sc.n_uavs, sc.layout().dim);
+        let cfg = TrainConfig {
+            batch: 32,
+            replay_capacity: 4096,
+            limiter: LimiterConfig {
+                samples_per_insert: 4.0,
+                min_size: 256,
+                error_buffer: 512.0,
+            },
+            actor_hidden: 32,
+            critic_hidden: 32,
+            publish_every: 5,
+            ..TrainConfig::default()
+        };
+        let mut core = LearnerCore::new(cfg, n, dim).unwrap();
+        let (tx, rx) = std::sync::mpsc::sync_channel::<TransitionChunk>(4);
+        let workers: Vec<_> = (0..2u64)
+            .map(|w| {
+                let tx = tx.clone();
+                let sc = sc.clone();
+                std::thread::spawn(move || {
+                    let mut pool = EnvPool::new(sc, 4, w * 1000).unwrap();
+                    for _ in 0..100 {
+                        let obs = pool.obs().to_vec();
+                        let actions = vec![0.1f32; 4 * n];
+                        let s = pool.step(&actions).unwrap();
+                        let chunk = TransitionChunk {
+                            worker_id: w,
+                            policy_version: 0,
+                            n,
+                            dim,
+                            obs,
+                            actions,
+                            eas: vec![false; 4 * n],
+                            rewards: s.rewards.to_vec(),
+                            next_obs: s.next_obs.to_vec(),
+                            terminated: s.terminated.to_vec(),
+                            truncated: s.truncated.to_vec(),
+                        };
+                        if tx.send(chunk).is_err() {
+                            return;
+                        }
+                    }
+                })
+            })
+            .collect();
+        drop(tx);
+        let mut pending: Option<TransitionChunk> = None;
+        let mut published = 0;
+        loop {
+            if pending.is_none() {
+                match rx.recv() {
+                    Ok(c) => pending = Some(c),
+                    Err(_) => break,
+                }
+            }
+            if let Some(c) = pending.take() {
+                if core.ingest(&c).unwrap() == Ingest::Backpressure {
+                    pending = Some(c);
+                }
+            }
+            while let Some((l, snap)) = core.train_step().unwrap() {
+                assert!(l.critic.is_finite());
+                published += usize::from(snap.is_some());
+            }
+        }
+        for w in workers {
+            w.join().unwrap();
+        }
+        let c = core.counters();
+        assert_eq!(c.transitions, 2 * 100 * 4, "every transition was ingested");
+        // Samples per insert is held: updates * batch ~ 4 * (inserts - min_size) + slack.
+        let sampled = c.updates * 32;
+        assert!(sampled as f64 <= 4.0 * 800.0 + 512.0, "{c:?}");
+        assert!(c.updates > 50, "{c:?}");
+        assert_eq!(published as u64, c.updates / 5);
+        assert_eq!(c.policy_version, c.updates / 5);
+        // Without updates the workers are held back once they are error_buffer ahead.
+        let mut pool = EnvPool::new(sc.clone(), 4, 99).unwrap();
+        let mut accepted = 0;
+        let blocked = loop {
+            let obs = pool.obs().to_vec();
+            let actions = vec![0.0f32; 4 * n];
+            let s = pool.step(&actions).unwrap();
+            let chunk = TransitionChunk {
+                n,
+                dim,
+                obs,
+                actions,
+                eas: vec![false; 4 * n],
+                rewards: s.rewards.to_vec(),
+                next_obs: s.next_obs.to_vec(),
+                terminated: s.terminated.to_vec(),
+                truncated: s.truncated.to_vec(),
+                ..Default::default()
+            };
+            match core.ingest(&chunk).unwrap() {
+                Ingest::Accepted => accepted += 1,
+                Ingest::Backpressure => break accepted,
+            }
+            assert!(accepted < 1000, "never blocked");
+        };
+        // From the lower bound of diff (the learner sampled all it could) to the upper one is
+        // 2 error_buffer / spi = 256 transitions = 64 chunks of 4.
+        assert!(blocked <= 64, "{blocked}");
+        assert!(core.counters().limiter.inserts_blocked > 0);
+        // A malformed chunk is refused and counted, and nothing reaches replay.
+        let before = core.replay_len();
+        let bad = TransitionChunk {
+            n,
+            dim,
+            rewards: vec![f32::NAN],
+            ..Default::default()
+        };
+        assert!(core.ingest(&bad).is_err());
+        assert_eq!(core.counters().chunks_refused, 1);
+        assert_eq!(core.replay_len(), before);
+    }
+}

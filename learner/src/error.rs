@@ -1,0 +1,46 @@
+//! Errors of the learner core.
+
+use thiserror::Error;
+
+/// Something the learner refused or could not do.
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum LearnerError {
+    /// A chunk of experience is malformed; nothing of it reached replay.
+    #[error("invalid experience chunk: {0}")]
+    InvalidChunk(String),
+    /// A configuration value is unusable.
+    #[error("invalid training config `{field}`: {reason}")]
+    Config {
+        /// The field.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A loss or weight became NaN or infinite; training must stop (the last checkpoint is
+    /// intact).
+    #[error(
+        "{what} is not finite at update {update}: training stopped; the last good checkpoint \
+         is kept (lower the learning rates or check the rewards)"
+    )]
+    NonFinite {
+        /// Which quantity.
+        what: &'static str,
+        /// Update index.
+        update: u64,
+    },
+    /// A checkpoint could not be written or read.
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint {
+        /// The path involved.
+        path: String,
+        /// What went wrong and what to do.
+        reason: String,
+    },
+    /// The networks failed.
+    #[error(transparent)]
+    Policy(#[from] maca_policy::PolicyError),
+    /// candle failed.
+    #[error("tensor error: {0}")]
+    Candle(#[from] candle_core::Error),
+}

@@ -1,0 +1,361 @@
+//! One full update: critic TD(0) against the target critic and target actor, the actor step
+//! with the configured credit assignment, and soft target updates (SPEC A3).
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use maca_policy::credit::{advantages, gaussian_log_prob, mean_agent_sum};
+use maca_policy::nets::{Actor, Critic, Owned, copy_vars, new_actor, new_critic, soft_update};
+use maca_policy::{NetConfig, weights};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ActorUpdate, TrainConfig};
+use crate::error::LearnerError;
+use crate::replay::Batch;
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Losses {
+    /// Critic MSE against the TD target.
+    pub critic: f32,
+    /// Actor loss.
+    pub actor: f32,
+    /// Mean Q(s, a) over the batch.
+    pub q_mean: f32,
+}
+
+/// The networks, their targets and optimisers.
+pub struct Trainer {
+    cfg: TrainConfig,
+    net: NetConfig,
+    n: usize,
+    device: Device,
+    actor: Owned<Actor>,
+    critic: Owned<Critic>,
+    target_actor: Owned<Actor>,
+    target_critic: Owned<Critic>,
+    opt_actor: AdamW,
+    opt_critic: AdamW,
+    rng: StdRng,
+    updates: u64,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("net", &self.net)
+            .field("updates", &self.updates)
+            .finish()
+    }
+}
+
+fn adam(vars: Vec<candle_core::Var>, lr: f64) -> candle_core::Result<AdamW> {
+    AdamW::new(
+        vars,
+        ParamsAdamW {
+            lr,
+            weight_decay: 0.0,
+            ..ParamsAdamW::default()
+        },
+    )
+}
+
+impl Trainer {
+    /// Fresh networks for `n` UAVs with `obs_dim` observation values, initialised from
+    /// `cfg.seed`; targets start as copies.
+    pub fn new(
+        cfg: &TrainConfig,
+        n: usize,
+        obs_dim: usize,
+        device: Device,
+    ) -> Result<Self, LearnerError> {
+        cfg.validate()?;
+        let net = NetConfig {
+            actor_hidden: cfg.actor_hidden,
+            critic_hidden: cfg.critic_hidden,
+            ..NetConfig::paper(obs_dim, n)
+        };
+        let actor = new_actor(&net, &device, cfg.seed.wrapping_add(1))?;
+        let critic = new_critic(&net, &device, cfg.seed.wrapping_add(2))?;
+        let target_actor = new_actor(&net, &device, 0)?;
+        let target_critic = new_critic(&net, &device, 0)?;
+        copy_vars(&target_actor.vars, &actor.vars)?;
+        copy_vars(&target_critic.vars, &critic.vars)?;
+        let opt_actor = adam(actor.vars.all_vars(), cfg.lr_actor)?;
+        let opt_critic = adam(critic.vars.all_vars(), cfg.lr_critic)?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            net,
+            n,
+            device,
+            actor,
+            critic,
+            target_actor,
+            target_critic,
+            opt_actor,
+            opt_critic,
+            rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
+            updates: 0,
+        })
+    }
+
+    /// Network sizes.
+    pub fn net_config(&self) -> NetConfig {
+        self.net
+    }
+
+    /// Updates done.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// Sets the update counter (when resuming).
+    pub fn set_updates(&mut self, updates: u64) {
+        self.updates = updates;
+    }
+
+    /// The actor's weights as safetensors bytes (what workers receive).
+    pub fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        Ok(weights::to_bytes(&[("", &self.actor.vars)])?)
+    }
+
+    /// Every network as one safetensors buffer (for checkpoints).
+    pub fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        Ok(weights::to_bytes(&[
+            ("actor.", &self.actor.vars),
+            ("critic.", &self.critic.vars),
+            ("target_actor.", &self.target_actor.vars),
+            ("target_critic.", &self.target_critic.vars),
+        ])?)
+    }
+
+    /// Loads every network from a checkpoint buffer; shapes are checked before anything
+    /// changes, per network.
+    pub fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<(), LearnerError> {
+        let t = weights::from_bytes(bytes, &self.device)?;
+        // Check all four first, so a partial file changes nothing.
+        let probe = |vars: &candle_nn::VarMap, prefix: &str| -> Result<(), LearnerError> {
+            let data = vars
+                .data()
+                .lock()
+                .map_err(|_| LearnerError::InvalidChunk("lock".into()))?;
+            for (name, var) in data.iter() {
+                let key = format!("{prefix}{name}");
+                match t.get(&key) {
+                    Some(x) if x.dims() == var.dims() => {}
+                    Some(x) => {
+                        return Err(maca_policy::PolicyError::Weights(format!(
+                            "tensor {key} has shape {:?}, expected {:?}: the checkpoint is of \
+                             another scenario or layout",
+                            x.dims(),
+                            var.dims()
+                        ))
+                        .into());
+                    }
+                    None => {
+                        return Err(maca_policy::PolicyError::Weights(format!(
+                            "missing tensor {key}"
+                        ))
+                        .into());
+                    }
+                }
+            }
+            Ok(())
+        };
+        probe(&self.actor.vars, "actor.")?;
+        probe(&self.critic.vars, "critic.")?;
+        probe(&self.target_actor.vars, "target_actor.")?;
+        probe(&self.target_critic.vars, "target_critic.")?;
+        weights::load_into(&self.actor.vars, &t, "actor.")?;
+        weights::load_into(&self.critic.vars, &t, "critic.")?;
+        weights::load_into(&self.target_actor.vars, &t, "target_actor.")?;
+        weights::load_into(&self.target_critic.vars, &t, "target_critic.")?;
+        Ok(())
+    }
+
+    /// One update on `batch`: critic, actor, targets.
+    pub fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
+        let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
+        let dev = &self.device;
+        let obs = Tensor::from_slice(&batch.obs, (b, n, d), dev)?;
+        let next_obs = Tensor::from_slice(&batch.next_obs, (b, n, d), dev)?;
+        let act = Tensor::from_slice(&batch.actions, (b, n), dev)?;
+        let rew = Tensor::from_slice(&batch.rewards, b, dev)?;
+        let term = Tensor::from_slice(&batch.terminated, b, dev)?;
+        let ones = Tensor::ones((b, n), DType::F32, dev)?;
+
+        // Critic: y = r + gamma (1 - terminated) Q'(s', mu'(o')).
+        let next_a = self
+            .target_actor
+            .net
+            .forward(&next_obs.reshape((b * n, d))?)?
+            .reshape((b, n))?;
+        let q_next = self.target_critic.net.q(&next_obs, &ones, &next_a, &ones)?;
+        let y = (rew + ((1.0 - term)? * q_next)?.affine(self.cfg.gamma, 0.0)?)?.detach();
+        let q = self.critic.net.q(&obs, &ones, &act, &ones)?;
+        let critic_loss = (q.clone() - y)?.sqr()?.mean_all()?;
+        let critic_l: f32 = critic_loss.to_scalar()?;
+        if !critic_l.is_finite() {
+            return Err(LearnerError::NonFinite {
+                what: "critic loss",
+                update: self.updates,
+            });
+        }
+        self.opt_critic.backward_step(&critic_loss)?;
+
+        // Actor.
+        let mu = self
+            .actor
+            .net
+            .forward(&obs.reshape((b * n, d))?)?
+            .reshape((b, n))?;
+        let actor_loss = match self.cfg.actor_update {
+            ActorUpdate::Dpg => {
+                let (adv, _) =
+                    advantages(&self.cfg.credit, &self.critic.net, &obs, &mu, &mut self.rng)?;
+                mean_agent_sum(&adv)?.neg()?
+            }
+            ActorUpdate::Pg => {
+                let sigma = self.cfg.pg_sigma;
+                // Drawn from the trainer's seeded generator (candle's CPU one cannot be seeded).
+                let noise: Vec<f32> = (0..b * n)
+                    .map(|_| maca_sim::rng::standard_normal(&mut self.rng) as f32)
+                    .collect();
+                let noise = Tensor::from_vec(noise, (b, n), dev)?;
+                let sample = (mu.detach() + (noise * sigma)?)?;
+                let executed = sample.clamp(-1.0f32, 1.0f32)?;
+                let (adv, _) = advantages(
+                    &self.cfg.credit,
+                    &self.critic.net,
+                    &obs,
+                    &executed,
+                    &mut self.rng,
+                )?;
+                let logp = gaussian_log_prob(&sample, &mu, sigma)?;
+                mean_agent_sum(&(logp * adv.detach())?)?.neg()?
+            }
+        };
+        let actor_l: f32 = actor_loss.to_scalar()?;
+        if !actor_l.is_finite() {
+            return Err(LearnerError::NonFinite {
+                what: "actor loss",
+                update: self.updates,
+            });
+        }
+        self.opt_actor.backward_step(&actor_loss)?;
+
+        soft_update(&self.target_critic.vars, &self.critic.vars, self.cfg.tau)?;
+        soft_update(&self.target_actor.vars, &self.actor.vars, self.cfg.tau)?;
+        self.updates += 1;
+        Ok(Losses {
+            critic: critic_l,
+            actor: actor_l,
+            q_mean: q.mean_all()?.to_scalar()?,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch(b: usize, n: usize, d: usize, terminated: f32, reward: f32) -> Batch {
+        Batch {
+            b,
+            obs: vec![0.1; b * n * d],
+            actions: vec![0.0; b * n],
+            rewards: vec![reward; b],
+            next_obs: vec![0.1; b * n * d],
+            terminated: vec![terminated; b],
+        }
+    }
+
+    #[test]
+    fn td_target_masks_terminal_but_not_truncated_transitions() {
+        // On a constant state with reward 1 the critic converges to y = 1 + gamma Q' (a fixed
+        // point 1 / (1 - gamma) = 2 with gamma 0.5) when the transition bootstraps, and to
+        // y = 1 when it is terminal. Truncated transitions are stored as not terminal.
+        let cfg = TrainConfig {
+            gamma: 0.5,
+            tau: 1.0,
+            lr_critic: 3e-3,
+            lr_actor: 1e-6,
+            batch: 8,
+            replay_capacity: 8,
+            limiter: crate::limiter::LimiterConfig {
+                samples_per_insert: 1.0,
+                min_size: 8,
+                error_buffer: 8.0,
+            },
+            actor_hidden: 16,
+            critic_hidden: 16,
+            ..TrainConfig::default()
+        };
+        for (term, want) in [(1.0, 1.0), (0.0, 2.0)] {
+            let mut t = Trainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
+            let mut l = Losses::default();
+            for _ in 0..1500 {
+                l = t.update(&batch(8, 2, 4, term, 1.0)).unwrap();
+            }
+            assert!(
+                (l.q_mean - want).abs() < 0.1,
+                "terminated {term}: Q = {}",
+                l.q_mean
+            );
+        }
+    }
+
+    #[test]
+    fn checkpoint_buffer_round_trip_and_mismatch() {
+        let cfg = TrainConfig {
+            actor_hidden: 16,
+            critic_hidden: 16,
+            ..TrainConfig::default()
+        };
+        let a = Trainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
+        let bytes = a.all_bytes().unwrap();
+        let mut b = Trainer::new(
+            &TrainConfig {
+                seed: 9,
+                ..cfg.clone()
+            },
+            3,
+            38,
+            Device::Cpu,
+        )
+        .unwrap();
+        assert_ne!(b.all_bytes().unwrap(), bytes);
+        b.load_all_bytes(&bytes).unwrap();
+        assert_eq!(b.all_bytes().unwrap(), bytes);
+        let mut other = Trainer::new(&cfg, 4, 38, Device::Cpu).unwrap();
+        let before = other.all_bytes().unwrap();
+        let err = other.load_all_bytes(&bytes).unwrap_err();
+        assert!(err.to_string().contains("another scenario"), "{err}");
+        assert_eq!(other.all_bytes().unwrap(), before);
+        assert!(other.load_all_bytes(&bytes[..100]).is_err());
+    }
+
+    #[test]
+    fn every_credit_and_mode_runs_an_update() {
+        for credit in ["maca", "coma", "shapley", "none"] {
+            for mode in [ActorUpdate::Pg, ActorUpdate::Dpg] {
+                let cfg = TrainConfig {
+                    credit: maca_policy::Credit::by_name(credit).unwrap(),
+                    actor_update: mode,
+                    batch: 4,
+                    actor_hidden: 8,
+                    critic_hidden: 8,
+                    ..TrainConfig::default()
+                };
+                let mut t = Trainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
+                let l = t.update(&batch(4, 3, 38, 0.0, 1.0)).unwrap();
+                assert!(
+                    l.critic.is_finite() && l.actor.is_finite(),
+                    "{credit} {mode:?}"
+                );
+                assert_eq!(t.updates(), 1);
+            }
+        }
+    }
+}
