@@ -27,6 +27,13 @@ pub(crate) enum Command {
     ///
     /// Example: maca eval --policy straight --scenario 3u1o --episodes 100 --eas on
     Eval(EvalArgs),
+    /// Train a swarm policy (in-process: learner core + environment thread, no network).
+    ///
+    /// Leaves runs/NAME/ with config.toml, checkpoint/, metrics.csv (learning curve) and
+    /// eval.json (100 seeded episodes without EAS; eval_eas.json with EAS).
+    ///
+    /// Example: maca train --scenario 3u1o --algo maca --time-limit 5m --out runs/3u1o-maca
+    Train(TrainArgs),
     /// Draw figures.
     Plot {
         #[command(subcommand)]
@@ -71,9 +78,12 @@ pub(crate) struct RolloutArgs {
     /// Episode seed: (scenario, seed) fixes the obstacles and every random draw.
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
-    /// Policy that flies the swarm.
+    /// Scripted policy that flies the swarm.
     #[arg(long, value_enum, default_value_t = PolicyKind::Straight)]
     pub(crate) policy: PolicyKind,
+    /// Fly a trained policy instead: a run directory, its checkpoint/ or best/, or a step-*.
+    #[arg(long)]
+    pub(crate) checkpoint: Option<PathBuf>,
     /// Filter the policy's actions with the emergency avoidance scheme (EAS).
     #[arg(long, value_enum, default_value_t = Toggle::Off)]
     pub(crate) eas: Toggle,
@@ -86,13 +96,81 @@ pub(crate) struct RolloutArgs {
 }
 
 #[derive(Debug, Args)]
-pub(crate) struct EvalArgs {
+pub(crate) struct TrainArgs {
     /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
     #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
     pub(crate) scenario: String,
-    /// Policy to evaluate.
-    #[arg(long, value_enum, default_value_t = PolicyKind::Straight)]
-    pub(crate) policy: PolicyKind,
+    /// Credit assignment.
+    #[arg(long, value_enum, default_value_t = Algo::Maca, env = "MACA_ALGO")]
+    pub(crate) algo: Algo,
+    /// Actor update (default chosen by measurement, see BENCHMARKS.md).
+    #[arg(long, value_enum)]
+    pub(crate) actor_update: Option<ActorMode>,
+    /// Stop after this much wall time (e.g. 90s, 5m, 1h).
+    #[arg(long, value_parser = humantime::parse_duration)]
+    pub(crate) time_limit: Option<std::time::Duration>,
+    /// Stop after this many environment (swarm) steps.
+    #[arg(long)]
+    pub(crate) steps: Option<u64>,
+    /// Stop as soon as the periodic evaluation's failure rate is at most this (e.g. 0.05).
+    #[arg(long)]
+    pub(crate) stop_at_failure: Option<f64>,
+    /// Run directory.
+    #[arg(long, env = "MACA_OUT")]
+    pub(crate) out: Option<PathBuf>,
+    /// Continue from the newest checkpoint in --out.
+    #[arg(long)]
+    pub(crate) resume: bool,
+    /// Master seed (networks, sampling, environment seeds); recorded in config.toml.
+    #[arg(long, default_value_t = 0, env = "MACA_SEED")]
+    pub(crate) seed: u64,
+    /// Environments stepped together by the acting thread.
+    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub(crate) envs: u32,
+    /// Filter actions with EAS during training (default chosen by measurement).
+    #[arg(long, value_enum)]
+    pub(crate) eas: Option<Toggle>,
+    /// TOML file with training hyper-parameters (fields of TrainConfig; flags override it).
+    #[arg(long)]
+    pub(crate) config: Option<PathBuf>,
+    /// Transitions sampled per transition inserted (replay ratio).
+    #[arg(long)]
+    pub(crate) samples_per_insert: Option<f64>,
+    /// Transitions per update.
+    #[arg(long)]
+    pub(crate) batch: Option<usize>,
+    /// Actor learning rate.
+    #[arg(long)]
+    pub(crate) lr_actor: Option<f64>,
+    /// Critic learning rate.
+    #[arg(long)]
+    pub(crate) lr_critic: Option<f64>,
+    /// Seconds between periodic evaluations (100 seeded episodes, greedy, no EAS).
+    #[arg(long, default_value = "15s", value_parser = humantime::parse_duration)]
+    pub(crate) eval_every: std::time::Duration,
+    /// Seconds between checkpoints.
+    #[arg(long, default_value = "60s", value_parser = humantime::parse_duration)]
+    pub(crate) checkpoint_every: std::time::Duration,
+    /// No progress bar (log lines instead).
+    #[arg(long)]
+    pub(crate) quiet: bool,
+    /// Print the final eval JSON on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct EvalArgs {
+    /// Checkpoint to evaluate: a run directory (runs/NAME), its checkpoint/ or one step-*.
+    #[arg(long, conflicts_with = "policy")]
+    pub(crate) checkpoint: Option<PathBuf>,
+    /// Scenario name (<N>u<M>o) or TOML file [default: 3u1o, or the checkpoint's]. A
+    /// checkpoint can be evaluated on any scenario with the same observation layout.
+    #[arg(long)]
+    pub(crate) scenario: Option<String>,
+    /// Scripted policy to evaluate [default: straight] (instead of --checkpoint).
+    #[arg(long, value_enum)]
+    pub(crate) policy: Option<PolicyKind>,
     /// Episodes, with seeds first-seed .. first-seed + episodes (the paper uses 100).
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
     pub(crate) episodes: u32,
@@ -136,6 +214,120 @@ pub(crate) enum BenchCommand {
     ///
     /// Build with --release: cargo run --release -p maca-cli -- bench env --scenario 3u1o
     Env(BenchEnvArgs),
+    /// Time of one full learner update (critic + actor + targets) with the paper's networks.
+    ///
+    /// Example: maca bench learner --scenario 3u1o --batch 64 --json
+    Learner(BenchLearnerArgs),
+    /// Decision latency on the plain-Rust path: actor forward + EAS, per UAV and per swarm step.
+    ///
+    /// Example: maca bench decision --scenario 3u1o --json
+    Decision(BenchDecisionArgs),
+    /// End to end: train with `maca train`'s defaults until the periodic evaluation (100
+    /// seeded episodes, no EAS) first reaches the target failure rate; prints the wall time and
+    /// the learning curve.
+    ///
+    /// Example: maca bench e2e --scenario 3u1o --json
+    E2e(BenchE2eArgs),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct BenchE2eArgs {
+    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    #[arg(long, default_value = "3u1o")]
+    pub(crate) scenario: String,
+    /// Credit assignment.
+    #[arg(long, value_enum, default_value_t = Algo::Maca)]
+    pub(crate) algo: Algo,
+    /// Target failure rate.
+    #[arg(long, default_value_t = 0.05)]
+    pub(crate) target: f64,
+    /// Give up after this long.
+    #[arg(long, default_value = "10m", value_parser = humantime::parse_duration)]
+    pub(crate) time_limit: std::time::Duration,
+    /// Master seed.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// Seconds between evaluations.
+    #[arg(long, default_value = "10s", value_parser = humantime::parse_duration)]
+    pub(crate) eval_every: std::time::Duration,
+    /// Keep the run here (default: a temporary directory).
+    #[arg(long)]
+    pub(crate) out: Option<PathBuf>,
+    /// Print JSON on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+/// The actor update mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum ActorMode {
+    /// Score function with fresh Gaussian joint actions (paper Eq. 3).
+    Pg,
+    /// Deterministic gradient through the critic (the authors' code).
+    Dpg,
+}
+
+/// Credit assignment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum Algo {
+    /// MACA's null-agent counterfactual baseline.
+    Maca,
+    /// COMA's sampled baseline (K = 10).
+    Coma,
+    /// Shapley values (exact for N <= 6).
+    Shapley,
+    /// No baseline (control).
+    None,
+}
+
+impl Algo {
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            Algo::Maca => "maca",
+            Algo::Coma => "coma",
+            Algo::Shapley => "shapley",
+            Algo::None => "none",
+        }
+    }
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct BenchLearnerArgs {
+    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    #[arg(long, default_value = "3u1o")]
+    pub(crate) scenario: String,
+    /// Transitions per update.
+    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u32).range(1..=65_536))]
+    pub(crate) batch: u32,
+    /// Credit assignment.
+    #[arg(long, value_enum, default_value_t = Algo::Maca)]
+    pub(crate) algo: Algo,
+    /// Actor update mode.
+    #[arg(long, value_enum, default_value_t = ActorMode::Dpg)]
+    pub(crate) actor_update: ActorMode,
+    /// Timed updates (after 5 warm-up ones).
+    #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub(crate) updates: u32,
+    /// Print JSON on stdout instead of the table.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct BenchDecisionArgs {
+    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    #[arg(long, default_value = "3u1o")]
+    pub(crate) scenario: String,
+    /// Checkpoint directory (a run directory or its checkpoint); default: a freshly
+    /// initialised actor, which costs the same.
+    #[arg(long)]
+    pub(crate) checkpoint: Option<PathBuf>,
+    /// Episodes to time (seeds 0..episodes).
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub(crate) episodes: u32,
+    /// Print JSON on stdout instead of the table.
+    #[arg(long)]
+    pub(crate) json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -192,3 +192,166 @@ pub(crate) fn env(args: &BenchEnvArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[derive(Debug, Serialize)]
+struct LearnerReport {
+    scenario: String,
+    batch: u32,
+    algo: &'static str,
+    actor_update: &'static str,
+    tensor_threads: String,
+    profile: &'static str,
+    update_ms: Spread,
+    updates_per_s: f64,
+}
+
+pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
+    use maca_learner::TrainConfig;
+    use maca_learner::replay::{Batch, Replay, TransitionChunk};
+    use maca_learner::trainer::Trainer;
+
+    let scenario = Scenario::resolve(&args.scenario)?;
+    let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
+    let cfg = TrainConfig {
+        credit: maca_policy::Credit::by_name(args.algo.name())
+            .ok_or_else(|| anyhow::anyhow!("unknown algo"))?,
+        actor_update: match args.actor_update {
+            crate::args::ActorMode::Pg => maca_learner::ActorUpdate::Pg,
+            crate::args::ActorMode::Dpg => maca_learner::ActorUpdate::Dpg,
+        },
+        batch: args.batch as usize,
+        replay_capacity: (args.batch as usize).max(20_000),
+        limiter: maca_learner::limiter::LimiterConfig {
+            samples_per_insert: 1.0,
+            min_size: args.batch.into(),
+            error_buffer: f64::from(args.batch),
+        },
+        ..TrainConfig::default()
+    };
+    let mut trainer = Trainer::new(&cfg, n, dim, candle_core::Device::Cpu)?;
+    // Real transitions: 20,000 swarm steps of uniform random flight.
+    let mut replay = Replay::new(cfg.replay_capacity, n, dim);
+    let mut pool = EnvPool::new(scenario.clone(), 100, 0)?;
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(2);
+    for _ in 0..200 {
+        let obs = pool.obs().to_vec();
+        let actions: Vec<f32> = (0..100 * n).map(|_| rng.random_range(-1.0f32..=1.0)).collect();
+        let s = pool.step(&actions)?;
+        replay.insert(&TransitionChunk {
+            n,
+            dim,
+            obs,
+            eas: vec![false; actions.len()],
+            actions,
+            rewards: s.rewards.to_vec(),
+            next_obs: s.next_obs.to_vec(),
+            terminated: s.terminated.to_vec(),
+            truncated: s.truncated.to_vec(),
+            ..Default::default()
+        });
+    }
+    let mut batch = Batch::default();
+    let mut times = Vec::with_capacity(args.updates as usize);
+    for k in 0..(5 + args.updates) {
+        replay.sample_into(cfg.batch, &mut rng, &mut batch);
+        let start = Instant::now();
+        trainer.update(&batch)?;
+        if k >= 5 {
+            times.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let update_ms = Spread::of(times);
+    let report = LearnerReport {
+        scenario: scenario.name.clone(),
+        batch: args.batch,
+        algo: args.algo.name(),
+        actor_update: match args.actor_update {
+            crate::args::ActorMode::Pg => "pg",
+            crate::args::ActorMode::Dpg => "dpg",
+        },
+        tensor_threads: std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
+        profile: if cfg!(debug_assertions) { "debug" } else { "release" },
+        update_ms,
+        updates_per_s: 1e3 / update_ms.median,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} batch {} {} {}: update {:.3} ms median (min {:.3}, max {:.3}), {:.0} updates/s, {} tensor thread(s)",
+            report.scenario,
+            report.batch,
+            report.algo,
+            report.actor_update,
+            update_ms.median,
+            update_ms.min,
+            update_ms.max,
+            report.updates_per_s,
+            report.tensor_threads
+        );
+    }
+    Ok(())
+}
+
+#[derive(Debug, Serialize)]
+struct DecisionReport {
+    scenario: String,
+    n_uavs: usize,
+    eas: bool,
+    profile: &'static str,
+    per_uav_us: Spread,
+    per_step_us: Spread,
+}
+
+pub(crate) fn decision(args: &crate::args::BenchDecisionArgs) -> Result<()> {
+    use maca_sim::rollout::Policy;
+    let (scenario, mut policy) = match &args.checkpoint {
+        Some(dir) => {
+            let ck = crate::train::load_checkpoint_policy(dir)?;
+            (ck.0, ck.1)
+        }
+        None => {
+            let scenario = Scenario::resolve(&args.scenario)?;
+            let cfg = maca_policy::NetConfig::paper(scenario.layout().dim, scenario.n_uavs);
+            let actor = maca_policy::nets::new_actor(&cfg, &candle_core::Device::Cpu, 0)?;
+            let bytes = maca_policy::weights::to_bytes(&[("", &actor.vars)])?;
+            let plain = maca_policy::weights::plain_actor_from_bytes(&cfg, &bytes)?;
+            (scenario, maca_policy::plain::ActorPolicy::new(plain, "maca"))
+        }
+    };
+    let n = scenario.n_uavs;
+    let mut env = MacaEnv::new(scenario.clone())?;
+    let mut actions = vec![0.0f32; n];
+    let mut changed = vec![false; n];
+    let mut per_step = Vec::new();
+    for seed in 0..u64::from(args.episodes) {
+        env.reset(seed);
+        loop {
+            let start = Instant::now();
+            policy.act(&env, &mut actions);
+            env.apply_eas(&mut actions, &mut changed);
+            per_step.push(start.elapsed().as_secs_f64() * 1e6);
+            if env.step(&actions)?.done() {
+                break;
+            }
+        }
+    }
+    let per_uav: Vec<f64> = per_step.iter().map(|t| t / n as f64).collect();
+    let report = DecisionReport {
+        scenario: scenario.name.clone(),
+        n_uavs: n,
+        eas: true,
+        profile: if cfg!(debug_assertions) { "debug" } else { "release" },
+        per_uav_us: Spread::of(per_uav),
+        per_step_us: Spread::of(per_step),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} ({n} UAVs), actor forward + EAS on the plain-Rust path: {:.2} us per UAV, {:.2} us per swarm step (median; max {:.1} us)",
+            report.scenario, report.per_uav_us.median, report.per_step_us.median, report.per_step_us.max
+        );
+    }
+    Ok(())
+}

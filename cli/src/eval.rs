@@ -8,8 +8,31 @@ use crate::args::EvalArgs;
 use crate::rollout::scripted;
 
 pub(crate) fn run(args: &EvalArgs) -> Result<()> {
-    let scenario = Scenario::resolve(&args.scenario)?;
-    let mut policy = scripted(args.policy);
+    let (scenario, mut policy): (Scenario, Box<dyn maca_sim::rollout::Policy>) =
+        match &args.checkpoint {
+            Some(dir) => {
+                let (trained_on, policy) = crate::train::load_checkpoint_policy(dir)?;
+                let scenario = match &args.scenario {
+                    Some(s) => Scenario::resolve(s)?,
+                    None => trained_on.clone(),
+                };
+                if scenario.layout() != trained_on.layout() {
+                    anyhow::bail!(
+                        "the checkpoint was trained on '{}' with observation layout {:?}; \
+                         '{}' has {:?}, which its actor cannot read",
+                        trained_on.name,
+                        trained_on.layout(),
+                        scenario.name,
+                        scenario.layout()
+                    );
+                }
+                (scenario, Box::new(policy))
+            }
+            None => (
+                Scenario::resolve(args.scenario.as_deref().unwrap_or("3u1o"))?,
+                scripted(args.policy.unwrap_or(crate::args::PolicyKind::Straight)),
+            ),
+        };
     let (report, episodes) = evaluate(
         &scenario,
         policy.as_mut(),

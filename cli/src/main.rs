@@ -14,31 +14,63 @@ mod bench;
 mod eval;
 mod plot;
 mod rollout;
+mod train;
 
 use std::process::ExitCode;
+
+/// mimalloc instead of glibc malloc: the trainer allocates and frees tensors of 0.25-4 MB
+/// every update, which glibc serves with fresh `mmap`s (17 % of an update went to page faults
+/// under `perf`); mimalloc keeps and reuses those pages.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 use clap::Parser;
 
 use crate::args::{BenchCommand, Cli, Command, PlotCommand};
 
 fn main() -> ExitCode {
+    limit_tensor_threads();
+    // `maca eval | head` should end quietly, as other Unix tools do, not panic in `println!`.
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    #[allow(unsafe_code)]
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     set_up_logging();
     let result = match cli.command {
         Command::Rollout(a) => rollout::run(&a),
         Command::Eval(a) => eval::run(&a),
+        Command::Train(a) => train::run(&a),
         Command::Plot {
             what: PlotCommand::Trajectory(a),
         } => plot::trajectory(&a),
-        Command::Bench {
-            what: BenchCommand::Env(a),
-        } => bench::env(&a),
+        Command::Bench { what: BenchCommand::Env(a) } => bench::env(&a),
+        Command::Bench { what: BenchCommand::Learner(a) } => bench::learner(&a),
+        Command::Bench { what: BenchCommand::Decision(a) } => bench::decision(&a),
+        Command::Bench { what: BenchCommand::E2e(a) } => train::bench_e2e(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {err:#}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+/// candle's CPU matmul splits work over `RAYON_NUM_THREADS` threads (default: every core). On
+/// small networks that costs far more than it gains (DESIGN.md: a 256-wide critic step ran
+/// 38 ms with 2 threads and 5 ms with 1 on 2 cores), and `maca train` already keeps one core
+/// busy with the simulator, so each process uses one tensor thread unless the user says
+/// otherwise.
+fn limit_tensor_threads() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: called first thing in `main`, before any other thread exists, so nothing can
+        // read the environment concurrently.
+        #[allow(unsafe_code)]
+        unsafe {
+            std::env::set_var("RAYON_NUM_THREADS", "1");
         }
     }
 }

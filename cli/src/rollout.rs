@@ -19,8 +19,23 @@ pub(crate) fn scripted(kind: PolicyKind) -> Box<dyn Policy> {
 
 pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
     let scenario = Scenario::resolve(&args.scenario)?;
+    let mut policy: Box<dyn Policy> = match &args.checkpoint {
+        Some(dir) => {
+            let (trained_on, p) = crate::train::load_checkpoint_policy(dir)?;
+            if trained_on.layout() != scenario.layout() {
+                anyhow::bail!(
+                    "the checkpoint was trained on '{}' (observation dimension {}); '{}' has {}",
+                    trained_on.name,
+                    trained_on.layout().dim,
+                    scenario.name,
+                    scenario.layout().dim
+                );
+            }
+            Box::new(p)
+        }
+        None => scripted(args.policy),
+    };
     let mut env = MacaEnv::new(scenario.clone())?;
-    let mut policy = scripted(args.policy);
     let run = run_episode(&mut env, policy.as_mut(), args.seed, args.eas.is_on(), true)?;
     if let (Some(path), Some(trace)) = (&args.trace, &run.trace) {
         write_json_atomically(path, trace)?;

@@ -83,6 +83,12 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Publish new actor weights every this many updates.
     pub publish_every: u64,
+    /// Update the actor (and the targets) every this many critic updates (TD3's delayed
+    /// policy update; 1 = every update, as in the paper's code).
+    pub actor_every: u64,
+    /// Standard deviation of the noise added to the target actor's actions in the TD target
+    /// (TD3's target policy smoothing, clipped at 2.5 sigma; 0 = off, as in the paper).
+    pub target_noise: f64,
     /// Width of the actor's hidden layers.
     pub actor_hidden: usize,
     /// Width of the critic's hidden layers.
@@ -97,8 +103,11 @@ impl Default for TrainConfig {
             gamma: 0.99,
             tau: 0.005,
             lr_critic: 1e-3,
-            lr_actor: 1e-3,
-            batch: 256,
+            // Measured (BENCHMARKS.md, "Training defaults"): actor 1e-3 oscillates between
+            // flying straight and fleeing; batch 64 gives 4x the updates of 256 per second and
+            // learned faster than 128 in the same wall time.
+            lr_actor: 1e-4,
+            batch: 64,
             replay_capacity: 100_000,
             limiter: LimiterConfig {
                 samples_per_insert: 8.0,
@@ -107,9 +116,14 @@ impl Default for TrainConfig {
             },
             pg_sigma: 0.1,
             explore: ExploreConfig::default(),
-            eas_in_training: false,
+            // Measured (BENCHMARKS.md, "Training defaults"): with EAS filtering the executed
+            // actions the replay holds successful dodges early, and the greedy policy (run
+            // without EAS) reached the failure target sooner than without it.
+            eas_in_training: true,
             seed: 0,
             publish_every: 10,
+            actor_every: 1,
+            target_noise: 0.0,
             actor_hidden: 256,
             critic_hidden: 256,
         }
@@ -191,6 +205,12 @@ impl TrainConfig {
                 "explore.sigma",
                 format!("must be >= 0, got {}", self.explore.sigma),
             );
+        }
+        if self.actor_every == 0 {
+            return bad("actor_every", "must be at least 1".to_owned());
+        }
+        if !(self.target_noise.is_finite() && (0.0..=1.0).contains(&self.target_noise)) {
+            return bad("target_noise", format!("must be in [0, 1], got {}", self.target_noise));
         }
         if self.publish_every == 0 {
             return bad("publish_every", "must be at least 1".to_owned());

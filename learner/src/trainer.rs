@@ -2,9 +2,9 @@
 //! with the configured credit assignment, and soft target updates (SPEC A3).
 
 use candle_core::{DType, Device, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use maca_policy::credit::{advantages, gaussian_log_prob, mean_agent_sum};
-use maca_policy::nets::{Actor, Critic, Owned, copy_vars, new_actor, new_critic, soft_update};
+use maca_policy::nets::{Actor, Critic, Owned, copy_vars, new_actor, new_critic};
+use maca_policy::optim::{Adam, soft_update_fused};
 use maca_policy::{NetConfig, weights};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -35,10 +35,11 @@ pub struct Trainer {
     critic: Owned<Critic>,
     target_actor: Owned<Actor>,
     target_critic: Owned<Critic>,
-    opt_actor: AdamW,
-    opt_critic: AdamW,
+    opt_actor: Adam,
+    opt_critic: Adam,
     rng: StdRng,
     updates: u64,
+    last_actor_loss: f32,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -48,17 +49,6 @@ impl std::fmt::Debug for Trainer {
             .field("updates", &self.updates)
             .finish()
     }
-}
-
-fn adam(vars: Vec<candle_core::Var>, lr: f64) -> candle_core::Result<AdamW> {
-    AdamW::new(
-        vars,
-        ParamsAdamW {
-            lr,
-            weight_decay: 0.0,
-            ..ParamsAdamW::default()
-        },
-    )
 }
 
 impl Trainer {
@@ -82,8 +72,8 @@ impl Trainer {
         let target_critic = new_critic(&net, &device, 0)?;
         copy_vars(&target_actor.vars, &actor.vars)?;
         copy_vars(&target_critic.vars, &critic.vars)?;
-        let opt_actor = adam(actor.vars.all_vars(), cfg.lr_actor)?;
-        let opt_critic = adam(critic.vars.all_vars(), cfg.lr_critic)?;
+        let opt_actor = Adam::new(actor.vars.all_vars(), cfg.lr_actor);
+        let opt_critic = Adam::new(critic.vars.all_vars(), cfg.lr_critic);
         Ok(Self {
             cfg: cfg.clone(),
             net,
@@ -97,6 +87,7 @@ impl Trainer {
             opt_critic,
             rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
             updates: 0,
+            last_actor_loss: 0.0,
         })
     }
 
@@ -186,11 +177,18 @@ impl Trainer {
         let ones = Tensor::ones((b, n), DType::F32, dev)?;
 
         // Critic: y = r + gamma (1 - terminated) Q'(s', mu'(o')).
-        let next_a = self
+        let mut next_a = self
             .target_actor
             .net
             .forward(&next_obs.reshape((b * n, d))?)?
             .reshape((b, n))?;
+        if self.cfg.target_noise > 0.0 {
+            let s = self.cfg.target_noise;
+            let noise: Vec<f32> = (0..b * n)
+                .map(|_| (s * maca_sim::rng::standard_normal(&mut self.rng)).clamp(-2.5 * s, 2.5 * s) as f32)
+                .collect();
+            next_a = (next_a + Tensor::from_vec(noise, (b, n), dev)?)?.clamp(-1.0f32, 1.0f32)?;
+        }
         let q_next = self.target_critic.net.q(&next_obs, &ones, &next_a, &ones)?;
         let y = (rew + ((1.0 - term)? * q_next)?.affine(self.cfg.gamma, 0.0)?)?.detach();
         let q = self.critic.net.q(&obs, &ones, &act, &ones)?;
@@ -204,7 +202,13 @@ impl Trainer {
         }
         self.opt_critic.backward_step(&critic_loss)?;
 
-        // Actor.
+        if (self.updates + 1) % self.cfg.actor_every != 0 {
+            soft_update_fused(&self.target_critic.vars, &self.critic.vars, self.cfg.tau)?;
+            self.updates += 1;
+            return Ok(Losses { critic: critic_l, actor: self.last_actor_loss, q_mean: q.mean_all()?.to_scalar()? });
+        }
+        // Actor, through a critic whose weights get no gradient.
+        let critic = self.critic.net.detached();
         let mu = self
             .actor
             .net
@@ -213,7 +217,7 @@ impl Trainer {
         let actor_loss = match self.cfg.actor_update {
             ActorUpdate::Dpg => {
                 let (adv, _) =
-                    advantages(&self.cfg.credit, &self.critic.net, &obs, &mu, &mut self.rng)?;
+                    advantages(&self.cfg.credit, &critic, &obs, &mu, &mut self.rng)?;
                 mean_agent_sum(&adv)?.neg()?
             }
             ActorUpdate::Pg => {
@@ -227,7 +231,7 @@ impl Trainer {
                 let executed = sample.clamp(-1.0f32, 1.0f32)?;
                 let (adv, _) = advantages(
                     &self.cfg.credit,
-                    &self.critic.net,
+                    &critic,
                     &obs,
                     &executed,
                     &mut self.rng,
@@ -237,6 +241,7 @@ impl Trainer {
             }
         };
         let actor_l: f32 = actor_loss.to_scalar()?;
+        self.last_actor_loss = actor_l;
         if !actor_l.is_finite() {
             return Err(LearnerError::NonFinite {
                 what: "actor loss",
@@ -245,8 +250,8 @@ impl Trainer {
         }
         self.opt_actor.backward_step(&actor_loss)?;
 
-        soft_update(&self.target_critic.vars, &self.critic.vars, self.cfg.tau)?;
-        soft_update(&self.target_actor.vars, &self.actor.vars, self.cfg.tau)?;
+        soft_update_fused(&self.target_critic.vars, &self.critic.vars, self.cfg.tau)?;
+        soft_update_fused(&self.target_actor.vars, &self.actor.vars, self.cfg.tau)?;
         self.updates += 1;
         Ok(Losses {
             critic: critic_l,
@@ -304,6 +309,19 @@ mod tests {
                 l.q_mean
             );
         }
+    }
+
+    #[test]
+    fn a_non_finite_loss_stops_with_a_clear_error() {
+        let cfg = TrainConfig { actor_hidden: 8, critic_hidden: 8, batch: 4, ..TrainConfig::default() };
+        let mut t = Trainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
+        let before = t.all_bytes().unwrap();
+        // (Q - y)^2 with y ~ 3e38 overflows f32.
+        let err = t.update(&batch(4, 2, 4, 0.0, 3e38)).unwrap_err();
+        assert!(matches!(err, LearnerError::NonFinite { what: "critic loss", .. }), "{err}");
+        assert!(err.to_string().contains("last good checkpoint"));
+        assert_eq!(t.all_bytes().unwrap(), before, "no step was taken");
+        assert_eq!(t.updates(), 0);
     }
 
     #[test]

@@ -11,6 +11,7 @@
 pub mod credit;
 pub mod error;
 pub mod nets;
+pub mod optim;
 pub mod plain;
 pub mod weights;
 

@@ -124,6 +124,22 @@ impl Critic {
         })
     }
 
+    /// A copy whose weights are detached from the autograd graph: gradients flow through it to
+    /// its inputs (the actions) but no weight gradients are computed, which the actor update
+    /// does not need (about a third of its backward pass).
+    pub fn detached(&self) -> Self {
+        let d = |l: &Linear| Linear::new(l.weight().detach(), l.bias().map(Tensor::detach));
+        Self {
+            obs_branch: d(&self.obs_branch),
+            act_branch: d(&self.act_branch),
+            h1: d(&self.h1),
+            h2: d(&self.h2),
+            out: d(&self.out),
+            n_max: self.n_max,
+            obs_dim: self.obs_dim,
+        }
+    }
+
     /// `Q` for joint observations `obs [rows, n, D]` with presence flags `p [rows, n]`, joint
     /// actions `a [rows, n]` with flags `q [rows, n]`; `n <= n_max` (missing slots are padded
     /// as absent). Returns `[rows]`.

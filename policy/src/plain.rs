@@ -112,3 +112,37 @@ impl PlainActor {
         self.hidden
     }
 }
+
+/// The greedy policy of a plain actor: each UAV acts on its own observation (decentralised
+/// execution, no communication).
+#[derive(Debug, Clone)]
+pub struct ActorPolicy {
+    actor: PlainActor,
+    scratch: Scratch,
+    name: String,
+}
+
+impl ActorPolicy {
+    /// Wraps `actor`; `name` is the method shown in reports (`maca`, `coma`, ...).
+    pub fn new(actor: PlainActor, name: &str) -> Self {
+        Self { actor, scratch: Scratch::default(), name: name.to_owned() }
+    }
+
+    /// The actor.
+    pub fn actor(&self) -> &PlainActor {
+        &self.actor
+    }
+}
+
+impl maca_sim::rollout::Policy for ActorPolicy {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn act(&mut self, env: &maca_sim::MacaEnv, actions: &mut [f32]) {
+        let d = self.actor.obs_dim;
+        for (a, o) in actions.iter_mut().zip(env.observations().chunks_exact(d)) {
+            *a = self.actor.forward(o, &mut self.scratch);
+        }
+    }
+}

@@ -1,0 +1,117 @@
+//! A fused Adam optimiser and fused soft target updates.
+//!
+//! candle-nn's `AdamW` builds about a dozen tensor operations per parameter, each allocating
+//! a full-size temporary; on the paper's small networks that element-wise traffic cost more
+//! than the matrix products (measured with `perf`: 40 % of an update in `binary_map`,
+//! `unary_map`, `Map1` and page faults). Here each parameter is updated in one pass over plain
+//! slices: read the parameter and its gradient once, update the moments in place, write the
+//! parameter once.
+
+use candle_core::backprop::GradStore;
+use candle_core::{Result, Tensor, Var};
+use candle_nn::VarMap;
+
+/// Adam (no weight decay), moments kept as plain vectors.
+#[derive(Debug)]
+pub struct Adam {
+    vars: Vec<Var>,
+    m: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
+    t: u64,
+    /// Learning rate.
+    pub lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+}
+
+impl Adam {
+    /// Adam over `vars` with the usual betas (0.9, 0.999) and eps 1e-8.
+    pub fn new(vars: Vec<Var>, lr: f64) -> Self {
+        let m = vars.iter().map(|v| vec![0.0; v.elem_count()]).collect();
+        let v = vars.iter().map(|v| vec![0.0; v.elem_count()]).collect();
+        Self { vars, m, v, t: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.t
+    }
+
+    /// Backpropagates `loss` and takes one step.
+    pub fn backward_step(&mut self, loss: &Tensor) -> Result<()> {
+        let grads = loss.backward()?;
+        self.step(&grads)
+    }
+
+    /// One step with `grads`.
+    pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.t += 1;
+        let t = self.t as i32;
+        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
+        let step = (self.lr * (1.0 - self.beta2.powi(t)).sqrt() / (1.0 - self.beta1.powi(t))) as f32;
+        let eps = self.eps as f32;
+        for ((var, m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
+            let Some(g) = grads.get(var) else { continue };
+            let g: Vec<f32> = g.flatten_all()?.to_vec1()?;
+            let mut w: Vec<f32> = var.as_tensor().flatten_all()?.to_vec1()?;
+            for (((w, g), m), v) in w.iter_mut().zip(&g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                *m = b1 * *m + (1.0 - b1) * g;
+                *v = b2 * *v + (1.0 - b2) * g * g;
+                *w -= step * *m / (v.sqrt() + eps);
+            }
+            var.set(&Tensor::from_vec(w, var.shape(), var.device())?)?;
+        }
+        Ok(())
+    }
+}
+
+/// Soft target update `dst <- tau src + (1 - tau) dst`, one pass per variable.
+pub fn soft_update_fused(dst: &VarMap, src: &VarMap, tau: f64) -> Result<()> {
+    let src = src.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+    let dst = dst.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+    let (a, b) = (tau as f32, (1.0 - tau) as f32);
+    for (name, var) in dst.iter() {
+        let s = src
+            .get(name)
+            .ok_or_else(|| candle_core::Error::Msg(format!("missing variable {name}")))?;
+        let sv: Vec<f32> = s.as_tensor().flatten_all()?.to_vec1()?;
+        let mut dv: Vec<f32> = var.as_tensor().flatten_all()?.to_vec1()?;
+        for (d, s) in dv.iter_mut().zip(&sv) {
+            *d = a * s + b * *d;
+        }
+        var.set(&Tensor::from_vec(dv, var.shape(), var.device())?)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+    use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+
+    #[test]
+    fn matches_candle_adam_without_weight_decay() {
+        let dev = Device::Cpu;
+        let init = Tensor::new(&[0.5f32, -1.0, 2.0, 0.1], &dev).unwrap();
+        let a = Var::from_tensor(&init).unwrap();
+        let b = Var::from_tensor(&init).unwrap();
+        let mut ours = Adam::new(vec![a.clone()], 0.01);
+        let mut theirs =
+            AdamW::new(vec![b.clone()], ParamsAdamW { lr: 0.01, weight_decay: 0.0, ..Default::default() })
+                .unwrap();
+        for _ in 0..50 {
+            let la = (a.as_tensor().sqr().unwrap() * 3.0).unwrap().sum_all().unwrap();
+            ours.backward_step(&la).unwrap();
+            let lb = (b.as_tensor().sqr().unwrap() * 3.0).unwrap().sum_all().unwrap();
+            theirs.backward_step(&lb).unwrap();
+        }
+        let x: Vec<f32> = a.as_tensor().to_vec1().unwrap();
+        let y: Vec<f32> = b.as_tensor().to_vec1().unwrap();
+        for (x, y) in x.iter().zip(&y) {
+            assert!((x - y).abs() < 1e-5, "{x} vs {y}");
+        }
+        let _ = DType::F32;
+    }
+}
