@@ -235,7 +235,9 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
     let mut rng = rand::rngs::SmallRng::seed_from_u64(2);
     for _ in 0..200 {
         let obs = pool.obs().to_vec();
-        let actions: Vec<f32> = (0..100 * n).map(|_| rng.random_range(-1.0f32..=1.0)).collect();
+        let actions: Vec<f32> = (0..100 * n)
+            .map(|_| rng.random_range(-1.0f32..=1.0))
+            .collect();
         let s = pool.step(&actions)?;
         replay.insert(&TransitionChunk {
             n,
@@ -270,7 +272,11 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
             crate::args::ActorMode::Dpg => "dpg",
         },
         tensor_threads: std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
-        profile: if cfg!(debug_assertions) { "debug" } else { "release" },
+        profile: if cfg!(debug_assertions) {
+            "debug"
+        } else {
+            "release"
+        },
         update_ms,
         updates_per_s: 1e3 / update_ms.median,
     };
@@ -316,7 +322,10 @@ pub(crate) fn decision(args: &crate::args::BenchDecisionArgs) -> Result<()> {
             let actor = maca_policy::nets::new_actor(&cfg, &candle_core::Device::Cpu, 0)?;
             let bytes = maca_policy::weights::to_bytes(&[("", &actor.vars)])?;
             let plain = maca_policy::weights::plain_actor_from_bytes(&cfg, &bytes)?;
-            (scenario, maca_policy::plain::ActorPolicy::new(plain, "maca"))
+            (
+                scenario,
+                maca_policy::plain::ActorPolicy::new(plain, "maca"),
+            )
         }
     };
     let n = scenario.n_uavs;
@@ -341,7 +350,11 @@ pub(crate) fn decision(args: &crate::args::BenchDecisionArgs) -> Result<()> {
         scenario: scenario.name.clone(),
         n_uavs: n,
         eas: true,
-        profile: if cfg!(debug_assertions) { "debug" } else { "release" },
+        profile: if cfg!(debug_assertions) {
+            "debug"
+        } else {
+            "release"
+        },
         per_uav_us: Spread::of(per_uav),
         per_step_us: Spread::of(per_step),
     };
@@ -350,7 +363,10 @@ pub(crate) fn decision(args: &crate::args::BenchDecisionArgs) -> Result<()> {
     } else {
         println!(
             "{} ({n} UAVs), actor forward + EAS on the plain-Rust path: {:.2} us per UAV, {:.2} us per swarm step (median; max {:.1} us)",
-            report.scenario, report.per_uav_us.median, report.per_step_us.median, report.per_step_us.max
+            report.scenario,
+            report.per_uav_us.median,
+            report.per_step_us.median,
+            report.per_step_us.max
         );
     }
     Ok(())

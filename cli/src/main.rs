@@ -45,10 +45,18 @@ fn main() -> ExitCode {
         Command::Plot {
             what: PlotCommand::Trajectory(a),
         } => plot::trajectory(&a),
-        Command::Bench { what: BenchCommand::Env(a) } => bench::env(&a),
-        Command::Bench { what: BenchCommand::Learner(a) } => bench::learner(&a),
-        Command::Bench { what: BenchCommand::Decision(a) } => bench::decision(&a),
-        Command::Bench { what: BenchCommand::E2e(a) } => train::bench_e2e(&a),
+        Command::Bench {
+            what: BenchCommand::Env(a),
+        } => bench::env(&a),
+        Command::Bench {
+            what: BenchCommand::Learner(a),
+        } => bench::learner(&a),
+        Command::Bench {
+            what: BenchCommand::Decision(a),
+        } => bench::decision(&a),
+        Command::Bench {
+            what: BenchCommand::E2e(a),
+        } => train::bench_e2e(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

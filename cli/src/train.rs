@@ -23,13 +23,12 @@ use maca_policy::plain::{ActorPolicy, Scratch};
 use maca_policy::{Credit, NetConfig, PlainActor, weights};
 use maca_sim::rollout::evaluate;
 use maca_sim::{EnvPool, EpisodeMetrics, EvalReport, Scenario};
+use rand::Rng;
 use rand::SeedableRng;
 use rand::rngs::SmallRng;
-use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::args::{ActorMode, TrainArgs};
-
 
 /// What `config.toml` of a run holds.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -67,8 +66,10 @@ fn build_config(args: &TrainArgs, base: Option<TrainConfig>) -> Result<TrainConf
     let mut cfg = match (&args.config, base) {
         (_, Some(b)) => b,
         (Some(path), None) => {
-            let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-            toml::from_str(&text).with_context(|| format!("{}: malformed training config", path.display()))?
+            let text =
+                fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            toml::from_str(&text)
+                .with_context(|| format!("{}: malformed training config", path.display()))?
         }
         // TrainConfig's defaults are the measured ones (BENCHMARKS.md, "Training defaults").
         (None, None) => TrainConfig::default(),
@@ -109,12 +110,17 @@ pub(crate) fn load_checkpoint_policy(path: &Path) -> Result<(Scenario, ActorPoli
     let meta = &loaded.meta;
     let net = net_config(&meta.config, &meta.scenario);
     let tensors = weights::from_bytes(&loaded.weights, &candle_core::Device::Cpu)?;
-    let actor = PlainActor::from_tensors(&net, |name| tensors.get(&format!("actor.{name}")).cloned())
-        .with_context(|| format!("{}: actor weights", loaded.dir.display()))?;
-    Ok((meta.scenario.clone(), ActorPolicy::new(actor, meta.config.credit.name())))
+    let actor =
+        PlainActor::from_tensors(&net, |name| tensors.get(&format!("actor.{name}")).cloned())
+            .with_context(|| format!("{}: actor weights", loaded.dir.display()))?;
+    Ok((
+        meta.scenario.clone(),
+        ActorPolicy::new(actor, meta.config.credit.name()),
+    ))
 }
 
-fn acting_loop(
+/// Everything the acting thread owns.
+struct Acting {
     scenario: Scenario,
     cfg: TrainConfig,
     envs: usize,
@@ -123,19 +129,41 @@ fn acting_loop(
     stats: Arc<ActingStats>,
     stop: Arc<AtomicBool>,
     tx: SyncSender<TransitionChunk>,
-) -> Result<()> {
+}
+
+fn acting_loop(a: Acting) -> Result<()> {
+    let Acting {
+        scenario,
+        cfg,
+        envs,
+        first_seed,
+        policy,
+        stats,
+        stop,
+        tx,
+    } = a;
     let mut pool = EnvPool::new(scenario, envs, first_seed)?;
     let (n, dim) = (pool.n_uavs(), pool.dim());
     let mut rng = SmallRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 31, first_seed]));
     let mut version = u64::MAX;
-    let mut actor = Arc::clone(&*policy.actor.lock().map_err(|_| anyhow::anyhow!("poisoned"))?);
+    let mut actor = Arc::clone(
+        &*policy
+            .actor
+            .lock()
+            .map_err(|_| anyhow::anyhow!("poisoned"))?,
+    );
     let mut scratch = Scratch::default();
     let mut actions = vec![0.0f32; envs * n];
     let mut changed = vec![false; envs * n];
     while !stop.load(Ordering::Relaxed) {
         let v = policy.version.load(Ordering::Acquire);
         if v != version {
-            actor = Arc::clone(&*policy.actor.lock().map_err(|_| anyhow::anyhow!("poisoned"))?);
+            actor = Arc::clone(
+                &*policy
+                    .actor
+                    .lock()
+                    .map_err(|_| anyhow::anyhow!("poisoned"))?,
+            );
             version = v;
         }
         let steps = stats.env_steps.load(Ordering::Relaxed);
@@ -143,7 +171,9 @@ fn acting_loop(
         for (a, o) in actions.iter_mut().zip(pool.obs().chunks_exact(dim)) {
             let mu = actor.forward(o, &mut scratch);
             let noisy = match cfg.actor_update {
-                ActorUpdate::Pg => mu + (cfg.pg_sigma * maca_sim::rng::standard_normal(&mut rng)) as f32,
+                ActorUpdate::Pg => {
+                    mu + (cfg.pg_sigma * maca_sim::rng::standard_normal(&mut rng)) as f32
+                }
                 ActorUpdate::Dpg if rng.random::<f64>() < eps => {
                     mu + (cfg.explore.sigma * maca_sim::rng::standard_normal(&mut rng)) as f32
                 }
@@ -172,7 +202,9 @@ fn acting_loop(
             truncated: s.truncated.to_vec(),
         };
         if !s.finished.is_empty() {
-            stats.episodes.fetch_add(s.finished.len() as u64, Ordering::Relaxed);
+            stats
+                .episodes
+                .fetch_add(s.finished.len() as u64, Ordering::Relaxed);
             if let Ok(mut f) = stats.finished.lock() {
                 f.extend_from_slice(s.finished);
             }
@@ -213,13 +245,16 @@ fn default_out(args: &TrainArgs, scenario: &Scenario) -> PathBuf {
 }
 
 pub(crate) fn run(args: &TrainArgs) -> Result<()> {
-    if let Some(f) = args.stop_at_failure {
-        if !(0.0..=1.0).contains(&f) {
-            bail!("--stop-at-failure must be a fraction in [0, 1], got {f}");
-        }
+    if let Some(f) = args.stop_at_failure
+        && !(0.0..=1.0).contains(&f)
+    {
+        bail!("--stop-at-failure must be a fraction in [0, 1], got {f}");
     }
     let scenario_arg = Scenario::resolve(&args.scenario)?;
-    let out = args.out.clone().unwrap_or_else(|| default_out(args, &scenario_arg));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| default_out(args, &scenario_arg));
     let ck_root = out.join("checkpoint");
 
     // Resume: the scenario and config come from the checkpoint; flags that differ are refused.
@@ -252,17 +287,24 @@ pub(crate) fn run(args: &TrainArgs) -> Result<()> {
         }
         None
     };
-    let scenario = resumed.as_ref().map_or(scenario_arg.clone(), |l| l.meta.scenario.clone());
+    let scenario = resumed
+        .as_ref()
+        .map_or(scenario_arg.clone(), |l| l.meta.scenario.clone());
     let cfg = build_config(args, resumed.as_ref().map(|l| l.meta.config.clone()))?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
     let net = net_config(&cfg, &scenario);
     fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let run_cfg = RunConfig { scenario: scenario.clone(), train: cfg.clone(), envs: args.envs };
+    let run_cfg = RunConfig {
+        scenario: scenario.clone(),
+        train: cfg.clone(),
+        envs: args.envs,
+    };
     fs::write(out.join("config.toml"), toml::to_string(&run_cfg)?)
         .with_context(|| format!("writing {}", out.join("config.toml").display()))?;
 
     let mut core = LearnerCore::new(cfg.clone(), n, dim)?;
-    let (mut env_steps0, mut episodes0, mut wall0, mut first_seed) = (0u64, 0u64, 0.0f64, 1_000_000u64);
+    let (mut env_steps0, mut episodes0, mut wall0, mut first_seed) =
+        (0u64, 0u64, 0.0f64, 1_000_000u64);
     if let Some(l) = &resumed {
         core.restore(&l.weights, l.meta.counters)?;
         env_steps0 = l.meta.env_steps;
@@ -280,7 +322,10 @@ pub(crate) fn run(args: &TrainArgs) -> Result<()> {
     let snap = core.snapshot()?;
     let shared = Arc::new(SharedPolicy {
         version: AtomicU64::new(snap.version),
-        actor: Mutex::new(Arc::new(weights::plain_actor_from_bytes(&net, &snap.actor)?)),
+        actor: Mutex::new(Arc::new(weights::plain_actor_from_bytes(
+            &net,
+            &snap.actor,
+        )?)),
     });
     let stats = Arc::new(ActingStats::default());
     stats.env_steps.store(env_steps0, Ordering::Relaxed);
@@ -298,18 +343,38 @@ pub(crate) fn run(args: &TrainArgs) -> Result<()> {
     }
     let (tx, rx) = sync_channel::<TransitionChunk>(8);
     let acting = {
-        let (sc, cfg, shared, stats, stop) =
-            (scenario.clone(), cfg.clone(), Arc::clone(&shared), Arc::clone(&stats), Arc::clone(&stop));
+        let (sc, cfg, shared, stats, stop) = (
+            scenario.clone(),
+            cfg.clone(),
+            Arc::clone(&shared),
+            Arc::clone(&stats),
+            Arc::clone(&stop),
+        );
         let envs = args.envs as usize;
         std::thread::Builder::new()
             .name("acting".into())
-            .spawn(move || acting_loop(sc, cfg, envs, first_seed, shared, stats, stop, tx))?
+            .spawn(move || {
+                acting_loop(Acting {
+                    scenario: sc,
+                    cfg,
+                    envs,
+                    first_seed,
+                    policy: shared,
+                    stats,
+                    stop,
+                    tx,
+                })
+            })?
     };
 
-    let result = learn(args, &mut core, &scenario, &net, &shared, &stats, &stop, &rx, &out, wall0);
+    let result = learn(
+        args, &mut core, &scenario, &net, &shared, &stats, &stop, &rx, &out, wall0,
+    );
     stop.store(true, Ordering::SeqCst);
     drop(rx);
-    let acted = acting.join().map_err(|_| anyhow::anyhow!("the acting thread panicked"))?;
+    let acted = acting
+        .join()
+        .map_err(|_| anyhow::anyhow!("the acting thread panicked"))?;
     let summary = result?;
     acted?;
 
@@ -358,7 +423,13 @@ pub(crate) fn run(args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
-fn save_checkpoint(core: &LearnerCore, scenario: &Scenario, stats: &ActingStats, wall_s: f64, root: &Path) -> Result<PathBuf> {
+fn save_checkpoint(
+    core: &LearnerCore,
+    scenario: &Scenario,
+    stats: &ActingStats,
+    wall_s: f64,
+    root: &Path,
+) -> Result<PathBuf> {
     let meta = CheckpointMeta {
         format: checkpoint::FORMAT,
         scenario: scenario.clone(),
@@ -423,7 +494,8 @@ fn learn(
     };
     let mut recent: Vec<EpisodeMetrics> = Vec::new();
     let mut pending: Option<TransitionChunk> = None;
-    let (mut last_eval, mut last_ck, mut last_bar) = (Instant::now(), Instant::now(), Instant::now());
+    let (mut last_eval, mut last_ck, mut last_bar) =
+        (Instant::now(), Instant::now(), Instant::now());
     let (mut upd_window_t, mut upd_window_n) = (Instant::now(), core.counters().updates);
     let mut updates_per_s = 0.0;
     let mut first_target_s = None;
@@ -438,7 +510,10 @@ fn learn(
         if args.time_limit.is_some_and(|t| elapsed >= t) {
             break "time limit";
         }
-        if args.steps.is_some_and(|s| stats.env_steps.load(Ordering::Relaxed) >= s) {
+        if args
+            .steps
+            .is_some_and(|s| stats.env_steps.load(Ordering::Relaxed) >= s)
+        {
             break "step limit";
         }
         // Ingest what arrived; train while the limiter allows.
@@ -449,10 +524,10 @@ fn learn(
                 Err(std::sync::mpsc::TryRecvError::Disconnected) => break "acting thread stopped",
             }
         }
-        if let Some(c) = pending.take() {
-            if core.ingest(&c)? == Ingest::Backpressure {
-                pending = Some(c);
-            }
+        if let Some(c) = pending.take()
+            && core.ingest(&c)? == Ingest::Backpressure
+        {
+            pending = Some(c);
         }
         let mut trained = false;
         if let Some((_, snap)) = core.train_step()? {
@@ -494,7 +569,14 @@ fn learn(
         let eval_due = last_eval.elapsed() >= args.eval_every;
         if eval_due {
             let actor = core.trainer().actor_bytes()?;
-            let r = greedy_eval(scenario, net, &actor, core.config().credit.name(), false, VALIDATION_SEED)?;
+            let r = greedy_eval(
+                scenario,
+                net,
+                &actor,
+                core.config().credit.name(),
+                false,
+                VALIDATION_SEED,
+            )?;
             // Keep the best policy so far (fewest failures, then highest return) as a full
             // checkpoint under best/.
             let better = best_so_far.is_none_or(|(f, ret): (f64, f64)| {
@@ -502,12 +584,20 @@ fn learn(
             });
             if better {
                 best_so_far = Some((r.failure_rate, r.mean_return));
-                save_checkpoint(core, scenario, stats, wall0 + start.elapsed().as_secs_f64(), &out.join("best"))?;
+                save_checkpoint(
+                    core,
+                    scenario,
+                    stats,
+                    wall0 + start.elapsed().as_secs_f64(),
+                    &out.join("best"),
+                )?;
             }
             let c = core.counters();
             let l = core.last_losses();
-            let train_ret = recent.iter().map(|e| e.episode_return).sum::<f64>() / recent.len().max(1) as f64;
-            let train_fail = recent.iter().filter(|e| e.failed()).count() as f64 / recent.len().max(1) as f64;
+            let train_ret =
+                recent.iter().map(|e| e.episode_return).sum::<f64>() / recent.len().max(1) as f64;
+            let train_fail =
+                recent.iter().filter(|e| e.failed()).count() as f64 / recent.len().max(1) as f64;
             let wall = wall0 + start.elapsed().as_secs_f64();
             writeln!(
                 metrics,
@@ -527,7 +617,12 @@ fn learn(
             )?;
             metrics.flush()?;
             if args.quiet {
-                tracing::info!(wall, updates = c.updates, eval_failure = r.failure_rate, "eval");
+                tracing::info!(
+                    wall,
+                    updates = c.updates,
+                    eval_failure = r.failure_rate,
+                    "eval"
+                );
             }
             if first_target_s.is_none() && r.failure_rate <= args.stop_at_failure.unwrap_or(0.05) {
                 first_target_s = Some(wall);
@@ -543,14 +638,24 @@ fn learn(
         }
         if last_ck.elapsed() >= args.checkpoint_every {
             last_ck = Instant::now();
-            save_checkpoint(core, scenario, stats, wall0 + start.elapsed().as_secs_f64(), &out.join("checkpoint"))?;
+            save_checkpoint(
+                core,
+                scenario,
+                stats,
+                wall0 + start.elapsed().as_secs_f64(),
+                &out.join("checkpoint"),
+            )?;
         }
         if last_bar.elapsed() >= Duration::from_millis(500) {
             last_bar = Instant::now();
             let c = core.counters();
-            let ret = recent.iter().map(|e| e.episode_return).sum::<f64>() / recent.len().max(1) as f64;
-            let fail = recent.iter().filter(|e| e.failed()).count() as f64 / recent.len().max(1) as f64;
-            let ev = last_eval_report.as_ref().map_or("-".to_owned(), |r| format!("{:.0}%", 100.0 * r.failure_rate));
+            let ret =
+                recent.iter().map(|e| e.episode_return).sum::<f64>() / recent.len().max(1) as f64;
+            let fail =
+                recent.iter().filter(|e| e.failed()).count() as f64 / recent.len().max(1) as f64;
+            let ev = last_eval_report.as_ref().map_or("-".to_owned(), |r| {
+                format!("{:.0}%", 100.0 * r.failure_rate)
+            });
             bar.set_position(start.elapsed().as_secs());
             bar.set_message(format!(
                 "steps {} upd {} ({updates_per_s:.0}/s) return {ret:.1} fail {:.0}% eval fail {ev}",
@@ -561,7 +666,11 @@ fn learn(
         }
     };
     bar.finish_and_clear();
-    Ok(Summary { elapsed_s: start.elapsed().as_secs_f64(), reason, first_target_s })
+    Ok(Summary {
+        elapsed_s: start.elapsed().as_secs_f64(),
+        reason,
+        first_target_s,
+    })
 }
 
 #[derive(Debug, Serialize)]
@@ -622,7 +731,11 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
     let mut curve = Vec::new();
     for line in csv.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
-        let num = |k: usize| f.get(k).and_then(|x| x.parse::<f64>().ok()).unwrap_or(f64::NAN);
+        let num = |k: usize| {
+            f.get(k)
+                .and_then(|x| x.parse::<f64>().ok())
+                .unwrap_or(f64::NAN)
+        };
         curve.push(CurvePoint {
             wall_s: num(0),
             env_steps: num(1) as u64,
@@ -655,10 +768,20 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
                 100.0 * args.target,
                 report.env_steps_to_target.unwrap_or(0)
             ),
-            None => println!("{} {}: target not reached within {:?}", report.scenario, report.algo, args.time_limit),
+            None => println!(
+                "{} {}: target not reached within {:?}",
+                report.scenario, report.algo, args.time_limit
+            ),
         }
         for p in &report.curve {
-            println!("  {:>7.1} s {:>9} steps {:>7} updates  failure {:>5.1} %  return {:>8.2}", p.wall_s, p.env_steps, p.updates, 100.0 * p.eval_failure_rate, p.eval_return);
+            println!(
+                "  {:>7.1} s {:>9} steps {:>7} updates  failure {:>5.1} %  return {:>8.2}",
+                p.wall_s,
+                p.env_steps,
+                p.updates,
+                100.0 * p.eval_failure_rate,
+                p.eval_return
+            );
         }
     }
     Ok(())

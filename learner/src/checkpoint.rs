@@ -71,7 +71,10 @@ pub fn fnv64(bytes: &[u8]) -> u64 {
 }
 
 fn err(path: &Path, reason: impl Into<String>) -> LearnerError {
-    LearnerError::Checkpoint { path: path.display().to_string(), reason: reason.into() }
+    LearnerError::Checkpoint {
+        path: path.display().to_string(),
+        reason: reason.into(),
+    }
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), LearnerError> {
@@ -120,7 +123,10 @@ fn step_dirs(root: &Path) -> Vec<PathBuf> {
         .flatten()
         .map(|e| e.path())
         .filter(|p| {
-            p.is_dir() && p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("step-"))
+            p.is_dir()
+                && p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("step-"))
         })
         .collect();
     dirs.sort();
@@ -144,19 +150,34 @@ pub fn load_dir(dir: &Path) -> Result<(CheckpointMeta, Vec<u8>), LearnerError> {
     let meta: CheckpointMeta = serde_json::from_slice(&text)
         .map_err(|e| err(&meta_path, format!("corrupted or truncated metadata: {e}")))?;
     if meta.format != FORMAT {
-        return Err(err(&meta_path, format!("format {} is not supported (expected {FORMAT})", meta.format)));
+        return Err(err(
+            &meta_path,
+            format!(
+                "format {} is not supported (expected {FORMAT})",
+                meta.format
+            ),
+        ));
     }
-    meta.scenario.validate().map_err(|e| err(&meta_path, e.to_string()))?;
-    meta.config.validate().map_err(|e| err(&meta_path, e.to_string()))?;
+    meta.scenario
+        .validate()
+        .map_err(|e| err(&meta_path, e.to_string()))?;
+    meta.config
+        .validate()
+        .map_err(|e| err(&meta_path, e.to_string()))?;
     if meta.layout != meta.scenario.layout() {
         return Err(err(&meta_path, "layout does not match its scenario"));
     }
     let model_path = dir.join(MODEL);
-    let weights = fs::read(&model_path).map_err(|e| err(&model_path, format!("cannot read: {e}")))?;
+    let weights =
+        fs::read(&model_path).map_err(|e| err(&model_path, format!("cannot read: {e}")))?;
     if weights.len() as u64 != meta.model_bytes {
         return Err(err(
             &model_path,
-            format!("truncated: {} bytes, the metadata says {}", weights.len(), meta.model_bytes),
+            format!(
+                "truncated: {} bytes, the metadata says {}",
+                weights.len(),
+                meta.model_bytes
+            ),
         ));
     }
     if fnv64(&weights) != meta.model_fnv64 {
@@ -183,11 +204,23 @@ pub struct Loaded {
 pub fn load_latest(path: &Path) -> Result<Loaded, LearnerError> {
     if path.join(META).is_file() {
         let (meta, weights) = load_dir(path)?;
-        return Ok(Loaded { meta, weights, dir: path.to_path_buf(), skipped: Vec::new() });
+        return Ok(Loaded {
+            meta,
+            weights,
+            dir: path.to_path_buf(),
+            skipped: Vec::new(),
+        });
     }
-    let root = if path.join("checkpoint").is_dir() { path.join("checkpoint") } else { path.to_path_buf() };
+    let root = if path.join("checkpoint").is_dir() {
+        path.join("checkpoint")
+    } else {
+        path.to_path_buf()
+    };
     if !root.is_dir() {
-        return Err(err(path, "no such checkpoint directory (give a run directory such as runs/NAME)"));
+        return Err(err(
+            path,
+            "no such checkpoint directory (give a run directory such as runs/NAME)",
+        ));
     }
     let mut candidates: Vec<PathBuf> = step_dirs(&root).into_iter().rev().collect();
     if let Ok(name) = fs::read_to_string(root.join(LATEST)) {
@@ -198,14 +231,24 @@ pub fn load_latest(path: &Path) -> Result<Loaded, LearnerError> {
     let mut skipped = Vec::new();
     for dir in candidates {
         match load_dir(&dir) {
-            Ok((meta, weights)) => return Ok(Loaded { meta, weights, dir, skipped }),
+            Ok((meta, weights)) => {
+                return Ok(Loaded {
+                    meta,
+                    weights,
+                    dir,
+                    skipped,
+                });
+            }
             Err(e) => skipped.push(e.to_string()),
         }
     }
     if skipped.is_empty() {
         Err(err(&root, "holds no checkpoint"))
     } else {
-        Err(err(&root, format!("no valid checkpoint: {}", skipped.join("; "))))
+        Err(err(
+            &root,
+            format!("no valid checkpoint: {}", skipped.join("; ")),
+        ))
     }
 }
 
@@ -231,7 +274,11 @@ mod tests {
     }
 
     fn small() -> TrainConfig {
-        TrainConfig { actor_hidden: 16, critic_hidden: 16, ..TrainConfig::default() }
+        TrainConfig {
+            actor_hidden: 16,
+            critic_hidden: 16,
+            ..TrainConfig::default()
+        }
     }
 
     #[test]
@@ -244,7 +291,10 @@ mod tests {
         save(dir.path(), &m, &w).unwrap();
         let l = load_latest(dir.path()).unwrap();
         assert_eq!(l.weights, w);
-        assert_eq!((l.meta.env_steps, l.meta.episodes, l.meta.next_env_seed), (1234, 7, 99));
+        assert_eq!(
+            (l.meta.env_steps, l.meta.episodes, l.meta.next_env_seed),
+            (1234, 7, 99)
+        );
         assert_eq!(l.meta.counters, m.counters);
         let mut other = LearnerCore::new(TrainConfig { seed: 5, ..small() }, 3, 38).unwrap();
         other.restore(&l.weights, l.meta.counters).unwrap();
@@ -278,7 +328,12 @@ mod tests {
         assert!(e.contains("checksum") && e.contains("truncated"), "{e}");
         // Garbage metadata.
         fs::write(second.join(META), b"{not json").unwrap();
-        assert!(load_dir(&second).unwrap_err().to_string().contains("corrupted"));
+        assert!(
+            load_dir(&second)
+                .unwrap_err()
+                .to_string()
+                .contains("corrupted")
+        );
     }
 
     #[test]

@@ -210,7 +210,10 @@ impl TrainConfig {
             return bad("actor_every", "must be at least 1".to_owned());
         }
         if !(self.target_noise.is_finite() && (0.0..=1.0).contains(&self.target_noise)) {
-            return bad("target_noise", format!("must be in [0, 1], got {}", self.target_noise));
+            return bad(
+                "target_noise",
+                format!("must be in [0, 1], got {}", self.target_noise),
+            );
         }
         if self.publish_every == 0 {
             return bad("publish_every", "must be at least 1".to_owned());

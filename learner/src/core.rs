@@ -140,7 +140,11 @@ impl LearnerCore {
             .sample_into(self.cfg.batch, &mut self.rng, &mut self.batch);
         let losses = self.trainer.update(&self.batch)?;
         self.last_losses = losses;
-        let snapshot = if self.trainer.updates() % self.cfg.publish_every == 0 {
+        let snapshot = if self
+            .trainer
+            .updates()
+            .is_multiple_of(self.cfg.publish_every)
+        {
             Some(self.publish()?)
         } else {
             None
@@ -248,10 +252,10 @@ mod tests {
                     Err(_) => break,
                 }
             }
-            if let Some(c) = pending.take() {
-                if core.ingest(&c).unwrap() == Ingest::Backpressure {
-                    pending = Some(c);
-                }
+            if let Some(c) = pending.take()
+                && core.ingest(&c).unwrap() == Ingest::Backpressure
+            {
+                pending = Some(c);
             }
             while let Some((l, snap)) = core.train_step().unwrap() {
                 assert!(l.critic.is_finite());

@@ -185,7 +185,10 @@ impl Trainer {
         if self.cfg.target_noise > 0.0 {
             let s = self.cfg.target_noise;
             let noise: Vec<f32> = (0..b * n)
-                .map(|_| (s * maca_sim::rng::standard_normal(&mut self.rng)).clamp(-2.5 * s, 2.5 * s) as f32)
+                .map(|_| {
+                    (s * maca_sim::rng::standard_normal(&mut self.rng)).clamp(-2.5 * s, 2.5 * s)
+                        as f32
+                })
                 .collect();
             next_a = (next_a + Tensor::from_vec(noise, (b, n), dev)?)?.clamp(-1.0f32, 1.0f32)?;
         }
@@ -202,10 +205,14 @@ impl Trainer {
         }
         self.opt_critic.backward_step(&critic_loss)?;
 
-        if (self.updates + 1) % self.cfg.actor_every != 0 {
+        if !(self.updates + 1).is_multiple_of(self.cfg.actor_every) {
             soft_update_fused(&self.target_critic.vars, &self.critic.vars, self.cfg.tau)?;
             self.updates += 1;
-            return Ok(Losses { critic: critic_l, actor: self.last_actor_loss, q_mean: q.mean_all()?.to_scalar()? });
+            return Ok(Losses {
+                critic: critic_l,
+                actor: self.last_actor_loss,
+                q_mean: q.mean_all()?.to_scalar()?,
+            });
         }
         // Actor, through a critic whose weights get no gradient.
         let critic = self.critic.net.detached();
@@ -216,8 +223,7 @@ impl Trainer {
             .reshape((b, n))?;
         let actor_loss = match self.cfg.actor_update {
             ActorUpdate::Dpg => {
-                let (adv, _) =
-                    advantages(&self.cfg.credit, &critic, &obs, &mu, &mut self.rng)?;
+                let (adv, _) = advantages(&self.cfg.credit, &critic, &obs, &mu, &mut self.rng)?;
                 mean_agent_sum(&adv)?.neg()?
             }
             ActorUpdate::Pg => {
@@ -229,13 +235,8 @@ impl Trainer {
                 let noise = Tensor::from_vec(noise, (b, n), dev)?;
                 let sample = (mu.detach() + (noise * sigma)?)?;
                 let executed = sample.clamp(-1.0f32, 1.0f32)?;
-                let (adv, _) = advantages(
-                    &self.cfg.credit,
-                    &critic,
-                    &obs,
-                    &executed,
-                    &mut self.rng,
-                )?;
+                let (adv, _) =
+                    advantages(&self.cfg.credit, &critic, &obs, &executed, &mut self.rng)?;
                 let logp = gaussian_log_prob(&sample, &mu, sigma)?;
                 mean_agent_sum(&(logp * adv.detach())?)?.neg()?
             }
@@ -313,12 +314,26 @@ mod tests {
 
     #[test]
     fn a_non_finite_loss_stops_with_a_clear_error() {
-        let cfg = TrainConfig { actor_hidden: 8, critic_hidden: 8, batch: 4, ..TrainConfig::default() };
+        let cfg = TrainConfig {
+            actor_hidden: 8,
+            critic_hidden: 8,
+            batch: 4,
+            ..TrainConfig::default()
+        };
         let mut t = Trainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
         let before = t.all_bytes().unwrap();
         // (Q - y)^2 with y ~ 3e38 overflows f32.
         let err = t.update(&batch(4, 2, 4, 0.0, 3e38)).unwrap_err();
-        assert!(matches!(err, LearnerError::NonFinite { what: "critic loss", .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                LearnerError::NonFinite {
+                    what: "critic loss",
+                    ..
+                }
+            ),
+            "{err}"
+        );
         assert!(err.to_string().contains("last good checkpoint"));
         assert_eq!(t.all_bytes().unwrap(), before, "no step was taken");
         assert_eq!(t.updates(), 0);

@@ -30,7 +30,16 @@ impl Adam {
     pub fn new(vars: Vec<Var>, lr: f64) -> Self {
         let m = vars.iter().map(|v| vec![0.0; v.elem_count()]).collect();
         let v = vars.iter().map(|v| vec![0.0; v.elem_count()]).collect();
-        Self { vars, m, v, t: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+        Self {
+            vars,
+            m,
+            v,
+            t: 0,
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
     }
 
     /// Steps taken.
@@ -49,7 +58,8 @@ impl Adam {
         self.t += 1;
         let t = self.t as i32;
         let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
-        let step = (self.lr * (1.0 - self.beta2.powi(t)).sqrt() / (1.0 - self.beta1.powi(t))) as f32;
+        let step =
+            (self.lr * (1.0 - self.beta2.powi(t)).sqrt() / (1.0 - self.beta1.powi(t))) as f32;
         let eps = self.eps as f32;
         for ((var, m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
             let Some(g) = grads.get(var) else { continue };
@@ -68,8 +78,14 @@ impl Adam {
 
 /// Soft target update `dst <- tau src + (1 - tau) dst`, one pass per variable.
 pub fn soft_update_fused(dst: &VarMap, src: &VarMap, tau: f64) -> Result<()> {
-    let src = src.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
-    let dst = dst.data().lock().map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+    let src = src
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
+    let dst = dst
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
     let (a, b) = (tau as f32, (1.0 - tau) as f32);
     for (name, var) in dst.iter() {
         let s = src
@@ -98,13 +114,25 @@ mod tests {
         let a = Var::from_tensor(&init).unwrap();
         let b = Var::from_tensor(&init).unwrap();
         let mut ours = Adam::new(vec![a.clone()], 0.01);
-        let mut theirs =
-            AdamW::new(vec![b.clone()], ParamsAdamW { lr: 0.01, weight_decay: 0.0, ..Default::default() })
-                .unwrap();
+        let mut theirs = AdamW::new(
+            vec![b.clone()],
+            ParamsAdamW {
+                lr: 0.01,
+                weight_decay: 0.0,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         for _ in 0..50 {
-            let la = (a.as_tensor().sqr().unwrap() * 3.0).unwrap().sum_all().unwrap();
+            let la = (a.as_tensor().sqr().unwrap() * 3.0)
+                .unwrap()
+                .sum_all()
+                .unwrap();
             ours.backward_step(&la).unwrap();
-            let lb = (b.as_tensor().sqr().unwrap() * 3.0).unwrap().sum_all().unwrap();
+            let lb = (b.as_tensor().sqr().unwrap() * 3.0)
+                .unwrap()
+                .sum_all()
+                .unwrap();
             theirs.backward_step(&lb).unwrap();
         }
         let x: Vec<f32> = a.as_tensor().to_vec1().unwrap();

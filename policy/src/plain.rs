@@ -125,7 +125,11 @@ pub struct ActorPolicy {
 impl ActorPolicy {
     /// Wraps `actor`; `name` is the method shown in reports (`maca`, `coma`, ...).
     pub fn new(actor: PlainActor, name: &str) -> Self {
-        Self { actor, scratch: Scratch::default(), name: name.to_owned() }
+        Self {
+            actor,
+            scratch: Scratch::default(),
+            name: name.to_owned(),
+        }
     }
 
     /// The actor.

@@ -10,8 +10,22 @@ use serde_json::Value;
 
 fn train(out: &Path, steps: &str, extra: &[&str]) -> String {
     let mut args = vec![
-        "train", "--scenario", "2u1o", "--algo", "maca", "--steps", steps, "--batch", "64",
-        "--envs", "8", "--eval-every", "2s", "--quiet", "--out", out.to_str().unwrap(),
+        "train",
+        "--scenario",
+        "2u1o",
+        "--algo",
+        "maca",
+        "--steps",
+        steps,
+        "--batch",
+        "64",
+        "--envs",
+        "8",
+        "--eval-every",
+        "2s",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
     ];
     args.extend_from_slice(extra);
     maca_ok(&args)
@@ -20,7 +34,8 @@ fn train(out: &Path, steps: &str, extra: &[&str]) -> String {
 fn latest_meta(out: &Path) -> Value {
     let ck = out.join("checkpoint");
     let name = std::fs::read_to_string(ck.join("LATEST")).unwrap();
-    serde_json::from_str(&std::fs::read_to_string(ck.join(name.trim()).join("meta.json")).unwrap()).unwrap()
+    serde_json::from_str(&std::fs::read_to_string(ck.join(name.trim()).join("meta.json")).unwrap())
+        .unwrap()
 }
 
 #[test]
@@ -28,15 +43,30 @@ fn train_leaves_a_complete_run_directory_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     train(&out, "4000", &[]);
-    for f in ["config.toml", "metrics.csv", "eval.json", "eval_eas.json", "checkpoint/LATEST"] {
+    for f in [
+        "config.toml",
+        "metrics.csv",
+        "eval.json",
+        "eval_eas.json",
+        "checkpoint/LATEST",
+    ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     let mut lines = csv.lines();
-    assert!(lines.next().unwrap().starts_with("wall_s,env_steps,episodes,updates"));
+    assert!(
+        lines
+            .next()
+            .unwrap()
+            .starts_with("wall_s,env_steps,episodes,updates")
+    );
     let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
-    assert!(config.contains("seed = 0"), "the seed is recorded:\n{config}");
-    let eval: Value = serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
+    assert!(
+        config.contains("seed = 0"),
+        "the seed is recorded:\n{config}"
+    );
+    let eval: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
     assert_eq!(eval["method"], "maca");
     assert_eq!(eval["episodes"], 100);
     assert_eq!(eval["eas"], false);
@@ -46,30 +76,82 @@ fn train_leaves_a_complete_run_directory_and_resumes() {
     assert!(updates > 0 && steps >= 4000, "{meta}");
 
     // The same directory without --resume is refused; with it, training continues.
-    let err = maca_err(&["train", "--scenario", "2u1o", "--steps", "10", "--out", out.to_str().unwrap()]);
+    let err = maca_err(&[
+        "train",
+        "--scenario",
+        "2u1o",
+        "--steps",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(err.contains("--resume"), "{err}");
     maca_ok(&[
-        "train", "--scenario", "2u1o", "--steps", "8000", "--batch", "64", "--envs", "8", "--quiet",
-        "--resume", "--out", out.to_str().unwrap(),
+        "train",
+        "--scenario",
+        "2u1o",
+        "--steps",
+        "8000",
+        "--batch",
+        "64",
+        "--envs",
+        "8",
+        "--quiet",
+        "--resume",
+        "--out",
+        out.to_str().unwrap(),
     ]);
     let meta2 = latest_meta(&out);
     assert!(meta2["counters"]["updates"].as_u64().unwrap() > updates);
     assert!(meta2["env_steps"].as_u64().unwrap() > steps);
-    assert!(meta2["counters"]["policy_version"].as_u64().unwrap() >= meta["counters"]["policy_version"].as_u64().unwrap());
+    assert!(
+        meta2["counters"]["policy_version"].as_u64().unwrap()
+            >= meta["counters"]["policy_version"].as_u64().unwrap()
+    );
 
     // The checkpoint evaluates, on its scenario and on another with the same layout.
-    let r: Value = serde_json::from_str(&maca_ok(&["eval", "--checkpoint", out.to_str().unwrap(), "--json"])).unwrap();
+    let r: Value = serde_json::from_str(&maca_ok(&[
+        "eval",
+        "--checkpoint",
+        out.to_str().unwrap(),
+        "--json",
+    ]))
+    .unwrap();
     assert_eq!(r["scenario"], "2u1o");
     let r: Value = serde_json::from_str(&maca_ok(&[
-        "eval", "--checkpoint", out.to_str().unwrap(), "--scenario", "4u2o", "--episodes", "5", "--eas", "on", "--json",
+        "eval",
+        "--checkpoint",
+        out.to_str().unwrap(),
+        "--scenario",
+        "4u2o",
+        "--episodes",
+        "5",
+        "--eas",
+        "on",
+        "--json",
     ]))
     .unwrap();
     assert_eq!(r["scenario"], "4u2o");
     assert_eq!(r["eas"], true);
     // A scenario whose layout differs is refused, and so is resuming on it.
-    let err = maca_err(&["eval", "--checkpoint", out.to_str().unwrap(), "--scenario", "8u4o"]);
+    let err = maca_err(&[
+        "eval",
+        "--checkpoint",
+        out.to_str().unwrap(),
+        "--scenario",
+        "8u4o",
+    ]);
     assert!(err.contains("layout"), "{err}");
-    let err = maca_err(&["train", "--scenario", "8u4o", "--resume", "--steps", "10", "--out", out.to_str().unwrap()]);
+    let err = maca_err(&[
+        "train",
+        "--scenario",
+        "8u4o",
+        "--resume",
+        "--steps",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(err.contains("trained on '2u1o'"), "{err}");
 }
 
@@ -86,13 +168,23 @@ fn damaged_checkpoints_are_refused_or_skipped() {
     let err = maca_err(&["eval", "--checkpoint", out.to_str().unwrap()]);
     assert!(err.contains("truncated"), "{err}");
     std::fs::write(&model, &bytes).unwrap();
-    maca_ok(&["eval", "--checkpoint", out.to_str().unwrap(), "--episodes", "3"]);
+    maca_ok(&[
+        "eval",
+        "--checkpoint",
+        out.to_str().unwrap(),
+        "--episodes",
+        "3",
+    ]);
     let mut flipped = bytes.clone();
     flipped[bytes.len() / 2] ^= 0x55;
     std::fs::write(&model, &flipped).unwrap();
     let err = maca_err(&["eval", "--checkpoint", out.to_str().unwrap()]);
     assert!(err.contains("checksum"), "{err}");
-    let err = maca_err(&["eval", "--checkpoint", dir.path().join("nope").to_str().unwrap()]);
+    let err = maca_err(&[
+        "eval",
+        "--checkpoint",
+        dir.path().join("nope").to_str().unwrap(),
+    ]);
     assert!(err.contains("no such checkpoint"), "{err}");
 }
 
@@ -102,13 +194,43 @@ fn bad_training_input_is_refused() {
     let cfg = dir.path().join("train.toml");
     std::fs::write(&cfg, "gamma = 1.5\n").unwrap();
     let out = dir.path().join("run");
-    let err = maca_err(&["train", "--config", cfg.to_str().unwrap(), "--steps", "10", "--out", out.to_str().unwrap()]);
+    let err = maca_err(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--steps",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(err.contains("gamma"), "{err}");
     std::fs::write(&cfg, "gama = 0.9\n").unwrap();
-    let err = maca_err(&["train", "--config", cfg.to_str().unwrap(), "--steps", "10", "--out", out.to_str().unwrap()]);
+    let err = maca_err(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--steps",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(err.contains("gama"), "{err}");
-    let err = maca_err(&["train", "--batch", "0", "--steps", "10", "--out", out.to_str().unwrap()]);
+    let err = maca_err(&[
+        "train",
+        "--batch",
+        "0",
+        "--steps",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(err.contains("batch"), "{err}");
-    let err = maca_err(&["train", "--stop-at-failure", "2", "--out", out.to_str().unwrap()]);
+    let err = maca_err(&[
+        "train",
+        "--stop-at-failure",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(err.contains("stop-at-failure"), "{err}");
 }
