@@ -239,18 +239,10 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
             .map(|_| rng.random_range(-1.0f32..=1.0))
             .collect();
         let s = pool.step(&actions)?;
-        replay.insert(&TransitionChunk {
-            n,
-            dim,
-            obs,
-            eas: vec![false; actions.len()],
-            actions,
-            rewards: s.rewards.to_vec(),
-            next_obs: s.next_obs.to_vec(),
-            terminated: s.terminated.to_vec(),
-            truncated: s.truncated.to_vec(),
-            ..Default::default()
-        });
+        let eas = vec![false; actions.len()];
+        replay.insert(&TransitionChunk::from_pool_step(
+            0, 0, obs, actions, eas, &s,
+        ));
     }
     let mut batch = Batch::default();
     let mut times = Vec::with_capacity(args.updates as usize);

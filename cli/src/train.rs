@@ -188,19 +188,8 @@ fn acting_loop(a: Acting) -> Result<()> {
         }
         let obs = pool.obs().to_vec();
         let s = pool.step(&actions)?;
-        let chunk = TransitionChunk {
-            worker_id: 0,
-            policy_version: version,
-            n,
-            dim,
-            obs,
-            actions: actions.clone(),
-            eas: changed.clone(),
-            rewards: s.rewards.to_vec(),
-            next_obs: s.next_obs.to_vec(),
-            terminated: s.terminated.to_vec(),
-            truncated: s.truncated.to_vec(),
-        };
+        let chunk =
+            TransitionChunk::from_pool_step(0, version, obs, actions.clone(), changed.clone(), &s);
         if !s.finished.is_empty() {
             stats
                 .episodes

@@ -222,19 +222,8 @@ mod tests {
                         let obs = pool.obs().to_vec();
                         let actions = vec![0.1f32; 4 * n];
                         let s = pool.step(&actions).unwrap();
-                        let chunk = TransitionChunk {
-                            worker_id: w,
-                            policy_version: 0,
-                            n,
-                            dim,
-                            obs,
-                            actions,
-                            eas: vec![false; 4 * n],
-                            rewards: s.rewards.to_vec(),
-                            next_obs: s.next_obs.to_vec(),
-                            terminated: s.terminated.to_vec(),
-                            truncated: s.truncated.to_vec(),
-                        };
+                        let eas = vec![false; actions.len()];
+                        let chunk = TransitionChunk::from_pool_step(w, 0, obs, actions, eas, &s);
                         if tx.send(chunk).is_err() {
                             return;
                         }
@@ -280,18 +269,8 @@ mod tests {
             let obs = pool.obs().to_vec();
             let actions = vec![0.0f32; 4 * n];
             let s = pool.step(&actions).unwrap();
-            let chunk = TransitionChunk {
-                n,
-                dim,
-                obs,
-                actions,
-                eas: vec![false; 4 * n],
-                rewards: s.rewards.to_vec(),
-                next_obs: s.next_obs.to_vec(),
-                terminated: s.terminated.to_vec(),
-                truncated: s.truncated.to_vec(),
-                ..Default::default()
-            };
+            let eas = vec![false; actions.len()];
+            let chunk = TransitionChunk::from_pool_step(0, 0, obs, actions, eas, &s);
             match core.ingest(&chunk).unwrap() {
                 Ingest::Accepted => accepted += 1,
                 Ingest::Backpressure => break accepted,

@@ -37,6 +37,33 @@ pub struct TransitionChunk {
 }
 
 impl TransitionChunk {
+    /// The transitions of one [`maca_sim::EnvPool`] step: `obs` and `actions` are what the
+    /// pool acted on (`envs x n x dim`, `envs x n`), `step` what it returned.
+    pub fn from_pool_step(
+        worker_id: u64,
+        policy_version: u64,
+        obs: Vec<f32>,
+        actions: Vec<f32>,
+        eas: Vec<bool>,
+        step: &maca_sim::PoolStep<'_>,
+    ) -> Self {
+        let envs = step.rewards.len().max(1);
+        let n = actions.len() / envs;
+        Self {
+            worker_id,
+            policy_version,
+            n,
+            dim: if n == 0 { 0 } else { obs.len() / (envs * n) },
+            obs,
+            actions,
+            eas,
+            rewards: step.rewards.to_vec(),
+            next_obs: step.next_obs.to_vec(),
+            terminated: step.terminated.to_vec(),
+            truncated: step.truncated.to_vec(),
+        }
+    }
+
     /// Transitions in the chunk.
     pub fn len(&self) -> usize {
         self.rewards.len()

@@ -257,23 +257,3 @@ pub fn copy_vars(dst: &VarMap, src: &VarMap) -> Result<()> {
     }
     Ok(())
 }
-
-/// Soft target update `dst <- tau src + (1 - tau) dst`.
-pub fn soft_update(dst: &VarMap, src: &VarMap, tau: f64) -> Result<()> {
-    let src = src
-        .data()
-        .lock()
-        .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
-    let dst = dst
-        .data()
-        .lock()
-        .map_err(|_| candle_core::Error::Msg("poisoned".into()))?;
-    for (name, var) in dst.iter() {
-        let s = src
-            .get(name)
-            .ok_or_else(|| candle_core::Error::Msg(format!("missing variable {name}")))?;
-        let next = ((s.as_tensor() * tau)? + (var.as_tensor() * (1.0 - tau))?)?;
-        var.set(&next)?;
-    }
-    Ok(())
-}
