@@ -97,12 +97,13 @@ pub(crate) struct RolloutArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct TrainArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
-    #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
-    pub(crate) scenario: String,
-    /// Credit assignment.
-    #[arg(long, value_enum, default_value_t = Algo::Maca, env = "MACA_ALGO")]
-    pub(crate) algo: Algo,
+    /// Scenario name (<N>u<M>o) or path to a TOML scenario file [default: 3u1o; with
+    /// --resume, the checkpoint's].
+    #[arg(long, env = "MACA_SCENARIO")]
+    pub(crate) scenario: Option<String>,
+    /// Credit assignment [default: maca; with --resume, the checkpoint's].
+    #[arg(long, value_enum, env = "MACA_ALGO")]
+    pub(crate) algo: Option<Algo>,
     /// Actor update (default chosen by measurement, see BENCHMARKS.md).
     #[arg(long, value_enum)]
     pub(crate) actor_update: Option<ActorMode>,
@@ -118,8 +119,9 @@ pub(crate) struct TrainArgs {
     /// Run directory.
     #[arg(long, env = "MACA_OUT")]
     pub(crate) out: Option<PathBuf>,
-    /// Continue from the newest checkpoint in --out.
-    #[arg(long)]
+    /// Continue from the newest checkpoint in --out (scenario, algorithm and hyper-parameters
+    /// come from it).
+    #[arg(long, requires = "out")]
     pub(crate) resume: bool,
     /// Master seed (networks, sampling, environment seeds); recorded in config.toml.
     #[arg(long, default_value_t = 0, env = "MACA_SEED")]

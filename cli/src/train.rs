@@ -74,7 +74,9 @@ fn build_config(args: &TrainArgs, base: Option<TrainConfig>) -> Result<TrainConf
         // TrainConfig's defaults are the measured ones (BENCHMARKS.md, "Training defaults").
         (None, None) => TrainConfig::default(),
     };
-    cfg.credit = Credit::by_name(args.algo.name()).unwrap_or(Credit::Maca);
+    if let Some(a) = args.algo {
+        cfg.credit = Credit::by_name(a.name()).unwrap_or(Credit::Maca);
+    }
     if let Some(m) = args.actor_update {
         cfg.actor_update = match m {
             ActorMode::Pg => ActorUpdate::Pg,
@@ -230,7 +232,8 @@ fn default_out(args: &TrainArgs, scenario: &Scenario) -> PathBuf {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs())
         .unwrap_or(0);
-    PathBuf::from("runs").join(format!("{}-{}-{stamp}", scenario.name, args.algo.name()))
+    let algo = args.algo.map_or("maca", |a| a.name());
+    PathBuf::from("runs").join(format!("{}-{algo}-{stamp}", scenario.name))
 }
 
 pub(crate) fn run(args: &TrainArgs) -> Result<()> {
@@ -239,11 +242,18 @@ pub(crate) fn run(args: &TrainArgs) -> Result<()> {
     {
         bail!("--stop-at-failure must be a fraction in [0, 1], got {f}");
     }
-    let scenario_arg = Scenario::resolve(&args.scenario)?;
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| default_out(args, &scenario_arg));
+    let scenario_arg = args
+        .scenario
+        .as_deref()
+        .map(Scenario::resolve)
+        .transpose()?;
+    let out = match &args.out {
+        Some(o) => o.clone(),
+        None => default_out(
+            args,
+            scenario_arg.as_ref().unwrap_or(&Scenario::named("3u1o")?),
+        ),
+    };
     let ck_root = out.join("checkpoint");
 
     // Resume: the scenario and config come from the checkpoint; flags that differ are refused.
@@ -253,7 +263,10 @@ pub(crate) fn run(args: &TrainArgs) -> Result<()> {
         for s in &l.skipped {
             eprintln!("warning: skipped a damaged checkpoint: {s}");
         }
-        if l.meta.layout != scenario_arg.layout() || l.meta.scenario.n_uavs != scenario_arg.n_uavs {
+        if let Some(scenario_arg) = &scenario_arg
+            && (l.meta.layout != scenario_arg.layout()
+                || l.meta.scenario.n_uavs != scenario_arg.n_uavs)
+        {
             bail!(
                 "--resume: the checkpoint in {} was trained on '{}' ({} UAVs, observation dim {}), \
                  not '{}' ({} UAVs, dim {})",
@@ -276,9 +289,11 @@ pub(crate) fn run(args: &TrainArgs) -> Result<()> {
         }
         None
     };
-    let scenario = resumed
-        .as_ref()
-        .map_or(scenario_arg.clone(), |l| l.meta.scenario.clone());
+    let scenario = match (&resumed, scenario_arg) {
+        (Some(l), _) => l.meta.scenario.clone(),
+        (None, Some(s)) => s,
+        (None, None) => Scenario::named("3u1o")?,
+    };
     let cfg = build_config(args, resumed.as_ref().map(|l| l.meta.config.clone()))?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
     let net = net_config(&cfg, &scenario);
@@ -694,8 +709,8 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
         }
     };
     let train = TrainArgs {
-        scenario: args.scenario.clone(),
-        algo: args.algo,
+        scenario: Some(args.scenario.clone()),
+        algo: Some(args.algo),
         actor_update: None,
         time_limit: Some(args.time_limit),
         steps: None,

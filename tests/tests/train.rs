@@ -86,10 +86,9 @@ fn train_leaves_a_complete_run_directory_and_resumes() {
         out.to_str().unwrap(),
     ]);
     assert!(err.contains("--resume"), "{err}");
+    // Scenario and algorithm come from the checkpoint when not given.
     maca_ok(&[
         "train",
-        "--scenario",
-        "2u1o",
         "--steps",
         "8000",
         "--batch",
@@ -104,6 +103,8 @@ fn train_leaves_a_complete_run_directory_and_resumes() {
     let meta2 = latest_meta(&out);
     assert!(meta2["counters"]["updates"].as_u64().unwrap() > updates);
     assert!(meta2["env_steps"].as_u64().unwrap() > steps);
+    assert_eq!(meta2["scenario"]["name"], "2u1o");
+    assert_eq!(meta2["config"]["credit"]["method"], "maca");
     assert!(
         meta2["counters"]["policy_version"].as_u64().unwrap()
             >= meta["counters"]["policy_version"].as_u64().unwrap()
