@@ -450,6 +450,14 @@ fn save_checkpoint(
     Ok(checkpoint::save(root, &meta, &core.trainer().all_bytes()?)?)
 }
 
+/// Mean return and failure rate of the recent training episodes (0 when there are none).
+fn return_and_failure_rate(episodes: &[EpisodeMetrics]) -> (f64, f64) {
+    let count = episodes.len().max(1) as f64;
+    let ret = episodes.iter().map(|e| e.episode_return).sum::<f64>() / count;
+    let fail = episodes.iter().filter(|e| e.failed()).count() as f64 / count;
+    (ret, fail)
+}
+
 struct Summary {
     elapsed_s: f64,
     reason: &'static str,
@@ -598,10 +606,7 @@ fn learn(
             }
             let c = core.counters();
             let l = core.last_losses();
-            let train_ret =
-                recent.iter().map(|e| e.episode_return).sum::<f64>() / recent.len().max(1) as f64;
-            let train_fail =
-                recent.iter().filter(|e| e.failed()).count() as f64 / recent.len().max(1) as f64;
+            let (train_ret, train_fail) = return_and_failure_rate(&recent);
             let wall = wall0 + start.elapsed().as_secs_f64();
             writeln!(
                 metrics,
@@ -653,10 +658,7 @@ fn learn(
         if last_bar.elapsed() >= Duration::from_millis(500) {
             last_bar = Instant::now();
             let c = core.counters();
-            let ret =
-                recent.iter().map(|e| e.episode_return).sum::<f64>() / recent.len().max(1) as f64;
-            let fail =
-                recent.iter().filter(|e| e.failed()).count() as f64 / recent.len().max(1) as f64;
+            let (ret, fail) = return_and_failure_rate(&recent);
             let ev = last_eval_report.as_ref().map_or("-".to_owned(), |r| {
                 format!("{:.0}%", 100.0 * r.failure_rate)
             });

@@ -92,9 +92,7 @@ impl RateLimiter {
 
     /// Whether `count` transitions may be sampled now (counts a refusal).
     pub fn try_sample(&mut self, count: u64) -> bool {
-        let lower = self.cfg.min_size as f64 * self.cfg.samples_per_insert - self.cfg.error_buffer;
-        let ok = self.state.inserts >= self.cfg.min_size
-            && self.diff(self.state.inserts, self.state.samples + count) >= lower;
+        let ok = self.can_sample(count);
         if ok {
             self.state.samples += count;
         } else {

@@ -121,47 +121,19 @@ impl Trainer {
         ])?)
     }
 
-    /// Loads every network from a checkpoint buffer; shapes are checked before anything
-    /// changes, per network.
+    /// Loads every network from a checkpoint buffer; all four are checked (names, shapes,
+    /// finiteness) before anything changes.
     pub fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<(), LearnerError> {
         let t = weights::from_bytes(bytes, &self.device)?;
-        // Check all four first, so a partial file changes nothing.
-        let probe = |vars: &candle_nn::VarMap, prefix: &str| -> Result<(), LearnerError> {
-            let data = vars
-                .data()
-                .lock()
-                .map_err(|_| LearnerError::InvalidChunk("lock".into()))?;
-            for (name, var) in data.iter() {
-                let key = format!("{prefix}{name}");
-                match t.get(&key) {
-                    Some(x) if x.dims() == var.dims() => {}
-                    Some(x) => {
-                        return Err(maca_policy::PolicyError::Weights(format!(
-                            "tensor {key} has shape {:?}, expected {:?}: the checkpoint is of \
-                             another scenario or layout",
-                            x.dims(),
-                            var.dims()
-                        ))
-                        .into());
-                    }
-                    None => {
-                        return Err(maca_policy::PolicyError::Weights(format!(
-                            "missing tensor {key}"
-                        ))
-                        .into());
-                    }
-                }
-            }
-            Ok(())
-        };
-        probe(&self.actor.vars, "actor.")?;
-        probe(&self.critic.vars, "critic.")?;
-        probe(&self.target_actor.vars, "target_actor.")?;
-        probe(&self.target_critic.vars, "target_critic.")?;
-        weights::load_into(&self.actor.vars, &t, "actor.")?;
-        weights::load_into(&self.critic.vars, &t, "critic.")?;
-        weights::load_into(&self.target_actor.vars, &t, "target_actor.")?;
-        weights::load_into(&self.target_critic.vars, &t, "target_critic.")?;
+        weights::load_groups(
+            &[
+                ("actor.", &self.actor.vars),
+                ("critic.", &self.critic.vars),
+                ("target_actor.", &self.target_actor.vars),
+                ("target_critic.", &self.target_critic.vars),
+            ],
+            &t,
+        )?;
         Ok(())
     }
 

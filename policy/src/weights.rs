@@ -40,31 +40,47 @@ pub fn load_into(
     tensors: &HashMap<String, Tensor>,
     prefix: &str,
 ) -> Result<(), PolicyError> {
-    let data = vars
-        .data()
-        .lock()
-        .map_err(|_| PolicyError::Weights("poisoned lock".into()))?;
-    let mut staged = Vec::with_capacity(data.len());
-    for (name, var) in data.iter() {
-        let key = format!("{prefix}{name}");
-        let t = tensors
-            .get(&key)
-            .ok_or_else(|| PolicyError::Weights(format!("missing tensor {key}")))?;
-        if t.dims() != var.dims() {
-            return Err(PolicyError::Weights(format!(
-                "tensor {key} has shape {:?}, the network expects {:?} (another scenario or \
-                 layout?)",
-                t.dims(),
-                var.dims()
-            )));
+    load_groups(&[(prefix, vars)], tensors)
+}
+
+/// [`load_into`] for several `(prefix, vars)` groups at once: every group is checked before
+/// any variable changes, so a file that fits one network but not the next changes nothing.
+pub fn load_groups(
+    groups: &[(&str, &VarMap)],
+    tensors: &HashMap<String, Tensor>,
+) -> Result<(), PolicyError> {
+    let locked = groups
+        .iter()
+        .map(|(prefix, vars)| {
+            vars.data()
+                .lock()
+                .map(|data| (*prefix, data))
+                .map_err(|_| PolicyError::Weights("poisoned lock".into()))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut staged = Vec::new();
+    for (prefix, data) in &locked {
+        for (name, var) in data.iter() {
+            let key = format!("{prefix}{name}");
+            let t = tensors
+                .get(&key)
+                .ok_or_else(|| PolicyError::Weights(format!("missing tensor {key}")))?;
+            if t.dims() != var.dims() {
+                return Err(PolicyError::Weights(format!(
+                    "tensor {key} has shape {:?}, the network expects {:?} (another scenario or \
+                     layout?)",
+                    t.dims(),
+                    var.dims()
+                )));
+            }
+            let sum: f32 = t.abs()?.sum_all()?.to_scalar()?;
+            if !sum.is_finite() {
+                return Err(PolicyError::Weights(format!(
+                    "tensor {key} has non-finite values"
+                )));
+            }
+            staged.push((var, t));
         }
-        let sum: f32 = t.abs()?.sum_all()?.to_scalar()?;
-        if !sum.is_finite() {
-            return Err(PolicyError::Weights(format!(
-                "tensor {key} has non-finite values"
-            )));
-        }
-        staged.push((var, t));
     }
     for (var, t) in staged {
         var.set(t)?;
