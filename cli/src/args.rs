@@ -3,6 +3,8 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+pub(crate) use maca_learner::run::{ActorMode, Algo, Toggle, TrainFlags};
+pub(crate) use maca_learner::service::Transport;
 
 /// Train, evaluate and benchmark cooperative collision avoidance for UAV swarms (MACA).
 ///
@@ -27,13 +29,19 @@ pub(crate) enum Command {
     ///
     /// Example: maca eval --policy straight --scenario 3u1o --episodes 100 --eas on
     Eval(EvalArgs),
-    /// Train a swarm policy (in-process: learner core + environment thread, no network).
+    /// Train a swarm policy: in this process (--workers 0), or as a learner service with N
+    /// local rollout-worker processes (--workers N, over shm or gRPC).
     ///
     /// Leaves runs/NAME/ with config.toml, checkpoint/, metrics.csv (learning curve) and
     /// eval.json (100 seeded episodes without EAS; eval_eas.json with EAS).
     ///
     /// Example: maca train --scenario 3u1o --algo maca --time-limit 5m --out runs/3u1o-maca
     Train(TrainArgs),
+    /// Show a running learner's training status (over gRPC): progress, losses, rate limiter,
+    /// connected workers and their lag.
+    ///
+    /// Example: maca status --learner http://127.0.0.1:50051 --follow
+    Status(StatusArgs),
     /// Draw figures.
     Plot {
         #[command(subcommand)]
@@ -53,21 +61,6 @@ pub(crate) enum PolicyKind {
     Straight,
     /// Uniform random actions in [-1, 1], seeded by the episode.
     Random,
-}
-
-/// A switch written `on` or `off`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub(crate) enum Toggle {
-    /// Enabled.
-    On,
-    /// Disabled.
-    Off,
-}
-
-impl Toggle {
-    pub(crate) fn is_on(self) -> bool {
-        self == Toggle::On
-    }
 }
 
 #[derive(Debug, Args)]
@@ -97,66 +90,36 @@ pub(crate) struct RolloutArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct TrainArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file [default: 3u1o; with
-    /// --resume, the checkpoint's].
-    #[arg(long, env = "MACA_SCENARIO")]
-    pub(crate) scenario: Option<String>,
-    /// Credit assignment [default: maca; with --resume, the checkpoint's].
-    #[arg(long, value_enum, env = "MACA_ALGO")]
-    pub(crate) algo: Option<Algo>,
-    /// Actor update (default chosen by measurement, see BENCHMARKS.md).
-    #[arg(long, value_enum)]
-    pub(crate) actor_update: Option<ActorMode>,
-    /// Stop after this much wall time (e.g. 90s, 5m, 1h).
-    #[arg(long, value_parser = humantime::parse_duration)]
-    pub(crate) time_limit: Option<std::time::Duration>,
-    /// Stop after this many environment (swarm) steps.
+    #[command(flatten)]
+    pub(crate) flags: TrainFlags,
+    /// Local rollout-worker processes to start. 0 acts in this process (one acting thread,
+    /// no network: the fastest on a single small machine); N >= 1 serves the learner over gRPC
+    /// (--listen) and starts N `rollout-worker` processes, and remote workers may join.
+    #[arg(long, default_value_t = 0, env = "MACA_WORKERS",
+          value_parser = clap::value_parser!(u32).range(0..=256))]
+    pub(crate) workers: u32,
+    /// What carries experience and weights between the learner and the local workers: shm
+    /// (iceoryx2 shared memory, same host) or grpc. Status is always over gRPC.
+    #[arg(long, value_enum, default_value_t = Transport::Shm, env = "MACA_TRANSPORT")]
+    pub(crate) transport: Transport,
+    /// Address the learner's gRPC service listens on with --workers >= 1 (port 0 picks a free
+    /// port; it is printed and written to runs/NAME/learner.addr).
+    #[arg(long, default_value = "127.0.0.1:0", env = "MACA_LISTEN")]
+    pub(crate) listen: std::net::SocketAddr,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct StatusArgs {
+    /// The learner's gRPC URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051", env = "MACA_LEARNER")]
+    pub(crate) learner: String,
+    /// Keep printing the status (WatchStatus) until the learner stops.
     #[arg(long)]
-    pub(crate) steps: Option<u64>,
-    /// Stop as soon as the periodic evaluation's failure rate is at most this (e.g. 0.05).
-    #[arg(long)]
-    pub(crate) stop_at_failure: Option<f64>,
-    /// Run directory.
-    #[arg(long, env = "MACA_OUT")]
-    pub(crate) out: Option<PathBuf>,
-    /// Continue from the newest checkpoint in --out (scenario, algorithm and hyper-parameters
-    /// come from it).
-    #[arg(long, requires = "out")]
-    pub(crate) resume: bool,
-    /// Master seed (networks, sampling, environment seeds); recorded in config.toml.
-    #[arg(long, default_value_t = 0, env = "MACA_SEED")]
-    pub(crate) seed: u64,
-    /// Environments stepped together by the acting thread.
-    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(1..=4096))]
-    pub(crate) envs: u32,
-    /// Filter actions with EAS during training (default chosen by measurement).
-    #[arg(long, value_enum)]
-    pub(crate) eas: Option<Toggle>,
-    /// TOML file with training hyper-parameters (fields of TrainConfig; flags override it).
-    #[arg(long)]
-    pub(crate) config: Option<PathBuf>,
-    /// Transitions sampled per transition inserted (replay ratio).
-    #[arg(long)]
-    pub(crate) samples_per_insert: Option<f64>,
-    /// Transitions per update.
-    #[arg(long)]
-    pub(crate) batch: Option<usize>,
-    /// Actor learning rate.
-    #[arg(long)]
-    pub(crate) lr_actor: Option<f64>,
-    /// Critic learning rate.
-    #[arg(long)]
-    pub(crate) lr_critic: Option<f64>,
-    /// Seconds between periodic evaluations (100 seeded episodes, greedy, no EAS).
-    #[arg(long, default_value = "15s", value_parser = humantime::parse_duration)]
-    pub(crate) eval_every: std::time::Duration,
-    /// Seconds between checkpoints.
-    #[arg(long, default_value = "60s", value_parser = humantime::parse_duration)]
-    pub(crate) checkpoint_every: std::time::Duration,
-    /// No progress bar (log lines instead).
-    #[arg(long)]
-    pub(crate) quiet: bool,
-    /// Print the final eval JSON on stdout.
+    pub(crate) follow: bool,
+    /// Interval of --follow.
+    #[arg(long, default_value = "1s", value_parser = humantime::parse_duration)]
+    pub(crate) interval: std::time::Duration,
+    /// One JSON object per status on stdout.
     #[arg(long)]
     pub(crate) json: bool,
 }
@@ -258,39 +221,6 @@ pub(crate) struct BenchE2eArgs {
     /// Print JSON on stdout.
     #[arg(long)]
     pub(crate) json: bool,
-}
-
-/// The actor update mode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub(crate) enum ActorMode {
-    /// Score function with fresh Gaussian joint actions (paper Eq. 3).
-    Pg,
-    /// Deterministic gradient through the critic (the authors' code).
-    Dpg,
-}
-
-/// Credit assignment.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub(crate) enum Algo {
-    /// MACA's null-agent counterfactual baseline.
-    Maca,
-    /// COMA's sampled baseline (K = 10).
-    Coma,
-    /// Shapley values (exact for N <= 6).
-    Shapley,
-    /// No baseline (control).
-    None,
-}
-
-impl Algo {
-    pub(crate) fn name(self) -> &'static str {
-        match self {
-            Algo::Maca => "maca",
-            Algo::Coma => "coma",
-            Algo::Shapley => "shapley",
-            Algo::None => "none",
-        }
-    }
 }
 
 #[derive(Debug, Args)]

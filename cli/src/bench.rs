@@ -305,7 +305,7 @@ pub(crate) fn decision(args: &crate::args::BenchDecisionArgs) -> Result<()> {
     use maca_sim::rollout::Policy;
     let (scenario, mut policy) = match &args.checkpoint {
         Some(dir) => {
-            let ck = crate::train::load_checkpoint_policy(dir)?;
+            let ck = maca_learner::driver::load_checkpoint_policy(dir)?;
             (ck.0, ck.1)
         }
         None => {

@@ -11,7 +11,7 @@ pub(crate) fn run(args: &EvalArgs) -> Result<()> {
     let (scenario, mut policy): (Scenario, Box<dyn maca_sim::rollout::Policy>) =
         match &args.checkpoint {
             Some(dir) => {
-                let (trained_on, policy) = crate::train::load_checkpoint_policy(dir)?;
+                let (trained_on, policy) = maca_learner::driver::load_checkpoint_policy(dir)?;
                 let scenario = match &args.scenario {
                     Some(s) => Scenario::resolve(s)?,
                     None => trained_on.clone(),

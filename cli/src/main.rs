@@ -11,9 +11,11 @@
 
 mod args;
 mod bench;
+mod distributed;
 mod eval;
 mod plot;
 mod rollout;
+mod status;
 mod train;
 
 use std::process::ExitCode;
@@ -42,6 +44,7 @@ fn main() -> ExitCode {
         Command::Rollout(a) => rollout::run(&a),
         Command::Eval(a) => eval::run(&a),
         Command::Train(a) => train::run(&a),
+        Command::Status(a) => status::run(&a),
         Command::Plot {
             what: PlotCommand::Trajectory(a),
         } => plot::trajectory(&a),

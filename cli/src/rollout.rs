@@ -1,9 +1,6 @@
 //! `maca rollout`: one seeded episode, optionally recorded as a trace.
 
-use std::io::Write;
-use std::path::Path;
-
-use anyhow::{Context, Result};
+use anyhow::Result;
 use maca_sim::rollout::{Policy, RandomPolicy, Straight, run_episode};
 use maca_sim::{EpisodeMetrics, MacaEnv, Scenario};
 
@@ -21,7 +18,7 @@ pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
     let scenario = Scenario::resolve(&args.scenario)?;
     let mut policy: Box<dyn Policy> = match &args.checkpoint {
         Some(dir) => {
-            let (trained_on, p) = crate::train::load_checkpoint_policy(dir)?;
+            let (trained_on, p) = maca_learner::driver::load_checkpoint_policy(dir)?;
             if trained_on.layout() != scenario.layout() {
                 anyhow::bail!(
                     "the checkpoint was trained on '{}' (observation dimension {}); '{}' has {}",
@@ -38,7 +35,7 @@ pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
     let mut env = MacaEnv::new(scenario.clone())?;
     let run = run_episode(&mut env, policy.as_mut(), args.seed, args.eas.is_on(), true)?;
     if let (Some(path), Some(trace)) = (&args.trace, &run.trace) {
-        write_json_atomically(path, trace)?;
+        maca_learner::driver::write_json_atomically(path, trace)?;
     }
     if args.json {
         println!("{}", serde_json::to_string(&run.metrics)?);
@@ -78,33 +75,4 @@ fn print_summary(scenario: &Scenario, policy: &str, eas: bool, m: &EpisodeMetric
         m.energy_kj
     );
     println!("  EAS interventions    {}", m.eas_interventions);
-}
-
-/// Writes `value` as JSON to a temporary file beside `path`, then renames it into place, so a
-/// reader never sees half a file.
-pub(crate) fn write_json_atomically<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let write = || -> Result<()> {
-        let mut f = std::io::BufWriter::new(
-            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?,
-        );
-        serde_json::to_writer(&mut f, value)?;
-        f.write_all(b"\n")?;
-        f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-        std::fs::rename(&tmp, path)
-            .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
-        Ok(())
-    };
-    write().inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
-    })
 }

@@ -9,6 +9,9 @@ pub enum LearnerError {
     /// A chunk of experience is malformed; nothing of it reached replay.
     #[error("invalid experience chunk: {0}")]
     InvalidChunk(String),
+    /// A flag or run directory is unusable; the message says what to do.
+    #[error("{0}")]
+    Usage(String),
     /// A configuration value is unusable.
     #[error("invalid training config `{field}`: {reason}")]
     Config {
@@ -40,6 +43,20 @@ pub enum LearnerError {
     /// The networks failed.
     #[error(transparent)]
     Policy(#[from] maca_policy::PolicyError),
+    /// A file of the run directory could not be written or read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path involved.
+        path: String,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The simulator refused (evaluation episodes).
+    #[error(transparent)]
+    Sim(#[from] maca_sim::SimError),
+    /// The scenario is unusable.
+    #[error(transparent)]
+    Scenario(#[from] maca_sim::ScenarioError),
     /// candle failed.
     #[error("tensor error: {0}")]
     Candle(#[from] candle_core::Error),

@@ -11,10 +11,15 @@
 pub mod checkpoint;
 pub mod config;
 pub mod core;
+pub mod driver;
 pub mod error;
 pub mod limiter;
 pub mod replay;
+pub mod run;
+pub mod service;
+pub mod shm;
 pub mod trainer;
+pub mod wire;
 
 pub use crate::config::{ActorUpdate, ExploreConfig, TrainConfig};
 pub use crate::core::{CoreCounters, Ingest, LearnerCore, PolicySnapshot};

@@ -1,6 +1,8 @@
-//! `maca-worker`: a rollout worker.
+//! `maca-worker`: the rollout worker (DESIGN.md).
 //!
-//! Role (see `DESIGN.md`): runs `--envs K` environments of `maca-sim` in an
-//! `maca_sim::EnvPool`, acts with batched actor inference, exploration and EAS, and streams
-//! trajectory chunks to the learner over gRPC or iceoryx2. Empty until the distributed-service
-//! issue lands.
+//! Runs `--envs K` environments of `maca-sim` in an [`maca_sim::EnvPool`], acts with the newest
+//! actor, exploration and EAS ([`acting`]), and streams trajectory chunks to the learner over
+//! gRPC or iceoryx2, reconnecting when the learner goes away ([`worker`]).
+
+pub mod acting;
+pub mod worker;

@@ -1,0 +1,631 @@
+//! The learner loop around the sans-IO core, shared by every transport.
+//!
+//! A [`Driver`] takes [`Experience`] from a bounded channel (filled by `maca train`'s in-process
+//! acting thread, the gRPC service or the iceoryx2 reader), ingests it under the rate limiter,
+//! trains, publishes actor weights through a callback, evaluates the greedy policy on 100
+//! validation seeds every `eval_every`, writes `metrics.csv`, keeps the best validated policy
+//! under `best/`, checkpoints every `checkpoint_every`, and publishes a [`DriverStatus`] for
+//! `GetStatus`. [`Driver::finish`] writes the final checkpoint and `eval.json`.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use maca_policy::plain::ActorPolicy;
+use maca_policy::{NetConfig, PlainActor, weights};
+use maca_sim::rollout::evaluate;
+use maca_sim::{EpisodeMetrics, EvalReport, Scenario};
+use serde::Serialize;
+
+use crate::checkpoint::{self, CheckpointMeta};
+use crate::config::TrainConfig;
+use crate::core::{CoreCounters, Ingest, LearnerCore, PolicySnapshot};
+use crate::error::LearnerError;
+use crate::replay::TransitionChunk;
+use crate::trainer::Losses;
+
+/// Seeds of the periodic (validation) evaluation: disjoint from the test seeds 0..99 of
+/// `eval.json` and `maca eval`, and from the training episodes (which start at 1,000,000), so
+/// picking the best policy on them does not select on the test set.
+pub const VALIDATION_SEED: u64 = 2_000_000_000;
+/// Seed of the first training episode of a fresh run.
+pub const FIRST_TRAINING_SEED: u64 = 1_000_000;
+
+/// One finished training episode, as workers report it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeSummary {
+    /// Return.
+    pub episode_return: f64,
+    /// Collision or timeout.
+    pub failed: bool,
+    /// Steps.
+    pub steps: u32,
+}
+
+impl From<&EpisodeMetrics> for EpisodeSummary {
+    fn from(m: &EpisodeMetrics) -> Self {
+        Self {
+            episode_return: m.episode_return,
+            failed: m.failed(),
+            steps: m.length,
+        }
+    }
+}
+
+/// What arrives at the learner: transitions and the episodes they finished.
+#[derive(Debug, Clone, Default)]
+pub struct Experience {
+    /// Validated transitions.
+    pub chunk: TransitionChunk,
+    /// Episodes that ended within the chunk.
+    pub episodes: Vec<EpisodeSummary>,
+}
+
+/// The network widths of `cfg` for `sc`.
+pub fn net_config(cfg: &TrainConfig, sc: &Scenario) -> NetConfig {
+    NetConfig {
+        actor_hidden: cfg.actor_hidden,
+        critic_hidden: cfg.critic_hidden,
+        ..NetConfig::paper(sc.layout().dim, sc.n_uavs)
+    }
+}
+
+/// Evaluates actor weights greedily on 100 seeded episodes from `first_seed`.
+pub fn greedy_eval(
+    scenario: &Scenario,
+    net: &NetConfig,
+    actor_bytes: &[u8],
+    name: &str,
+    eas: bool,
+    first_seed: u64,
+) -> Result<EvalReport, LearnerError> {
+    let actor = weights::plain_actor_from_bytes(net, actor_bytes)?;
+    let mut policy = ActorPolicy::new(actor, name);
+    Ok(evaluate(scenario, &mut policy, 100, first_seed, eas)?.0)
+}
+
+/// Loads the greedy policy of a checkpoint: `(scenario it was trained on, policy)`.
+pub fn load_checkpoint_policy(path: &Path) -> Result<(Scenario, ActorPolicy), LearnerError> {
+    let loaded = checkpoint::load_latest(path)?;
+    for s in &loaded.skipped {
+        tracing::warn!("skipped a damaged checkpoint: {s}");
+    }
+    let meta = &loaded.meta;
+    let net = net_config(&meta.config, &meta.scenario);
+    let tensors = weights::from_bytes(&loaded.weights, &candle_core::Device::Cpu)?;
+    let actor =
+        PlainActor::from_tensors(&net, |name| tensors.get(&format!("actor.{name}")).cloned())
+            .map_err(|e| LearnerError::Checkpoint {
+                path: loaded.dir.display().to_string(),
+                reason: format!("actor weights: {e}"),
+            })?;
+    Ok((
+        meta.scenario.clone(),
+        ActorPolicy::new(actor, meta.config.credit.name()),
+    ))
+}
+
+/// Writes `value` as JSON to a temporary file beside `path`, then renames it into place, so a
+/// reader never sees half a file.
+pub fn write_json_atomically<T: Serialize>(path: &Path, value: &T) -> Result<(), LearnerError> {
+    let io = |e: std::io::Error| LearnerError::Io {
+        path: path.display().to_string(),
+        source: e,
+    };
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    fs::create_dir_all(dir).map_err(io)?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let write = || -> std::io::Result<()> {
+        let mut f = std::io::BufWriter::new(fs::File::create(&tmp)?);
+        serde_json::to_writer(&mut f, value).map_err(std::io::Error::other)?;
+        f.write_all(b"\n")?;
+        f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        fs::rename(&tmp, path)
+    };
+    write().map_err(|e| {
+        let _ = fs::remove_file(&tmp);
+        io(e)
+    })
+}
+
+/// When to stop and how often to evaluate and checkpoint.
+#[derive(Debug, Clone)]
+pub struct DriverOptions {
+    /// Run directory (`metrics.csv`, `checkpoint/`, `best/`, `eval*.json`).
+    pub out: PathBuf,
+    /// Validation interval (counted from the end of the previous evaluation).
+    pub eval_every: Duration,
+    /// Checkpoint interval.
+    pub checkpoint_every: Duration,
+    /// Stop after this much wall time.
+    pub time_limit: Option<Duration>,
+    /// Stop after this many environment steps (of the whole run).
+    pub steps: Option<u64>,
+    /// Stop once validation failure is at most this.
+    pub stop_at_failure: Option<f64>,
+    /// Show a progress bar on stderr (otherwise log each evaluation).
+    pub progress: bool,
+    /// Stop when the experience channel closes (in-process acting) instead of waiting.
+    pub stop_when_disconnected: bool,
+}
+
+/// The latest validation evaluation.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct EvalPoint {
+    /// Run wall time.
+    pub wall_s: f64,
+    /// Updates when evaluated.
+    pub updates: u64,
+    /// Failure rate.
+    pub failure_rate: f64,
+    /// Mean return.
+    pub mean_return: f64,
+    /// Episodes.
+    pub episodes: u32,
+}
+
+/// What the driver reports for the status RPCs.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DriverStatus {
+    /// Core counters.
+    pub counters: CoreCounters,
+    /// Transitions in replay.
+    pub replay_len: u64,
+    /// Losses of the last update.
+    pub losses: Losses,
+    /// Updates per second (last ~2 s).
+    pub updates_per_s: f64,
+    /// Transitions ingested per second (last ~2 s).
+    pub transitions_per_s: f64,
+    /// Environment steps of the run (transitions received, over resumes).
+    pub env_steps: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Mean return of the last 200 training episodes.
+    pub recent_return: f64,
+    /// Failure rate of the last 200 training episodes.
+    pub recent_failure_rate: f64,
+    /// Episodes those two are over.
+    pub recent_episodes: u32,
+    /// Latest validation evaluation.
+    pub latest_eval: Option<EvalPoint>,
+    /// "waiting for data", "training" or "stopping".
+    pub state: &'static str,
+    /// Run wall time, seconds (over resumes).
+    pub wall_s: f64,
+}
+
+/// Why the loop ended and when the target was first met.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    /// Seconds this session ran.
+    pub elapsed_s: f64,
+    /// Why it stopped.
+    pub reason: &'static str,
+    /// Run wall time when validation first met the target (default 5 %).
+    pub first_target_s: Option<f64>,
+}
+
+/// Test-seed evaluations written at the end of a run.
+#[derive(Debug, Clone)]
+pub struct FinalReport {
+    /// Best validated policy, no EAS (`eval.json`).
+    pub best_no_eas: EvalReport,
+    /// Best validated policy, with EAS (`eval_eas.json`).
+    pub best_with_eas: EvalReport,
+    /// Last policy, no EAS (`eval_last.json`).
+    pub last: EvalReport,
+}
+
+/// Publishes new weights to wherever actors are.
+pub type PublishFn = Box<dyn FnMut(&PolicySnapshot, u64) + Send>;
+
+/// The learner loop.
+pub struct Driver {
+    core: LearnerCore,
+    scenario: Scenario,
+    net: NetConfig,
+    opts: DriverOptions,
+    status: Arc<Mutex<DriverStatus>>,
+    /// Seed the next episode (or the next worker's block of episodes) starts from.
+    next_env_seed: Arc<AtomicU64>,
+    publish: PublishFn,
+    env_steps: u64,
+    episodes: u64,
+    wall0: f64,
+}
+
+impl std::fmt::Debug for Driver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Driver")
+            .field("scenario", &self.scenario.name)
+            .field("env_steps", &self.env_steps)
+            .field("out", &self.opts.out)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Where a driver resumes from.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Resume {
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Episodes so far.
+    pub episodes: u64,
+    /// Wall time so far.
+    pub wall_s: f64,
+}
+
+impl Driver {
+    /// A driver of `core` for `scenario`.
+    pub fn new(
+        core: LearnerCore,
+        scenario: Scenario,
+        opts: DriverOptions,
+        resume: Resume,
+        next_env_seed: Arc<AtomicU64>,
+        publish: PublishFn,
+    ) -> Self {
+        let net = net_config(core.config(), &scenario);
+        Self {
+            core,
+            scenario,
+            net,
+            opts,
+            status: Arc::new(Mutex::new(DriverStatus {
+                state: "waiting for data",
+                env_steps: resume.env_steps,
+                episodes: resume.episodes,
+                wall_s: resume.wall_s,
+                ..DriverStatus::default()
+            })),
+            next_env_seed,
+            publish,
+            env_steps: resume.env_steps,
+            episodes: resume.episodes,
+            wall0: resume.wall_s,
+        }
+    }
+
+    /// The status the loop keeps up to date.
+    pub fn status(&self) -> Arc<Mutex<DriverStatus>> {
+        Arc::clone(&self.status)
+    }
+
+    /// The core.
+    pub fn core(&self) -> &LearnerCore {
+        &self.core
+    }
+
+    /// The network widths.
+    pub fn net(&self) -> &NetConfig {
+        &self.net
+    }
+
+    /// Environment steps so far.
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+
+    /// Writes a checkpoint of the current state under `root`.
+    pub fn save_checkpoint(&self, root: &Path, wall_s: f64) -> Result<PathBuf, LearnerError> {
+        let meta = CheckpointMeta {
+            format: checkpoint::FORMAT,
+            scenario: self.scenario.clone(),
+            layout: self.scenario.layout(),
+            config: self.core.config().clone(),
+            counters: self.core.counters(),
+            env_steps: self.env_steps,
+            episodes: self.episodes,
+            next_env_seed: self.next_env_seed.load(Ordering::SeqCst),
+            wall_s,
+            model_bytes: 0,
+            model_fnv64: 0,
+        };
+        checkpoint::save(root, &meta, &self.core.trainer().all_bytes()?)
+    }
+
+    fn publish_now(&mut self, snap: &PolicySnapshot) {
+        (self.publish)(snap, self.env_steps);
+    }
+
+    /// Runs until a stop condition or `stop`; experience comes from `rx`.
+    pub fn run(
+        &mut self,
+        rx: &Receiver<Experience>,
+        stop: &AtomicBool,
+    ) -> Result<Summary, LearnerError> {
+        let start = Instant::now();
+        let out = self.opts.out.clone();
+        let io = |p: &Path| {
+            let p = p.display().to_string();
+            move |e: std::io::Error| LearnerError::Io { path: p, source: e }
+        };
+        let metrics_path = out.join("metrics.csv");
+        let fresh = !metrics_path.exists();
+        let mut metrics = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&metrics_path)
+            .map_err(io(&metrics_path))?;
+        if fresh {
+            writeln!(
+                metrics,
+                "wall_s,env_steps,episodes,updates,policy_version,train_return,train_failure_rate,eval_failure_rate,eval_return,eval_min_dist_obstacle,critic_loss,actor_loss,q_mean,updates_per_s,inserts_blocked,samples_blocked"
+            )
+            .map_err(io(&metrics_path))?;
+        }
+        let bar = if self.opts.progress {
+            let b = match self.opts.time_limit {
+                Some(t) => indicatif::ProgressBar::new(t.as_secs().max(1)),
+                None => indicatif::ProgressBar::new_spinner(),
+            };
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            b
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        // The workers start from the current weights.
+        let snap = self.core.snapshot()?;
+        self.publish_now(&snap);
+
+        let mut recent: Vec<EpisodeSummary> = Vec::new();
+        let mut pending: Option<Experience> = None;
+        let (mut last_eval, mut last_ck, mut last_tick) =
+            (Instant::now(), Instant::now(), Instant::now());
+        let mut window = (Instant::now(), self.core.counters());
+        let (mut updates_per_s, mut transitions_per_s) = (0.0, 0.0);
+        let mut first_target_s = None;
+        let mut latest_eval: Option<EvalPoint> = None;
+        let mut best_so_far: Option<(f64, f64)> = None;
+        let mut waited_sample = 0.0;
+        let reason = loop {
+            if stop.load(Ordering::Relaxed) {
+                break "interrupted";
+            }
+            if self.opts.time_limit.is_some_and(|t| start.elapsed() >= t) {
+                break "time limit";
+            }
+            if self.opts.steps.is_some_and(|s| self.env_steps >= s) {
+                break "step limit";
+            }
+            // Ingest what arrived; train while the limiter allows.
+            if pending.is_none() {
+                match rx.try_recv() {
+                    Ok(c) => pending = Some(c),
+                    Err(TryRecvError::Empty) => {}
+                    Err(TryRecvError::Disconnected) if self.opts.stop_when_disconnected => {
+                        break "acting stopped";
+                    }
+                    Err(TryRecvError::Disconnected) => {}
+                }
+            }
+            if let Some(e) = pending.take() {
+                match self.core.ingest(&e.chunk) {
+                    Ok(Ingest::Accepted) => {
+                        self.env_steps += e.chunk.len() as u64;
+                        self.episodes += e.episodes.len() as u64;
+                        recent.extend_from_slice(&e.episodes);
+                    }
+                    Ok(Ingest::Backpressure) => pending = Some(e),
+                    // The transports validate before sending; a chunk refused here is counted
+                    // by the core and dropped whole.
+                    Err(LearnerError::InvalidChunk(m)) => {
+                        tracing::warn!(worker = e.chunk.worker_id, "refused a chunk: {m}");
+                    }
+                    Err(other) => return Err(other),
+                }
+            }
+            let mut trained = false;
+            if let Some((_, snap)) = self.core.train_step()? {
+                trained = true;
+                if let Some(s) = snap {
+                    self.publish_now(&s);
+                }
+            }
+            if !trained && pending.is_none() {
+                let t = Instant::now();
+                match rx.recv_timeout(Duration::from_millis(20)) {
+                    Ok(c) => pending = Some(c),
+                    Err(RecvTimeoutError::Timeout) => {}
+                    Err(RecvTimeoutError::Disconnected) if self.opts.stop_when_disconnected => {
+                        break "acting stopped";
+                    }
+                    Err(RecvTimeoutError::Disconnected) => {
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                }
+                waited_sample += t.elapsed().as_secs_f64();
+            }
+            if waited_sample > 0.1 {
+                self.core.add_wait(0.0, waited_sample);
+                waited_sample = 0.0;
+            }
+            if recent.len() > 200 {
+                let cut = recent.len() - 200;
+                recent.drain(..cut);
+            }
+            if window.0.elapsed() >= Duration::from_secs(2) {
+                let c = self.core.counters();
+                let dt = window.0.elapsed().as_secs_f64();
+                updates_per_s = (c.updates - window.1.updates) as f64 / dt;
+                transitions_per_s = (c.transitions - window.1.transitions) as f64 / dt;
+                window = (Instant::now(), c);
+            }
+            let wall = self.wall0 + start.elapsed().as_secs_f64();
+            // Evaluate only once there is something to evaluate.
+            if last_eval.elapsed() >= self.opts.eval_every && self.core.counters().updates > 0 {
+                let actor = self.core.trainer().actor_bytes()?;
+                let r = greedy_eval(
+                    &self.scenario,
+                    &self.net,
+                    &actor,
+                    self.core.config().credit.name(),
+                    false,
+                    VALIDATION_SEED,
+                )?;
+                // Keep the best policy so far (fewest failures, then highest return) as a
+                // full checkpoint under best/.
+                let better = best_so_far.is_none_or(|(f, ret): (f64, f64)| {
+                    r.failure_rate < f || (r.failure_rate == f && r.mean_return > ret)
+                });
+                if better {
+                    best_so_far = Some((r.failure_rate, r.mean_return));
+                    self.save_checkpoint(&out.join("best"), wall)?;
+                }
+                let c = self.core.counters();
+                let l = self.core.last_losses();
+                let (train_ret, train_fail) = return_and_failure_rate(&recent);
+                writeln!(
+                    metrics,
+                    "{wall:.2},{},{},{},{},{train_ret:.4},{train_fail:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{:.4},{updates_per_s:.1},{},{}",
+                    self.env_steps,
+                    self.episodes,
+                    c.updates,
+                    c.policy_version,
+                    r.failure_rate,
+                    r.mean_return,
+                    r.min_dist_obstacle.mean,
+                    l.critic,
+                    l.actor,
+                    l.q_mean,
+                    c.limiter.inserts_blocked,
+                    c.limiter.samples_blocked,
+                )
+                .and_then(|()| metrics.flush())
+                .map_err(io(&metrics_path))?;
+                if !self.opts.progress {
+                    tracing::info!(
+                        wall,
+                        updates = c.updates,
+                        env_steps = self.env_steps,
+                        eval_failure = r.failure_rate,
+                        eval_return = r.mean_return,
+                        "eval"
+                    );
+                }
+                if first_target_s.is_none()
+                    && r.failure_rate <= self.opts.stop_at_failure.unwrap_or(0.05)
+                {
+                    first_target_s = Some(wall);
+                }
+                let hit = self
+                    .opts
+                    .stop_at_failure
+                    .is_some_and(|f| r.failure_rate <= f);
+                latest_eval = Some(EvalPoint {
+                    wall_s: wall,
+                    updates: c.updates,
+                    failure_rate: r.failure_rate,
+                    mean_return: r.mean_return,
+                    episodes: r.episodes as u32,
+                });
+                // The interval counts from the end of an evaluation, so a slow one (a debug
+                // build, a large swarm) cannot leave no time for training.
+                last_eval = Instant::now();
+                if hit {
+                    break "target failure rate reached";
+                }
+            }
+            if last_ck.elapsed() >= self.opts.checkpoint_every {
+                last_ck = Instant::now();
+                self.save_checkpoint(&out.join("checkpoint"), wall)?;
+            }
+            if last_tick.elapsed() >= Duration::from_millis(200) {
+                last_tick = Instant::now();
+                let c = self.core.counters();
+                let (ret, fail) = return_and_failure_rate(&recent);
+                if let Ok(mut s) = self.status.lock() {
+                    *s = DriverStatus {
+                        counters: c,
+                        replay_len: self.core.replay_len() as u64,
+                        losses: self.core.last_losses(),
+                        updates_per_s,
+                        transitions_per_s,
+                        env_steps: self.env_steps,
+                        episodes: self.episodes,
+                        recent_return: ret,
+                        recent_failure_rate: fail,
+                        recent_episodes: recent.len() as u32,
+                        latest_eval,
+                        state: if c.updates > 0 {
+                            "training"
+                        } else {
+                            "waiting for data"
+                        },
+                        wall_s: wall,
+                    };
+                }
+                let ev = latest_eval.as_ref().map_or("-".to_owned(), |r| {
+                    format!("{:.0}%", 100.0 * r.failure_rate)
+                });
+                bar.set_position(start.elapsed().as_secs());
+                bar.set_message(format!(
+                    "steps {} upd {} ({updates_per_s:.0}/s) return {ret:.1} fail {:.0}% eval fail {ev}",
+                    self.env_steps,
+                    c.updates,
+                    100.0 * fail
+                ));
+            }
+        };
+        bar.finish_and_clear();
+        if let Ok(mut s) = self.status.lock() {
+            s.state = "stopping";
+        }
+        Ok(Summary {
+            elapsed_s: start.elapsed().as_secs_f64(),
+            reason,
+            first_target_s,
+        })
+    }
+
+    /// The final checkpoint and the test-seed evaluations (seeds 0..99): the best validated
+    /// policy (`best/`, what `eval.json` reports, with and without EAS) and the last one.
+    pub fn finish(&self, summary: &Summary) -> Result<FinalReport, LearnerError> {
+        let out = &self.opts.out;
+        let wall = self.wall0 + summary.elapsed_s;
+        self.save_checkpoint(&out.join("checkpoint"), wall)?;
+        let name = self.core.config().credit.name();
+        let last_actor = self.core.trainer().actor_bytes()?;
+        let last = greedy_eval(&self.scenario, &self.net, &last_actor, name, false, 0)?;
+        write_json_atomically(&out.join("eval_last.json"), &last)?;
+        let mut best = match load_checkpoint_policy(&out.join("best")) {
+            Ok((_, p)) => p,
+            Err(_) => ActorPolicy::new(
+                weights::plain_actor_from_bytes(&self.net, &last_actor)?,
+                name,
+            ),
+        };
+        let best_no_eas = evaluate(&self.scenario, &mut best, 100, 0, false)?.0;
+        let best_with_eas = evaluate(&self.scenario, &mut best, 100, 0, true)?.0;
+        write_json_atomically(&out.join("eval.json"), &best_no_eas)?;
+        write_json_atomically(&out.join("eval_eas.json"), &best_with_eas)?;
+        Ok(FinalReport {
+            best_no_eas,
+            best_with_eas,
+            last,
+        })
+    }
+}
+
+/// Mean return and failure rate of the recent training episodes (0 when there are none).
+fn return_and_failure_rate(episodes: &[EpisodeSummary]) -> (f64, f64) {
+    let count = episodes.len().max(1) as f64;
+    let ret = episodes.iter().map(|e| e.episode_return).sum::<f64>() / count;
+    let fail = episodes.iter().filter(|e| e.failed).count() as f64 / count;
+    (ret, fail)
+}

@@ -1,0 +1,351 @@
+//! A training run's flags and directory, shared by `maca train` and the `learner` service.
+//!
+//! [`TrainFlags`] are the clap flags both take; [`prepare`] resolves them into a
+//! [`Prepared`] run: the scenario and [`TrainConfig`] (from the flags, a `--config` TOML, or
+//! the checkpoint on `--resume`), `runs/NAME/config.toml` written, and a core restored from
+//! the newest valid checkpoint when resuming.
+
+use std::fs;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::{Args, ValueEnum};
+use maca_policy::{Credit, NetConfig};
+use maca_sim::Scenario;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint;
+use crate::config::{ActorUpdate, TrainConfig};
+use crate::core::LearnerCore;
+use crate::driver::{DriverOptions, FIRST_TRAINING_SEED, Resume, net_config};
+use crate::error::LearnerError;
+
+/// A switch written `on` or `off`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Toggle {
+    /// Enabled.
+    On,
+    /// Disabled.
+    Off,
+}
+
+impl Toggle {
+    /// Whether it is `on`.
+    pub fn is_on(self) -> bool {
+        self == Toggle::On
+    }
+}
+
+/// The actor update mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ActorMode {
+    /// Score function with fresh Gaussian joint actions (paper Eq. 3).
+    Pg,
+    /// Deterministic gradient through the critic (the authors' code).
+    Dpg,
+}
+
+/// Credit assignment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Algo {
+    /// MACA's null-agent counterfactual baseline.
+    Maca,
+    /// COMA's sampled baseline (K = 10).
+    Coma,
+    /// Shapley values (exact for N <= 6).
+    Shapley,
+    /// No baseline (control).
+    None,
+}
+
+impl Algo {
+    /// The name on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Maca => "maca",
+            Algo::Coma => "coma",
+            Algo::Shapley => "shapley",
+            Algo::None => "none",
+        }
+    }
+}
+
+/// Flags of a training run (`maca train`, `learner`).
+#[derive(Debug, Clone, Args)]
+pub struct TrainFlags {
+    /// Scenario name (<N>u<M>o) or path to a TOML scenario file [default: 3u1o; with
+    /// --resume, the checkpoint's].
+    #[arg(long, env = "MACA_SCENARIO")]
+    pub scenario: Option<String>,
+    /// Credit assignment [default: maca; with --resume, the checkpoint's].
+    #[arg(long, value_enum, env = "MACA_ALGO")]
+    pub algo: Option<Algo>,
+    /// Actor update (default chosen by measurement, see BENCHMARKS.md).
+    #[arg(long, value_enum, env = "MACA_ACTOR_UPDATE")]
+    pub actor_update: Option<ActorMode>,
+    /// Stop after this much wall time (e.g. 90s, 5m, 1h).
+    #[arg(long, value_parser = humantime::parse_duration, env = "MACA_TIME_LIMIT")]
+    pub time_limit: Option<Duration>,
+    /// Stop after this many environment (swarm) steps.
+    #[arg(long, env = "MACA_STEPS")]
+    pub steps: Option<u64>,
+    /// Stop as soon as the periodic evaluation's failure rate is at most this (e.g. 0.05).
+    #[arg(long, env = "MACA_STOP_AT_FAILURE")]
+    pub stop_at_failure: Option<f64>,
+    /// Run directory.
+    #[arg(long, env = "MACA_OUT")]
+    pub out: Option<PathBuf>,
+    /// Continue from the newest checkpoint in --out (scenario, algorithm and hyper-parameters
+    /// come from it).
+    #[arg(long, requires = "out", env = "MACA_RESUME")]
+    pub resume: bool,
+    /// Master seed (networks, sampling, environment seeds); recorded in config.toml.
+    #[arg(long, default_value_t = 0, env = "MACA_SEED")]
+    pub seed: u64,
+    /// Environments stepped together by each acting loop (in-process, or per local worker).
+    #[arg(long, default_value_t = 16, env = "MACA_ENVS",
+          value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub envs: u32,
+    /// Filter actions with EAS during training (default chosen by measurement).
+    #[arg(long, value_enum, env = "MACA_EAS")]
+    pub eas: Option<Toggle>,
+    /// TOML file with training hyper-parameters (fields of TrainConfig; flags override it).
+    #[arg(long, env = "MACA_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Transitions sampled per transition inserted (replay ratio).
+    #[arg(long, env = "MACA_SAMPLES_PER_INSERT")]
+    pub samples_per_insert: Option<f64>,
+    /// Transitions per update.
+    #[arg(long, env = "MACA_BATCH")]
+    pub batch: Option<usize>,
+    /// Actor learning rate.
+    #[arg(long, env = "MACA_LR_ACTOR")]
+    pub lr_actor: Option<f64>,
+    /// Critic learning rate.
+    #[arg(long, env = "MACA_LR_CRITIC")]
+    pub lr_critic: Option<f64>,
+    /// Seconds between periodic evaluations (100 seeded episodes, greedy, no EAS).
+    #[arg(long, default_value = "15s", value_parser = humantime::parse_duration,
+          env = "MACA_EVAL_EVERY")]
+    pub eval_every: Duration,
+    /// Seconds between checkpoints.
+    #[arg(long, default_value = "60s", value_parser = humantime::parse_duration,
+          env = "MACA_CHECKPOINT_EVERY")]
+    pub checkpoint_every: Duration,
+    /// No progress bar (log lines instead).
+    #[arg(long, env = "MACA_QUIET")]
+    pub quiet: bool,
+    /// Print the final eval JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What `config.toml` of a run holds.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunConfig {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// Hyper-parameters and seeds.
+    pub train: TrainConfig,
+    /// Environments per acting loop.
+    pub envs: u32,
+}
+
+fn usage(m: impl Into<String>) -> LearnerError {
+    LearnerError::Usage(m.into())
+}
+
+/// The training configuration: `base` (a checkpoint's) or `--config` or the defaults, with
+/// the flags applied on top.
+pub fn build_config(
+    flags: &TrainFlags,
+    base: Option<TrainConfig>,
+) -> Result<TrainConfig, LearnerError> {
+    let mut cfg = match (&flags.config, base) {
+        (_, Some(b)) => b,
+        (Some(path), None) => {
+            let text = fs::read_to_string(path).map_err(|e| LearnerError::Io {
+                path: path.display().to_string(),
+                source: e,
+            })?;
+            toml::from_str(&text).map_err(|e| {
+                usage(format!(
+                    "{}: malformed training config: {e}",
+                    path.display()
+                ))
+            })?
+        }
+        // TrainConfig's defaults are the measured ones (BENCHMARKS.md, "Training defaults").
+        (None, None) => TrainConfig::default(),
+    };
+    if let Some(a) = flags.algo {
+        cfg.credit = Credit::by_name(a.name()).unwrap_or(Credit::Maca);
+    }
+    if let Some(m) = flags.actor_update {
+        cfg.actor_update = match m {
+            ActorMode::Pg => ActorUpdate::Pg,
+            ActorMode::Dpg => ActorUpdate::Dpg,
+        };
+    }
+    if let Some(e) = flags.eas {
+        cfg.eas_in_training = e.is_on();
+    }
+    if let Some(v) = flags.samples_per_insert {
+        cfg.limiter.samples_per_insert = v;
+    }
+    if let Some(v) = flags.batch {
+        cfg.batch = v;
+    }
+    if let Some(v) = flags.lr_actor {
+        cfg.lr_actor = v;
+    }
+    if let Some(v) = flags.lr_critic {
+        cfg.lr_critic = v;
+    }
+    cfg.seed = flags.seed;
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// A run ready to start.
+#[derive(Debug)]
+pub struct Prepared {
+    /// The core, restored on `--resume`.
+    pub core: LearnerCore,
+    /// The scenario.
+    pub scenario: Scenario,
+    /// Hyper-parameters.
+    pub cfg: TrainConfig,
+    /// Network widths.
+    pub net: NetConfig,
+    /// Driver options from the flags.
+    pub opts: DriverOptions,
+    /// Counters to continue from.
+    pub resume: Resume,
+    /// Seed of the next training episode.
+    pub first_seed: u64,
+}
+
+/// Resolves the flags into a run: refuses an existing run without `--resume`, and on
+/// `--resume` takes scenario and hyper-parameters from the newest valid checkpoint.
+pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
+    if let Some(f) = flags.stop_at_failure
+        && !(0.0..=1.0).contains(&f)
+    {
+        return Err(usage(format!(
+            "--stop-at-failure must be a fraction in [0, 1], got {f}"
+        )));
+    }
+    let scenario_arg = flags
+        .scenario
+        .as_deref()
+        .map(Scenario::resolve)
+        .transpose()?;
+    let out = match &flags.out {
+        Some(o) => o.clone(),
+        None => {
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0);
+            let name = scenario_arg.as_ref().map_or("3u1o", |s| s.name.as_str());
+            let algo = flags.algo.map_or("maca", |a| a.name());
+            PathBuf::from("runs").join(format!("{name}-{algo}-{stamp}"))
+        }
+    };
+    let resumed = if flags.resume {
+        let l = checkpoint::load_latest(&out).map_err(|e| {
+            usage(format!(
+                "--resume: no usable checkpoint under {}: {e}",
+                out.display()
+            ))
+        })?;
+        for s in &l.skipped {
+            eprintln!("warning: skipped a damaged checkpoint: {s}");
+        }
+        if let Some(scenario_arg) = &scenario_arg
+            && (l.meta.layout != scenario_arg.layout()
+                || l.meta.scenario.n_uavs != scenario_arg.n_uavs)
+        {
+            return Err(usage(format!(
+                "--resume: the checkpoint in {} was trained on '{}' ({} UAVs, observation dim {}), \
+                 not '{}' ({} UAVs, dim {})",
+                l.dir.display(),
+                l.meta.scenario.name,
+                l.meta.scenario.n_uavs,
+                l.meta.layout.dim,
+                scenario_arg.name,
+                scenario_arg.n_uavs,
+                scenario_arg.layout().dim
+            )));
+        }
+        Some(l)
+    } else {
+        if out.join("checkpoint").join("LATEST").exists() {
+            return Err(usage(format!(
+                "{} already holds a run: pass --resume to continue it, or another --out",
+                out.display()
+            )));
+        }
+        None
+    };
+    let scenario = match (&resumed, scenario_arg) {
+        (Some(l), _) => l.meta.scenario.clone(),
+        (None, Some(s)) => s,
+        (None, None) => Scenario::named("3u1o")?,
+    };
+    let cfg = build_config(flags, resumed.as_ref().map(|l| l.meta.config.clone()))?;
+    let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
+    let net = net_config(&cfg, &scenario);
+    let io = |p: &std::path::Path| {
+        let p = p.display().to_string();
+        move |e: std::io::Error| LearnerError::Io { path: p, source: e }
+    };
+    fs::create_dir_all(&out).map_err(io(&out))?;
+    let run_cfg = RunConfig {
+        scenario: scenario.clone(),
+        train: cfg.clone(),
+        envs: flags.envs,
+    };
+    let text = toml::to_string(&run_cfg).map_err(|e| usage(format!("config.toml: {e}")))?;
+    let cfg_path = out.join("config.toml");
+    fs::write(&cfg_path, text).map_err(io(&cfg_path))?;
+
+    let mut core = LearnerCore::new(cfg.clone(), n, dim)?;
+    let mut resume = Resume::default();
+    let mut first_seed = FIRST_TRAINING_SEED;
+    if let Some(l) = &resumed {
+        core.restore(&l.weights, l.meta.counters)?;
+        resume = Resume {
+            env_steps: l.meta.env_steps,
+            episodes: l.meta.episodes,
+            wall_s: l.meta.wall_s,
+        };
+        first_seed = l.meta.next_env_seed;
+        eprintln!(
+            "resumed from {} (update {}, {} env steps)",
+            l.dir.display(),
+            l.meta.counters.updates,
+            l.meta.env_steps
+        );
+    }
+    let opts = DriverOptions {
+        out,
+        eval_every: flags.eval_every,
+        checkpoint_every: flags.checkpoint_every,
+        time_limit: flags.time_limit,
+        steps: flags.steps,
+        stop_at_failure: flags.stop_at_failure,
+        progress: !flags.quiet,
+        stop_when_disconnected: false,
+    };
+    Ok(Prepared {
+        core,
+        scenario,
+        cfg,
+        net,
+        opts,
+        resume,
+        first_seed,
+    })
+}

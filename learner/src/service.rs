@@ -1,0 +1,857 @@
+//! The learner as a service: `maca.v1.Learner` over gRPC (tonic), optionally the iceoryx2
+//! endpoints, both driving one [`Driver`] through a bounded channel.
+//!
+//! Threads: the caller's thread runs the driver (candle, one core); a tokio runtime serves gRPC
+//! (Register, PushExperience, SubscribePolicy, GetStatus, WatchStatus, health, reflection);
+//! with shm on, one thread reads experience from iceoryx2 and one publishes weights to it
+//! (iceoryx2 has no async API). Every chunk, from either transport, passes the same checks
+//! ([`State::accept`]): a known worker, a sane policy version, and [`decode_chunk`]'s sizes,
+//! finiteness and action range. A refused chunk is counted (in total and per worker), logged
+//! with the worker id, and none of it reaches replay.
+//!
+//! A worker is connected while it holds its SubscribePolicy stream; when the stream goes (the
+//! process died, the network dropped and HTTP/2 keepalive noticed) the worker is dropped from
+//! the status at once.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{SyncSender, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use clap::ValueEnum;
+use maca_proto::v1::learner_server::{Learner, LearnerServer};
+use maca_proto::v1::{
+    self as pb, ExperienceChunk, PolicyRequest, PolicyUpdate, PushSummary, StatusRequest,
+    TrainingStatus, WatchStatusRequest, WorkerConfig, WorkerHello,
+};
+use maca_sim::{ObsLayout, Scenario};
+use prost::Message;
+use tokio::sync::{mpsc, watch};
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::driver::{Driver, DriverStatus, EpisodeSummary, Experience, FinalReport, Summary};
+use crate::error::LearnerError;
+use crate::run::Prepared;
+use crate::shm::{ExperienceReceiver, PolicyPublisher, ShmNames};
+use crate::wire::decode_chunk;
+
+/// Largest gRPC message either side sends or accepts (a chunk of 64 steps x 64 envs of 8 UAVs
+/// is ~15 MiB; weights are ~0.3 MiB).
+pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
+/// Episode seeds each registered worker gets (its pool numbers episodes from the block start).
+pub const SEED_BLOCK: u64 = 10_000_000;
+/// Pool steps per chunk suggested to workers.
+pub const CHUNK_STEPS: u32 = 4;
+
+/// What carries experience and weights between learner and workers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Transport {
+    /// iceoryx2 shared memory (same host).
+    Shm,
+    /// gRPC streams.
+    Grpc,
+}
+
+impl Transport {
+    /// The name in messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            Transport::Shm => "shm",
+            Transport::Grpc => "grpc",
+        }
+    }
+}
+
+/// How to serve.
+#[derive(Debug, Clone)]
+pub struct ServiceOptions {
+    /// gRPC address (port 0 picks a free one).
+    pub listen: SocketAddr,
+    /// Run id (names the iceoryx2 services); workers naming another one are refused.
+    pub run_id: String,
+    /// Also serve experience and weights over iceoryx2.
+    pub shm: bool,
+    /// Where to write the bound address (for scripts), if anywhere.
+    pub addr_file: Option<PathBuf>,
+    /// Most workers at once (iceoryx2 publisher slots).
+    pub max_workers: usize,
+}
+
+fn layout_pb(l: &ObsLayout) -> pb::ObsLayout {
+    pb::ObsLayout {
+        version: l.version,
+        ego: l.ego as u32,
+        k_neighbors: l.k_neighbors as u32,
+        k_obstacles: l.k_obstacles as u32,
+        slot: l.slot as u32,
+        dim: l.dim as u32,
+    }
+}
+
+/// Converts a wire layout; `None` if a value does not fit.
+pub fn layout_from_pb(l: &pb::ObsLayout) -> ObsLayout {
+    ObsLayout {
+        version: l.version,
+        ego: l.ego as usize,
+        k_neighbors: l.k_neighbors as usize,
+        k_obstacles: l.k_obstacles as usize,
+        slot: l.slot as usize,
+        dim: l.dim as usize,
+    }
+}
+
+/// Wire form of a layout.
+pub fn layout_to_pb(l: &ObsLayout) -> pb::ObsLayout {
+    layout_pb(l)
+}
+
+fn now_unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+#[derive(Debug, Clone)]
+struct WorkerEntry {
+    host: String,
+    envs: u32,
+    transport: &'static str,
+    registered: Instant,
+    last_seen: Instant,
+    policy_version: u64,
+    transitions: u64,
+    chunks_refused: u64,
+    subscribed: bool,
+}
+
+/// State shared by the RPC handlers and the shm threads.
+#[derive(Debug)]
+pub struct State {
+    run_id: String,
+    scenario: Scenario,
+    scenario_json: String,
+    train_json: String,
+    algo: String,
+    n: usize,
+    dim: usize,
+    shm: bool,
+    local_transport: &'static str,
+    started: Instant,
+    driver: Arc<Mutex<DriverStatus>>,
+    workers: Mutex<BTreeMap<u64, WorkerEntry>>,
+    next_worker: AtomicU64,
+    next_env_seed: Arc<AtomicU64>,
+    chunks_refused: AtomicU64,
+    chunks_accepted: AtomicU64,
+    workers_lost: AtomicU64,
+    policy: watch::Receiver<Arc<PolicyUpdate>>,
+    shutdown: watch::Receiver<bool>,
+    tx: SyncSender<Experience>,
+}
+
+impl State {
+    fn current_version(&self) -> u64 {
+        self.policy.borrow().version
+    }
+
+    /// Checks a chunk from `transport` and turns it into experience for the driver. A refusal
+    /// is counted and logged, and nothing of the chunk is kept.
+    pub fn accept(&self, c: &ExperienceChunk) -> Result<Experience, Status> {
+        let refuse = |msg: String| {
+            self.chunks_refused.fetch_add(1, Ordering::Relaxed);
+            if let Ok(mut w) = self.workers.lock()
+                && let Some(e) = w.get_mut(&c.worker_id)
+            {
+                e.chunks_refused += 1;
+            }
+            tracing::warn!(worker = c.worker_id, seq = c.seq, "refused a chunk: {msg}");
+            Status::invalid_argument(msg)
+        };
+        let known = self
+            .workers
+            .lock()
+            .map(|w| w.contains_key(&c.worker_id))
+            .unwrap_or(false);
+        if !known {
+            return Err(refuse(format!(
+                "unknown worker {}: call Register first and tag chunks with the worker_id it returns",
+                c.worker_id
+            )));
+        }
+        let current = self.current_version();
+        if c.policy_version > current {
+            return Err(refuse(format!(
+                "policy version {} is newer than the learner's {current}",
+                c.policy_version
+            )));
+        }
+        let chunk = decode_chunk(c, self.n, self.dim).map_err(|e| refuse(e.to_string()))?;
+        if let Ok(mut w) = self.workers.lock()
+            && let Some(e) = w.get_mut(&c.worker_id)
+        {
+            e.last_seen = Instant::now();
+            e.policy_version = c.policy_version;
+            e.transitions += chunk.len() as u64;
+        }
+        self.chunks_accepted.fetch_add(1, Ordering::Relaxed);
+        Ok(Experience {
+            chunk,
+            episodes: c
+                .episodes
+                .iter()
+                .map(|e| EpisodeSummary {
+                    episode_return: f64::from(e.episode_return),
+                    failed: e.failed,
+                    steps: e.steps,
+                })
+                .collect(),
+        })
+    }
+
+    /// Hands accepted experience to the driver, waiting while its channel is full (the rate
+    /// limiter's backpressure reaches the workers this way). `false` when the driver is gone.
+    fn forward_blocking(&self, e: Experience) -> bool {
+        self.tx.send(e).is_ok()
+    }
+
+    fn drop_worker(&self, id: u64, why: &str) {
+        let removed = self.workers.lock().ok().and_then(|mut w| w.remove(&id));
+        if let Some(w) = removed {
+            self.workers_lost.fetch_add(1, Ordering::Relaxed);
+            tracing::info!(worker = id, host = %w.host, "worker left: {why}");
+        }
+    }
+
+    /// The status message.
+    pub fn status(&self) -> TrainingStatus {
+        let d = self.driver.lock().map(|d| d.clone()).unwrap_or_default();
+        let version = self.current_version();
+        let now = Instant::now();
+        let workers = self
+            .workers
+            .lock()
+            .map(|w| {
+                w.iter()
+                    .map(|(id, e)| pb::WorkerStatus {
+                        worker_id: *id,
+                        host: e.host.clone(),
+                        envs: e.envs,
+                        transport: e.transport.to_owned(),
+                        connected_s: now.duration_since(e.registered).as_secs_f64(),
+                        last_seen_ms: now.duration_since(e.last_seen).as_secs_f64() * 1e3,
+                        policy_version: e.policy_version,
+                        lag: version.saturating_sub(e.policy_version),
+                        transitions: e.transitions,
+                        chunks_refused: e.chunks_refused,
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let c = d.counters;
+        TrainingStatus {
+            run_id: self.run_id.clone(),
+            scenario: self.scenario.name.clone(),
+            algo: self.algo.clone(),
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            env_steps: d.env_steps,
+            episodes: d.episodes,
+            transitions_ingested: c.transitions,
+            chunks_refused: self.chunks_refused.load(Ordering::Relaxed) + c.chunks_refused,
+            replay_size: d.replay_len,
+            updates: c.updates,
+            updates_per_s: d.updates_per_s,
+            transitions_per_s: d.transitions_per_s,
+            policy_version: version,
+            workers,
+            recent_return: d.recent_return,
+            recent_failure_rate: d.recent_failure_rate,
+            recent_episodes: d.recent_episodes,
+            latest_eval: d.latest_eval.map(|e| pb::EvalSummary {
+                wall_s: e.wall_s,
+                updates: e.updates,
+                failure_rate: e.failure_rate,
+                mean_return: e.mean_return,
+                episodes: e.episodes,
+            }),
+            losses: Some(pb::Losses {
+                critic: f64::from(d.losses.critic),
+                actor: f64::from(d.losses.actor),
+                q_mean: f64::from(d.losses.q_mean),
+            }),
+            limiter: Some(pb::LimiterStatus {
+                inserts: c.limiter.inserts,
+                samples: c.limiter.samples,
+                inserts_blocked: c.limiter.inserts_blocked,
+                samples_blocked: c.limiter.samples_blocked,
+                insert_wait_s: c.limiter.insert_wait_s,
+                sample_wait_s: c.limiter.sample_wait_s,
+            }),
+            transport: self.local_transport.to_owned(),
+            state: d.state.to_owned(),
+            workers_lost: self.workers_lost.load(Ordering::Relaxed),
+            chunks_accepted: self.chunks_accepted.load(Ordering::Relaxed),
+        }
+    }
+}
+
+/// The `maca.v1.Learner` implementation.
+#[derive(Debug, Clone)]
+pub struct LearnerService {
+    state: Arc<State>,
+}
+
+/// Removes a worker when its policy stream ends, however it ends.
+struct SubscriptionGuard {
+    state: Arc<State>,
+    worker: u64,
+}
+
+impl Drop for SubscriptionGuard {
+    fn drop(&mut self) {
+        if self.worker != 0 {
+            self.state
+                .drop_worker(self.worker, "its policy stream closed");
+        }
+    }
+}
+
+fn strip(u: &PolicyUpdate, weights: bool) -> PolicyUpdate {
+    if weights {
+        u.clone()
+    } else {
+        PolicyUpdate {
+            actor_safetensors: Vec::new(),
+            ..u.clone()
+        }
+    }
+}
+
+#[tonic::async_trait]
+impl Learner for LearnerService {
+    async fn register(&self, req: Request<WorkerHello>) -> Result<Response<WorkerConfig>, Status> {
+        let h = req.into_inner();
+        let s = &self.state;
+        if h.protocol != maca_proto::PROTOCOL_VERSION {
+            return Err(Status::failed_precondition(format!(
+                "protocol {} is not spoken here (the learner speaks {}): use matching builds",
+                h.protocol,
+                maca_proto::PROTOCOL_VERSION
+            )));
+        }
+        if !h.run_id.is_empty() && h.run_id != s.run_id {
+            return Err(Status::failed_precondition(format!(
+                "this learner serves run '{}', not '{}'",
+                s.run_id, h.run_id
+            )));
+        }
+        if !h.scenario.is_empty() && h.scenario != s.scenario.name {
+            return Err(Status::failed_precondition(format!(
+                "this run trains scenario '{}', not '{}': start the worker without --scenario or with --scenario {}",
+                s.scenario.name, h.scenario, s.scenario.name
+            )));
+        }
+        let ours = s.scenario.layout();
+        if let Some(l) = &h.layout {
+            let theirs = layout_from_pb(l);
+            if theirs != ours {
+                return Err(Status::failed_precondition(format!(
+                    "observation layout mismatch: the run uses {ours:?}, the worker builds {theirs:?} (different simulator versions?)"
+                )));
+            }
+        }
+        if !(1..=4096).contains(&h.envs) {
+            return Err(Status::invalid_argument(format!(
+                "envs must be in 1..=4096, got {}",
+                h.envs
+            )));
+        }
+        let transport = match h.transport.as_str() {
+            "" | "grpc" => "grpc",
+            "shm" if s.shm => "shm",
+            "shm" => {
+                return Err(Status::failed_precondition(
+                    "this learner does not serve shared memory: start it with --transport shm, or run the worker with --transport grpc",
+                ));
+            }
+            other => {
+                return Err(Status::invalid_argument(format!(
+                    "unknown transport '{other}' (grpc or shm)"
+                )));
+            }
+        };
+        let id = s.next_worker.fetch_add(1, Ordering::SeqCst);
+        let first_env_seed = s.next_env_seed.fetch_add(SEED_BLOCK, Ordering::SeqCst);
+        let now = Instant::now();
+        if let Ok(mut w) = s.workers.lock() {
+            w.insert(
+                id,
+                WorkerEntry {
+                    host: h.host.clone(),
+                    envs: h.envs,
+                    transport,
+                    registered: now,
+                    last_seen: now,
+                    policy_version: 0,
+                    transitions: 0,
+                    chunks_refused: 0,
+                    subscribed: false,
+                },
+            );
+        }
+        tracing::info!(worker = id, host = %h.host, envs = h.envs, transport, "worker registered");
+        let names = ShmNames::for_run(&s.run_id);
+        let env_steps = s.policy.borrow().env_steps;
+        Ok(Response::new(WorkerConfig {
+            worker_id: id,
+            run_id: s.run_id.clone(),
+            scenario_name: s.scenario.name.clone(),
+            scenario_json: s.scenario_json.clone(),
+            layout: Some(layout_pb(&ours)),
+            n_uavs: s.n as u32,
+            algo: s.algo.clone(),
+            train_config_json: s.train_json.clone(),
+            first_env_seed,
+            policy_version: s.current_version(),
+            env_steps,
+            max_message_bytes: MAX_MESSAGE_BYTES as u64,
+            chunk_steps: CHUNK_STEPS,
+            shm_experience_service: if transport == "shm" {
+                names.experience
+            } else {
+                String::new()
+            },
+            shm_policy_service: if transport == "shm" {
+                names.policy
+            } else {
+                String::new()
+            },
+            protocol: maca_proto::PROTOCOL_VERSION,
+        }))
+    }
+
+    async fn push_experience(
+        &self,
+        req: Request<Streaming<ExperienceChunk>>,
+    ) -> Result<Response<PushSummary>, Status> {
+        let mut stream = req.into_inner();
+        let mut shutdown = self.state.shutdown.clone();
+        let mut summary = PushSummary::default();
+        loop {
+            let next = tokio::select! {
+                m = stream.message() => m,
+                _ = shutdown.changed() => break,
+            };
+            let c = match next {
+                Ok(Some(c)) => c,
+                Ok(None) => break,
+                Err(e) => {
+                    // Bytes that are not an ExperienceChunk are refused and counted too.
+                    if e.code() == tonic::Code::Internal || e.code() == tonic::Code::InvalidArgument
+                    {
+                        self.state.chunks_refused.fetch_add(1, Ordering::Relaxed);
+                        tracing::warn!("refused a malformed message: {}", e.message());
+                        return Err(Status::invalid_argument(format!(
+                            "not an ExperienceChunk: {}",
+                            e.message()
+                        )));
+                    }
+                    return Err(e);
+                }
+            };
+            let e = self.state.accept(&c)?;
+            summary.chunks_accepted += 1;
+            summary.transitions_accepted += e.chunk.len() as u64;
+            let state = Arc::clone(&self.state);
+            let delivered = tokio::task::block_in_place(move || state.forward_blocking(e));
+            if !delivered {
+                return Err(Status::unavailable("the learner is shutting down"));
+            }
+        }
+        Ok(Response::new(summary))
+    }
+
+    type SubscribePolicyStream = ReceiverStream<Result<PolicyUpdate, Status>>;
+
+    async fn subscribe_policy(
+        &self,
+        req: Request<PolicyRequest>,
+    ) -> Result<Response<Self::SubscribePolicyStream>, Status> {
+        let r = req.into_inner();
+        let state = Arc::clone(&self.state);
+        if r.worker_id != 0 {
+            let mut w = state
+                .workers
+                .lock()
+                .map_err(|_| Status::internal("worker table poisoned"))?;
+            match w.get_mut(&r.worker_id) {
+                Some(e) if !e.subscribed => e.subscribed = true,
+                Some(_) => {
+                    return Err(Status::already_exists(format!(
+                        "worker {} already holds a policy stream",
+                        r.worker_id
+                    )));
+                }
+                None => {
+                    return Err(Status::not_found(format!(
+                        "unknown worker {}: register first",
+                        r.worker_id
+                    )));
+                }
+            }
+        }
+        let (tx, rx) = mpsc::channel(2);
+        let mut policy = state.policy.clone();
+        let mut shutdown = state.shutdown.clone();
+        tokio::spawn(async move {
+            let guard = SubscriptionGuard {
+                state: Arc::clone(&state),
+                worker: r.worker_id,
+            };
+            let mut after = r.after_version;
+            let first = policy.borrow_and_update().clone();
+            if first.version > after || after == 0 {
+                after = first.version;
+                if tx.send(Ok(strip(&first, r.weights))).await.is_err() {
+                    return;
+                }
+            }
+            loop {
+                tokio::select! {
+                    changed = policy.changed() => {
+                        if changed.is_err() { break; }
+                        let u = policy.borrow_and_update().clone();
+                        if u.version <= after { continue; }
+                        after = u.version;
+                        if tx.send(Ok(strip(&u, r.weights))).await.is_err() { break; }
+                    }
+                    () = tx.closed() => break,
+                    _ = shutdown.changed() => break,
+                }
+            }
+            drop(guard);
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+
+    async fn get_status(
+        &self,
+        _req: Request<StatusRequest>,
+    ) -> Result<Response<TrainingStatus>, Status> {
+        Ok(Response::new(self.state.status()))
+    }
+
+    type WatchStatusStream = ReceiverStream<Result<TrainingStatus, Status>>;
+
+    async fn watch_status(
+        &self,
+        req: Request<WatchStatusRequest>,
+    ) -> Result<Response<Self::WatchStatusStream>, Status> {
+        let ms = match req.into_inner().interval_ms {
+            0 => 1000,
+            m => m.clamp(50, 60_000),
+        };
+        let (tx, rx) = mpsc::channel(2);
+        let state = Arc::clone(&self.state);
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_millis(u64::from(ms)));
+            let mut shutdown = state.shutdown.clone();
+            loop {
+                tokio::select! {
+                    _ = tick.tick() => {
+                        if tx.send(Ok(state.status())).await.is_err() { break; }
+                    }
+                    () = tx.closed() => break,
+                    _ = shutdown.changed() => break,
+                }
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+}
+
+/// The shm reader: experience from iceoryx2 into the driver's channel.
+fn shm_experience_loop(state: &State, names: &ShmNames, max_workers: usize, stop: &AtomicBool) {
+    let mut rx = match ExperienceReceiver::open(names, max_workers) {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::error!("shared-memory experience service: {e}");
+            return;
+        }
+    };
+    let mut batch = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        let got = rx.receive(
+            Duration::from_millis(50),
+            |bytes| match ExperienceChunk::decode(bytes) {
+                Ok(c) => {
+                    if let Ok(e) = state.accept(&c) {
+                        batch.push(e);
+                    }
+                }
+                Err(e) => {
+                    state.chunks_refused.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(
+                        "refused a shared-memory sample that is not an ExperienceChunk: {e}"
+                    );
+                }
+            },
+        );
+        if let Err(e) = got {
+            tracing::error!("shared-memory experience service: {e}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        for e in batch.drain(..) {
+            if !state.forward_blocking(e) {
+                return;
+            }
+        }
+    }
+}
+
+/// The shm weight publisher: each new policy version into iceoryx2 (history 1).
+fn shm_policy_loop(
+    state: &State,
+    names: &ShmNames,
+    max_workers: usize,
+    stop: &AtomicBool,
+    rt: &tokio::runtime::Handle,
+) {
+    let mut publisher = match PolicyPublisher::open(names, max_workers) {
+        Ok(p) => p,
+        Err(e) => {
+            tracing::error!("shared-memory policy service: {e}");
+            return;
+        }
+    };
+    let mut policy = state.policy.clone();
+    let mut last = u64::MAX;
+    while !stop.load(Ordering::Relaxed) {
+        let u = policy.borrow_and_update().clone();
+        if u.version != last {
+            last = u.version;
+            let fresh = PolicyUpdate {
+                published_unix_ns: now_unix_ns(),
+                ..(*u).clone()
+            };
+            if let Err(e) = publisher.publish(&fresh.encode_to_vec()) {
+                tracing::error!("publishing weights over shared memory: {e}");
+            }
+        }
+        // A late subscriber gets the newest weights (history 1) when the publisher updates
+        // its connections.
+        if let Err(e) = publisher.update_connections() {
+            tracing::warn!("shared-memory policy service: {e}");
+        }
+        let _ = rt.block_on(async {
+            tokio::time::timeout(Duration::from_millis(20), policy.changed()).await
+        });
+    }
+}
+
+/// Serves `prepared` until the driver stops (a limit, `stop`, Ctrl-C/SIGTERM in the caller),
+/// then writes the final checkpoint and evaluation and shuts the server down. `on_listening`
+/// gets the bound address once the server accepts connections.
+pub fn serve(
+    prepared: Prepared,
+    opts: &ServiceOptions,
+    stop: &Arc<AtomicBool>,
+    on_listening: impl FnOnce(SocketAddr) -> Result<(), LearnerError>,
+) -> Result<(Driver, Summary, FinalReport), LearnerError> {
+    let Prepared {
+        core,
+        scenario,
+        cfg,
+        opts: dopts,
+        resume,
+        first_seed,
+        ..
+    } = prepared;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("grpc")
+        .enable_all()
+        .build()
+        .map_err(|e| LearnerError::Usage(format!("starting the async runtime: {e}")))?;
+    let snap = core.snapshot()?;
+    let (policy_tx, policy_rx) = watch::channel(Arc::new(PolicyUpdate {
+        version: snap.version,
+        actor_safetensors: snap.actor,
+        env_steps: resume.env_steps,
+        published_unix_ns: now_unix_ns(),
+    }));
+    let (shutdown_tx, shutdown_rx) = watch::channel(false);
+    let next_env_seed = Arc::new(AtomicU64::new(first_seed));
+    let publish = Box::new(move |s: &crate::core::PolicySnapshot, env_steps: u64| {
+        policy_tx.send_replace(Arc::new(PolicyUpdate {
+            version: s.version,
+            actor_safetensors: s.actor.clone(),
+            env_steps,
+            published_unix_ns: now_unix_ns(),
+        }));
+    });
+    let mut driver = Driver::new(
+        core,
+        scenario.clone(),
+        dopts,
+        resume,
+        Arc::clone(&next_env_seed),
+        publish,
+    );
+    // Small: experience waits in the workers (and their sockets), not here.
+    let (tx, rx) = sync_channel::<Experience>(16);
+    let state = Arc::new(State {
+        run_id: opts.run_id.clone(),
+        scenario_json: serde_json::to_string(&scenario)
+            .map_err(|e| LearnerError::Usage(format!("scenario: {e}")))?,
+        train_json: serde_json::to_string(&cfg)
+            .map_err(|e| LearnerError::Usage(format!("config: {e}")))?,
+        algo: cfg.credit.name().to_owned(),
+        n: scenario.n_uavs,
+        dim: scenario.layout().dim,
+        scenario,
+        shm: opts.shm,
+        local_transport: if opts.shm { "shm" } else { "grpc" },
+        started: Instant::now(),
+        driver: driver.status(),
+        workers: Mutex::new(BTreeMap::new()),
+        next_worker: AtomicU64::new(1),
+        next_env_seed,
+        chunks_refused: AtomicU64::new(0),
+        chunks_accepted: AtomicU64::new(0),
+        workers_lost: AtomicU64::new(0),
+        policy: policy_rx,
+        shutdown: shutdown_rx,
+        tx,
+    });
+
+    let listener = rt
+        .block_on(tokio::net::TcpListener::bind(opts.listen))
+        .map_err(|e| {
+            LearnerError::Usage(format!(
+                "cannot listen on {}: {e} (is another learner running? pick another --listen port)",
+                opts.listen
+            ))
+        })?;
+    let addr = listener
+        .local_addr()
+        .map_err(|e| LearnerError::Usage(format!("listening socket: {e}")))?;
+    let server = {
+        let svc = LearnerServer::new(LearnerService {
+            state: Arc::clone(&state),
+        })
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let reflection = tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(maca_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .build_v1()
+            .map_err(|e| LearnerError::Usage(format!("reflection service: {e}")))?;
+        let (health_reporter, health) = tonic_health::server::health_reporter();
+        let mut shutdown = state.shutdown.clone();
+        rt.spawn(async move {
+            health_reporter
+                .set_serving::<LearnerServer<LearnerService>>()
+                .await;
+            let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+            let r = tonic::transport::Server::builder()
+                .tcp_nodelay(true)
+                .http2_keepalive_interval(Some(Duration::from_secs(2)))
+                .http2_keepalive_timeout(Some(Duration::from_secs(5)))
+                .add_service(health)
+                .add_service(reflection)
+                .add_service(svc)
+                .serve_with_incoming_shutdown(incoming, async move {
+                    let _ = shutdown.changed().await;
+                })
+                .await;
+            if let Err(e) = r {
+                tracing::error!("gRPC server: {e}");
+            }
+        })
+    };
+    if let Some(path) = &opts.addr_file {
+        std::fs::write(path, format!("{addr}\n")).map_err(|e| LearnerError::Io {
+            path: path.display().to_string(),
+            source: e,
+        })?;
+    }
+    tracing::info!(%addr, run = %opts.run_id, shm = opts.shm, "learner listening");
+
+    // Workers that registered but never opened their policy stream are dropped after 10 s.
+    {
+        let state = Arc::clone(&state);
+        rt.spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_secs(1));
+            loop {
+                tick.tick().await;
+                let stale: Vec<u64> = state
+                    .workers
+                    .lock()
+                    .map(|w| {
+                        w.iter()
+                            .filter(|(_, e)| {
+                                !e.subscribed && e.registered.elapsed() > Duration::from_secs(10)
+                            })
+                            .map(|(id, _)| *id)
+                            .collect()
+                    })
+                    .unwrap_or_default();
+                for id in stale {
+                    state.drop_worker(id, "it never opened its policy stream");
+                }
+            }
+        });
+    }
+    let shm_stop = Arc::new(AtomicBool::new(false));
+    let mut shm_threads = Vec::new();
+    if opts.shm {
+        let names = ShmNames::for_run(&opts.run_id);
+        match crate::shm::cleanup_dead_nodes() {
+            Ok(0) => {}
+            Ok(k) => tracing::warn!("removed the shared-memory resources of {k} dead processes"),
+            Err(e) => tracing::warn!("could not clean up dead shared-memory nodes: {e}"),
+        }
+        for which in ["experience", "policy"] {
+            let (state, names, stop, max, handle) = (
+                Arc::clone(&state),
+                names.clone(),
+                Arc::clone(&shm_stop),
+                opts.max_workers,
+                rt.handle().clone(),
+            );
+            let t = std::thread::Builder::new()
+                .name(format!("shm-{which}"))
+                .spawn(move || {
+                    if which == "experience" {
+                        shm_experience_loop(&state, &names, max, &stop);
+                    } else {
+                        shm_policy_loop(&state, &names, max, &stop, &handle);
+                    }
+                })
+                .map_err(|e| LearnerError::Usage(format!("starting the shm thread: {e}")))?;
+            shm_threads.push(t);
+        }
+    }
+    on_listening(addr)?;
+    // The driver's channel closes only when every sender is gone; the state holds one.
+    let result = driver.run(&rx, stop);
+    let finished = result.and_then(|summary| {
+        let report = driver.finish(&summary)?;
+        Ok((summary, report))
+    });
+    shm_stop.store(true, Ordering::SeqCst);
+    let _ = shutdown_tx.send(true);
+    drop(rx);
+    for t in shm_threads {
+        let _ = t.join();
+    }
+    let _ = rt.block_on(async { tokio::time::timeout(Duration::from_secs(3), server).await });
+    rt.shutdown_timeout(Duration::from_secs(1));
+    let (summary, report) = finished?;
+    Ok((driver, summary, report))
+}

@@ -1,0 +1,92 @@
+//! Acting: the newest actor, exploration (SPEC A3) and EAS (SPEC A4) over a pool of
+//! environments. Shared by the rollout worker and `maca train --workers 0`.
+//!
+//! Every UAV's action comes from the plain-Rust actor (one forward per UAV over the pool's
+//! contiguous observations; for the paper's 38-256-256-1 actor this beats a batched candle
+//! forward, BENCHMARKS.md "Decision latency"), then exploration noise: a Gaussian policy for
+//! `pg`, epsilon-noise on the greedy action for `dpg`. EAS, when on, replaces the actions it
+//! must; the pool steps and auto-resets finished episodes.
+
+use maca_learner::{ActorUpdate, TrainConfig};
+use maca_policy::PlainActor;
+use maca_policy::plain::Scratch;
+use maca_sim::{EnvPool, PoolStep, Scenario, ScenarioError, SimError};
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+
+/// A pool of environments and the buffers to act on it.
+#[derive(Debug)]
+pub struct Acting {
+    pool: EnvPool,
+    cfg: TrainConfig,
+    rng: SmallRng,
+    scratch: Scratch,
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    changed: Vec<bool>,
+}
+
+impl Acting {
+    /// `envs` environments of `scenario`, episodes seeded from `first_seed` on.
+    pub fn new(
+        scenario: Scenario,
+        cfg: TrainConfig,
+        envs: usize,
+        first_seed: u64,
+    ) -> Result<Self, ScenarioError> {
+        let pool = EnvPool::new(scenario, envs, first_seed)?;
+        let rows = envs * pool.n_uavs();
+        Ok(Self {
+            rng: SmallRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 31, first_seed])),
+            pool,
+            cfg,
+            scratch: Scratch::default(),
+            obs: Vec::new(),
+            actions: vec![0.0; rows],
+            changed: vec![false; rows],
+        })
+    }
+
+    /// The pool.
+    pub fn pool(&self) -> &EnvPool {
+        &self.pool
+    }
+
+    /// One pool step with `actor` at `env_steps` of the run (exploration schedule). Returns
+    /// what the pool acted on (observations, executed actions, EAS flags) and its step.
+    pub fn step(
+        &mut self,
+        actor: &PlainActor,
+        env_steps: u64,
+    ) -> Result<(&[f32], &[f32], &[bool], PoolStep<'_>), SimError> {
+        let cfg = &self.cfg;
+        let dim = self.pool.dim();
+        let eps = cfg.explore.epsilon(env_steps);
+        for (a, o) in self
+            .actions
+            .iter_mut()
+            .zip(self.pool.obs().chunks_exact(dim))
+        {
+            let mu = actor.forward(o, &mut self.scratch);
+            let noisy = match cfg.actor_update {
+                ActorUpdate::Pg => {
+                    mu + (cfg.pg_sigma * maca_sim::rng::standard_normal(&mut self.rng)) as f32
+                }
+                ActorUpdate::Dpg if self.rng.random::<f64>() < eps => {
+                    mu + (cfg.explore.sigma * maca_sim::rng::standard_normal(&mut self.rng)) as f32
+                }
+                ActorUpdate::Dpg => mu,
+            };
+            *a = noisy.clamp(-1.0, 1.0);
+        }
+        if cfg.eas_in_training {
+            self.pool.apply_eas(&mut self.actions, &mut self.changed);
+        } else {
+            self.changed.fill(false);
+        }
+        self.obs.clear();
+        self.obs.extend_from_slice(self.pool.obs());
+        let step = self.pool.step(&self.actions)?;
+        Ok((&self.obs, &self.actions, &self.changed, step))
+    }
+}
