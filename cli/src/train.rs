@@ -65,17 +65,17 @@ fn acting_loop(a: ActingThread) -> Result<()> {
             actor = Arc::clone(&*policy.actor.lock().map_err(|_| anyhow!("poisoned"))?);
             version = v;
         }
-        let (obs, actions, eas, s) = acting.step(&actor, steps)?;
+        let a = acting.step(&actor, steps)?;
         let experience = Experience {
             chunk: TransitionChunk::from_pool_step(
                 0,
                 version,
-                obs.to_vec(),
-                actions.to_vec(),
-                eas.to_vec(),
-                &s,
+                a.obs.to_vec(),
+                a.actions.to_vec(),
+                a.eas.to_vec(),
+                &a.step,
             ),
-            episodes: s.finished.iter().map(EpisodeSummary::from).collect(),
+            episodes: a.step.finished.iter().map(EpisodeSummary::from).collect(),
         };
         steps += envs as u64;
         next_seed.store(acting.pool().next_seed(), Ordering::Relaxed);
@@ -133,7 +133,7 @@ fn in_process(
     });
     let next_seed = Arc::new(AtomicU64::new(first_seed));
     let publish = {
-        let (shared, net) = (Arc::clone(&shared), net.clone());
+        let (shared, net) = (Arc::clone(&shared), net);
         Box::new(move |s: &PolicySnapshot, _env_steps: u64| {
             match weights::plain_actor_from_bytes(&net, &s.actor) {
                 Ok(actor) => {

@@ -13,7 +13,7 @@ fn help_lists_every_subcommand() {
         .unwrap();
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
-    for sub in ["rollout", "eval", "plot", "bench"] {
+    for sub in ["rollout", "eval", "train", "status", "plot", "bench"] {
         assert!(text.contains(sub), "{sub} missing from:\n{text}");
     }
 }

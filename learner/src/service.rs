@@ -140,6 +140,7 @@ pub struct State {
     n: usize,
     dim: usize,
     shm: bool,
+    max_workers: usize,
     local_transport: &'static str,
     started: Instant,
     driver: Arc<Mutex<DriverStatus>>,
@@ -431,6 +432,7 @@ impl Learner for LearnerService {
                 String::new()
             },
             protocol: maca_proto::PROTOCOL_VERSION,
+            shm_max_workers: s.max_workers as u32,
         }))
     }
 
@@ -703,7 +705,7 @@ pub fn serve(
         publish,
     );
     // Small: experience waits in the workers (and their sockets), not here.
-    let (tx, rx) = sync_channel::<Experience>(16);
+    let (tx, rx) = sync_channel::<Experience>(4);
     let state = Arc::new(State {
         run_id: opts.run_id.clone(),
         scenario_json: serde_json::to_string(&scenario)
@@ -715,6 +717,7 @@ pub fn serve(
         dim: scenario.layout().dim,
         scenario,
         shm: opts.shm,
+        max_workers: opts.max_workers,
         local_transport: if opts.shm { "shm" } else { "grpc" },
         started: Instant::now(),
         driver: driver.status(),
@@ -811,6 +814,7 @@ pub fn serve(
     let mut shm_threads = Vec::new();
     if opts.shm {
         let names = ShmNames::for_run(&opts.run_id);
+        crate::shm::quiet_iceoryx2_logs();
         match crate::shm::cleanup_dead_nodes() {
             Ok(0) => {}
             Ok(k) => tracing::warn!("removed the shared-memory resources of {k} dead processes"),

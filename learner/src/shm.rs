@@ -296,6 +296,12 @@ fn ready_name(service: &str) -> String {
     format!("{service}/ready")
 }
 
+/// Limits iceoryx2's own console log to errors (it warns, for instance, that no config file
+/// was loaded, which is expected here) unless `IOX2_LOG_LEVEL` says otherwise.
+pub fn quiet_iceoryx2_logs() {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+}
+
 /// Removes the resources of dead iceoryx2 nodes on this host and returns how many were removed.
 ///
 /// A process killed without running its destructors (SIGKILL, abort) leaves its node, ports and

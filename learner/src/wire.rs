@@ -283,7 +283,8 @@ mod tests {
     fn malformed_chunks_are_refused_with_the_reason() {
         let (good, n, dim) = one_chunk();
         assert!(decode_chunk(&good, n, dim).is_ok());
-        let cases: Vec<(&str, Box<dyn Fn(&mut ExperienceChunk)>)> = vec![
+        type Damage = Box<dyn Fn(&mut ExperienceChunk)>;
+        let cases: Vec<(&str, Damage)> = vec![
             ("layout", Box::new(|c| c.obs_dim += 1)),
             ("obs has", Box::new(|c| c.obs.truncate(c.obs.len() - 4))),
             ("actions has", Box::new(|c| c.actions.push(0))),

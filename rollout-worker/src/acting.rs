@@ -14,6 +14,19 @@ use maca_sim::{EnvPool, PoolStep, Scenario, ScenarioError, SimError};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
+/// One acted pool step: what the pool acted on and what it returned.
+#[derive(Debug, Clone, Copy)]
+pub struct Acted<'a> {
+    /// Observations acted on (`envs x n x dim`).
+    pub obs: &'a [f32],
+    /// Executed actions (after exploration and EAS).
+    pub actions: &'a [f32],
+    /// Where EAS replaced the policy's action.
+    pub eas: &'a [bool],
+    /// The pool's step.
+    pub step: PoolStep<'a>,
+}
+
 /// A pool of environments and the buffers to act on it.
 #[derive(Debug)]
 pub struct Acting {
@@ -52,13 +65,8 @@ impl Acting {
         &self.pool
     }
 
-    /// One pool step with `actor` at `env_steps` of the run (exploration schedule). Returns
-    /// what the pool acted on (observations, executed actions, EAS flags) and its step.
-    pub fn step(
-        &mut self,
-        actor: &PlainActor,
-        env_steps: u64,
-    ) -> Result<(&[f32], &[f32], &[bool], PoolStep<'_>), SimError> {
+    /// One pool step with `actor` at `env_steps` of the run (exploration schedule).
+    pub fn step(&mut self, actor: &PlainActor, env_steps: u64) -> Result<Acted<'_>, SimError> {
         let cfg = &self.cfg;
         let dim = self.pool.dim();
         let eps = cfg.explore.epsilon(env_steps);
@@ -87,6 +95,11 @@ impl Acting {
         self.obs.clear();
         self.obs.extend_from_slice(self.pool.obs());
         let step = self.pool.step(&self.actions)?;
-        Ok((&self.obs, &self.actions, &self.changed, step))
+        Ok(Acted {
+            obs: &self.obs,
+            actions: &self.actions,
+            eas: &self.changed,
+            step,
+        })
     }
 }

@@ -281,8 +281,8 @@ fn acting_loop(
         };
         for _ in 0..chunk_steps {
             let steps = shared.run_env_steps.load(Ordering::Relaxed);
-            let (obs, actions, eas, s) = acting.step(&actor, steps)?;
-            builder.push(obs, actions, eas, &s);
+            let a = acting.step(&actor, steps)?;
+            builder.push(a.obs, a.actions, a.eas, &a.step);
         }
         shared
             .env_steps
@@ -300,13 +300,15 @@ fn acting_loop(
 /// The shm thread: chunks out through iceoryx2, weights in.
 fn shm_loop(
     names: &ShmNames,
+    max_workers: usize,
     net: &NetConfig,
     shared: &Shared,
     chunks: &mut mpsc::Receiver<ExperienceChunk>,
     stop: &AtomicBool,
 ) -> Result<(), String> {
-    let mut tx = ExperienceSender::open(names, 64).map_err(|e| e.to_string())?;
-    let mut policy = PolicyReceiver::open(names, 64).map_err(|e| e.to_string())?;
+    maca_learner::shm::quiet_iceoryx2_logs();
+    let mut tx = ExperienceSender::open(names, max_workers).map_err(|e| e.to_string())?;
+    let mut policy = PolicyReceiver::open(names, max_workers).map_err(|e| e.to_string())?;
     let mut held: Option<ExperienceChunk> = None;
     let apply = |bytes: Vec<u8>| match PolicyUpdate::decode(bytes.as_slice()) {
         Ok(u) => shared.set_actor(net, &u),
@@ -392,6 +394,12 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
             opts.envs
         )));
     }
+    if let Err(e) = Endpoint::from_shared(opts.learner.clone()) {
+        return Err(WorkerError::Usage(format!(
+            "--learner '{}' is not a URL ({e}): give it as http://HOST:PORT",
+            opts.learner
+        )));
+    }
     let expected_layout = match &opts.scenario {
         Some(s) => Some(layout_to_pb(&Scenario::resolve(s)?.layout())),
         None => None,
@@ -412,7 +420,7 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
     let mut backoff = Duration::from_millis(100);
     let mut last_log = Instant::now();
     while !stop.load(Ordering::Relaxed) {
-        let attempt = rt.block_on(register(opts, expected_layout.clone()));
+        let attempt = rt.block_on(register(opts, expected_layout));
         let (client, cfg) = match attempt {
             Ok(x) => x,
             Err(e) => {
@@ -489,24 +497,18 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
                 policy: session.cfg.shm_policy_service.clone(),
             };
             if let Some(mut rx) = chunk_rx.take() {
-                let (shared, stop, net) =
-                    (Arc::clone(&shared), Arc::clone(stop), session.net.clone());
+                let (shared, stop, net) = (Arc::clone(&shared), Arc::clone(stop), session.net);
+                let max = session.cfg.shm_max_workers.max(1) as usize;
                 shm_thread = Some(
                     std::thread::Builder::new()
                         .name("shm".into())
-                        .spawn(move || shm_loop(&names, &net, &shared, &mut rx, &stop))
+                        .spawn(move || shm_loop(&names, max, &net, &shared, &mut rx, &stop))
                         .map_err(|e| WorkerError::Usage(format!("starting the shm thread: {e}")))?,
                 );
             }
         }
         let why = rt.block_on(async {
-            let policy = policy_session(
-                client.clone(),
-                Arc::clone(&shared),
-                session.net.clone(),
-                id,
-                grpc,
-            );
+            let policy = policy_session(client.clone(), Arc::clone(&shared), session.net, id, grpc);
             let stopped = async {
                 while !stop.load(Ordering::Relaxed) {
                     tokio::time::sleep(Duration::from_millis(50)).await;

@@ -61,3 +61,82 @@ pub fn maca_err(args: &[&str]) -> String {
     );
     String::from_utf8(out.stderr).expect("utf-8 stderr")
 }
+
+/// A child process killed (SIGKILL) and reaped when dropped, so a failing test leaves none.
+#[derive(Debug)]
+pub struct Proc {
+    /// The process.
+    pub child: std::process::Child,
+    /// Where its stderr goes.
+    pub log: PathBuf,
+}
+
+impl Proc {
+    /// Starts binary `name` with `args`, stderr (and stdout) into `log`.
+    pub fn start(name: &str, args: &[&str], log: PathBuf) -> Self {
+        let f = std::fs::File::create(&log).expect("log file");
+        let child = Command::new(bin(name))
+            .args(args)
+            .stdin(std::process::Stdio::null())
+            .stdout(f.try_clone().expect("log file"))
+            .stderr(f)
+            .spawn()
+            .expect("spawn");
+        Self { child, log }
+    }
+
+    /// Sends SIGKILL and waits for the process.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// Sends SIGTERM and waits up to `timeout` for the exit status.
+    pub fn terminate(&mut self, timeout: std::time::Duration) -> Option<std::process::ExitStatus> {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let end = std::time::Instant::now() + timeout;
+        while std::time::Instant::now() < end {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                return Some(s);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        None
+    }
+
+    /// What the process wrote so far.
+    pub fn output(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// Polls `f` every 100 ms until it returns `Some` or `timeout` passes.
+pub fn wait_for<T>(timeout: std::time::Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let end = std::time::Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if std::time::Instant::now() >= end {
+            return None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+}
+
+/// `maca status --learner URL --json`, parsed; `None` while the learner does not answer.
+pub fn status(url: &str) -> Option<serde_json::Value> {
+    let out = maca(&["status", "--learner", url, "--json"]);
+    if !out.status.success() {
+        return None;
+    }
+    serde_json::from_slice(&out.stdout).ok()
+}

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Brings the compose stack up with 4 workers, checks the status shows them all training, stops
+# one worker container, checks training goes on and the status drops it, and tears down.
+#
+#   docker/smoke.sh [debug|release]     (default: debug, which CI has built already)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+profile="${1:-debug}"
+docker/build-image.sh "$profile"
+maca="target/$profile/maca"
+export MACA_PORT="${MACA_PORT:-50061}" MACA_RUN="smoke-$$" MACA_SCENARIO=2u1o MACA_ENVS=4
+project="macasmoke$$"
+compose() { docker-compose -p "$project" -f docker-compose.yml "$@"; }
+cleanup() { compose down -v --remove-orphans >/dev/null 2>&1 || true; }
+trap cleanup EXIT
+url="http://127.0.0.1:$MACA_PORT"
+field() { python3 -c "import json,sys; s=json.load(sys.stdin); print($1)"; }
+wait_for() { # wait_for SECONDS PYTHON-EXPR-ON-s
+  local end=$((SECONDS + $1))
+  while [ $SECONDS -lt $end ]; do
+    if s=$("$maca" status --learner "$url" --json 2>/dev/null) && \
+       [ "$(echo "$s" | field "$2")" = "True" ]; then echo "$s"; return 0; fi
+    sleep 1
+  done
+  echo "timed out waiting for: $2" >&2; compose logs --tail 30 >&2; return 1
+}
+compose up -d --scale rollout-worker=4
+s=$(wait_for 120 "len(s['workers']) == 4 and s['updates'] > 0")
+echo "4 workers, updates $(echo "$s" | field "s['updates']")"
+victim=$(compose ps -q rollout-worker | head -1)
+# `docker kill` (SIGKILL) rather than stop: restart: unless-stopped would bring it back.
+docker update --restart=no "$victim" >/dev/null
+docker kill "$victim" >/dev/null
+u=$(echo "$s" | field "s['updates']")
+s=$(wait_for 60 "len(s['workers']) == 3 and s['workers_lost'] >= 1 and s['updates'] > $u")
+echo "one worker stopped: 3 workers, training goes on (updates $(echo "$s" | field "s['updates']"))"
+echo "compose smoke test passed"

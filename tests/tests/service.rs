@@ -1,0 +1,413 @@
+//! The distributed service as real processes: `learner` and `rollout-worker` binaries on
+//! port 0 (gRPC) and iceoryx2, killed with SIGKILL and restarted; `maca status` reads them.
+//!
+//! The tests share the machine's two cores and iceoryx2's global state, so they run one at a
+//! time (a lock), and every learner gets a run directory (and so a run id) of its own.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use maca_proto::v1::learner_client::LearnerClient;
+use maca_proto::v1::{ExperienceChunk, WorkerHello};
+use maca_tests::{Proc, maca_ok, status, wait_for};
+use serde_json::Value;
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Starts a learner on `listen` (port 0 for a fresh one); returns it and its URL.
+fn learner(dir: &Path, listen: &str, transport: &str, extra: &[&str]) -> (Proc, String) {
+    let addr_file = dir.join("addr");
+    let _ = std::fs::remove_file(&addr_file);
+    let run = dir.join("run");
+    let mut args = vec![
+        "--listen",
+        listen,
+        "--addr-file",
+        addr_file.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--transport",
+        transport,
+        "--eval-every",
+        "4s",
+        "--checkpoint-every",
+        "2s",
+    ];
+    args.extend_from_slice(extra);
+    let n = std::fs::read_dir(dir).map(|d| d.count()).unwrap_or(0);
+    let p = Proc::start("learner", &args, dir.join(format!("learner-{n}.log")));
+    let addr = wait_for(Duration::from_secs(30), || {
+        std::fs::read_to_string(&addr_file)
+            .ok()
+            .filter(|s| s.ends_with('\n'))
+    })
+    .unwrap_or_else(|| panic!("the learner did not start:\n{}", p.output()));
+    (p, format!("http://{}", addr.trim()))
+}
+
+fn worker(dir: &Path, url: &str, transport: &str, host: &str) -> Proc {
+    Proc::start(
+        "rollout-worker",
+        &[
+            "--learner",
+            url,
+            "--envs",
+            "4",
+            "--transport",
+            transport,
+            "--host",
+            host,
+            "--max-backoff",
+            "500ms",
+        ],
+        dir.join(format!(
+            "{host}-{}.log",
+            Instant::now().elapsed().as_nanos()
+        )),
+    )
+}
+
+fn u(s: &Value, k: &str) -> u64 {
+    s[k].as_u64().unwrap_or(0)
+}
+
+fn hosts(s: &Value) -> Vec<String> {
+    s["workers"]
+        .as_array()
+        .map(|w| {
+            w.iter()
+                .map(|x| x["host"].as_str().unwrap_or("").to_owned())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Waits until `pred` holds for the status; panics with the last status and the logs.
+fn until(url: &str, what: &str, secs: u64, logs: &[&Proc], pred: impl Fn(&Value) -> bool) -> Value {
+    let mut last = None;
+    wait_for(Duration::from_secs(secs), || {
+        let s = status(url)?;
+        let ok = pred(&s);
+        last = Some(s.clone());
+        ok.then_some(s)
+    })
+    .unwrap_or_else(|| {
+        let out: Vec<String> = logs.iter().map(|p| p.output()).collect();
+        panic!(
+            "timed out waiting for {what}; last status {last:?}\nlogs:\n{}",
+            out.join("\n---\n")
+        )
+    })
+}
+
+fn tmp() -> (tempfile::TempDir, PathBuf) {
+    let t = tempfile::tempdir().unwrap();
+    let p = t.path().to_path_buf();
+    (t, p)
+}
+
+/// Sends `chunks` on one PushExperience stream and returns the gRPC status code.
+fn push(url: &str, chunks: Vec<ExperienceChunk>) -> tonic::Code {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let mut c = LearnerClient::connect(url.to_owned()).await.unwrap();
+        match c.push_experience(tokio_stream_iter(chunks)).await {
+            Ok(_) => tonic::Code::Ok,
+            Err(e) => e.code(),
+        }
+    })
+}
+
+fn tokio_stream_iter(
+    chunks: Vec<ExperienceChunk>,
+) -> impl tonic::codegen::tokio_stream::Stream<Item = ExperienceChunk> + Send + 'static {
+    tonic::codegen::tokio_stream::iter(chunks)
+}
+
+fn register(url: &str) -> u64 {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let mut c = LearnerClient::connect(url.to_owned()).await.unwrap();
+        let cfg = c
+            .register(WorkerHello {
+                host: "test-client".into(),
+                envs: 1,
+                transport: "grpc".into(),
+                protocol: maca_proto::PROTOCOL_VERSION,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        cfg.worker_id
+    })
+}
+
+/// A valid one-step chunk of 2U1O for `worker` (every value zero, action 0).
+fn chunk_2u1o(worker: u64) -> ExperienceChunk {
+    let sc = maca_sim::Scenario::named("2u1o").unwrap();
+    let (n, dim) = (sc.n_uavs, sc.layout().dim);
+    ExperienceChunk {
+        worker_id: worker,
+        policy_version: 0,
+        envs: 1,
+        steps: 1,
+        n_uavs: n as u32,
+        obs_dim: dim as u32,
+        obs: vec![0; 2 * n * dim * 4],
+        actions: vec![0; n * 4],
+        eas: vec![0; n],
+        rewards: vec![0; 4],
+        done: vec![0],
+        ..Default::default()
+    }
+}
+
+#[test]
+fn grpc_workers_train_survive_sigkill_and_malformed_chunks_are_refused() {
+    let _g = serial();
+    let (_t, dir) = tmp();
+    let (mut l, url) = learner(&dir, "127.0.0.1:0", "grpc", &["--scenario", "2u1o"]);
+    let w1 = worker(&dir, &url, "grpc", "w1");
+    let mut w2 = worker(&dir, &url, "grpc", "w2");
+    let s = until(&url, "2 workers training", 90, &[&l, &w1, &w2], |s| {
+        hosts(s).len() == 2 && u(s, "updates") > 0 && u(s, "transitions_ingested") > 0
+    });
+    assert_eq!(s["scenario"], "2u1o");
+    assert_eq!(s["transport"], "grpc");
+    let v = u(&s, "policy_version");
+    until(&url, "the policy version to advance", 60, &[&l], |s| {
+        u(s, "policy_version") > v
+    });
+
+    // A worker killed with SIGKILL is dropped from the status; training goes on.
+    w2.kill();
+    let s = until(&url, "the killed worker to be dropped", 10, &[&l], |s| {
+        hosts(s) == ["w1"] && u(s, "workers_lost") >= 1
+    });
+    let updates = u(&s, "updates");
+    until(&url, "training to go on with one worker", 60, &[&l], |s| {
+        u(s, "updates") > updates
+    });
+    // A restarted worker rejoins within 2 s.
+    let t = Instant::now();
+    let w3 = worker(&dir, &url, "grpc", "w3");
+    until(
+        &url,
+        "the restarted worker to rejoin",
+        10,
+        &[&l, &w3],
+        |s| hosts(s).contains(&"w3".to_owned()),
+    );
+    let rejoin = t.elapsed();
+    eprintln!("restarted worker rejoined after {rejoin:?}");
+    assert!(
+        rejoin <= Duration::from_secs(2),
+        "rejoined after {rejoin:?}"
+    );
+
+    // Malformed chunks are refused with INVALID_ARGUMENT, counted, and the run continues.
+    let refused0 = u(&status(&url).unwrap(), "chunks_refused");
+    let id = register(&url);
+    assert_eq!(
+        push(&url, vec![chunk_2u1o(9_999)]),
+        tonic::Code::InvalidArgument
+    );
+    let mut short = chunk_2u1o(id);
+    short.obs.truncate(8);
+    assert_eq!(push(&url, vec![short]), tonic::Code::InvalidArgument);
+    let mut nan = chunk_2u1o(id);
+    nan.rewards = f32::NAN.to_le_bytes().to_vec();
+    assert_eq!(push(&url, vec![nan]), tonic::Code::InvalidArgument);
+    let mut future = chunk_2u1o(id);
+    future.policy_version = u64::MAX;
+    assert_eq!(push(&url, vec![future]), tonic::Code::InvalidArgument);
+    // A valid chunk from the registered client is accepted.
+    assert_eq!(push(&url, vec![chunk_2u1o(id)]), tonic::Code::Ok);
+    let s = status(&url).unwrap();
+    assert_eq!(u(&s, "chunks_refused"), refused0 + 4, "{s}");
+    let updates = u(&s, "updates");
+    until(
+        &url,
+        "training to go on after the refusals",
+        60,
+        &[&l],
+        |s| u(s, "updates") > updates,
+    );
+
+    // SIGTERM: a final checkpoint and eval.json, exit 0.
+    let code = l
+        .terminate(Duration::from_secs(120))
+        .expect("learner exits");
+    assert!(code.success(), "{code:?}\n{}", l.output());
+    let run = dir.join("run");
+    assert!(run.join("checkpoint").join("LATEST").is_file());
+    let eval: Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(eval["episodes"], 100);
+    drop((w1, w3));
+}
+
+#[test]
+fn shm_workers_reconnect_to_a_learner_restarted_with_resume_after_sigkill() {
+    let _g = serial();
+    let (_t, dir) = tmp();
+    let (mut l, url) = learner(&dir, "127.0.0.1:0", "shm", &["--scenario", "2u1o"]);
+    let w1 = worker(&dir, &url, "shm", "s1");
+    let w2 = worker(&dir, &url, "shm", "s2");
+    let s = until(&url, "2 shm workers training", 90, &[&l, &w1, &w2], |s| {
+        hosts(s).len() == 2 && u(s, "updates") > 0
+    });
+    assert_eq!(s["transport"], "shm");
+    let v = u(&s, "policy_version");
+    until(&url, "the policy version to advance", 60, &[&l], |s| {
+        u(s, "policy_version") > v
+    });
+    let latest = dir.join("run").join("checkpoint").join("LATEST");
+    wait_for(Duration::from_secs(30), || latest.is_file().then_some(()))
+        .expect("a checkpoint within 30 s");
+    // SIGKILL leaves the learner's iceoryx2 nodes and ports behind; the next learner (same
+    // run id, same port) must clean them up and the workers must come back by themselves.
+    l.kill();
+    let port = url.rsplit(':').next().unwrap().to_owned();
+    let listen = format!("127.0.0.1:{port}");
+    let meta_updates = {
+        let name = std::fs::read_to_string(&latest).unwrap();
+        let meta: Value = serde_json::from_str(
+            &std::fs::read_to_string(
+                dir.join("run/checkpoint")
+                    .join(name.trim())
+                    .join("meta.json"),
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        meta["counters"]["updates"].as_u64().unwrap()
+    };
+    let (l2, url2) = learner(&dir, &listen, "shm", &["--resume"]);
+    assert_eq!(url2, url);
+    let s = until(
+        &url,
+        "both workers back on the resumed learner",
+        60,
+        &[&l2, &w1, &w2],
+        |s| {
+            hosts(s).len() == 2
+                && u(s, "updates") > meta_updates
+                && u(s, "transitions_ingested") > 0
+        },
+    );
+    assert_eq!(
+        s["scenario"], "2u1o",
+        "the scenario comes from the checkpoint"
+    );
+    drop((w1, w2, l2));
+}
+
+#[test]
+fn maca_train_starts_a_learner_and_local_workers() {
+    let _g = serial();
+    let (_t, dir) = tmp();
+    let run = dir.join("run");
+    let out = maca_ok(&[
+        "train",
+        "--scenario",
+        "2u1o",
+        "--workers",
+        "2",
+        "--transport",
+        "shm",
+        "--envs",
+        "4",
+        "--steps",
+        "4000",
+        "--eval-every",
+        "3s",
+        "--quiet",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(out.contains("step limit"), "{out}");
+    for f in ["config.toml", "metrics.csv", "eval.json", "learner.addr"] {
+        assert!(run.join(f).is_file(), "{f} missing");
+    }
+    assert!(run.join("checkpoint").join("LATEST").is_file());
+    // The worker processes are gone.
+    let ps = std::process::Command::new("pgrep")
+        .args(["-f", &format!("run-id {}", "run")])
+        .output();
+    if let Ok(ps) = ps {
+        let pids = String::from_utf8_lossy(&ps.stdout).to_string();
+        assert!(
+            pids.trim().is_empty() || !ps.status.success(),
+            "left running: {pids}"
+        );
+    }
+}
+
+/// A gRPC client in another language (Python, grpcio), built only from `proto/`, reads the
+/// status and is refused when it sends garbage. Needs `pip install grpcio grpcio-tools`
+/// (`.ci/run` installs them and sets MACA_REQUIRE_PYTHON_GRPC=1, which makes a missing
+/// package a failure instead of a skip).
+#[test]
+fn a_python_client_built_from_the_proto_reads_status_and_is_refused_garbage() {
+    let has = std::process::Command::new("python3")
+        .args(["-c", "import grpc, grpc_tools"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !has {
+        assert!(
+            std::env::var_os("MACA_REQUIRE_PYTHON_GRPC").is_none(),
+            "python3 with grpcio and grpcio-tools is required (pip install grpcio grpcio-tools)"
+        );
+        eprintln!("skipped: python3 with grpcio and grpcio-tools not installed");
+        return;
+    }
+    let _g = serial();
+    let (_t, dir) = tmp();
+    let (l, url) = learner(&dir, "127.0.0.1:0", "grpc", &["--scenario", "3u1o"]);
+    let proto = Path::new(env!("CARGO_MANIFEST_DIR")).join("../proto");
+    let gen_dir = dir.join("py");
+    std::fs::create_dir_all(&gen_dir).unwrap();
+    let st = std::process::Command::new("python3")
+        .args(["-m", "grpc_tools.protoc", "-I"])
+        .arg(&proto)
+        .arg(format!("--python_out={}", gen_dir.display()))
+        .arg(format!("--grpc_python_out={}", gen_dir.display()))
+        .arg(proto.join("maca/v1/learner.proto"))
+        .status()
+        .unwrap();
+    assert!(st.success(), "protoc (grpc_tools) failed");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("py/client.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(url.trim_start_matches("http://"))
+        .env("PYTHONPATH", &gen_dir)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "python client failed:\n{text}\n{}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        l.output()
+    );
+    assert!(text.contains("scenario=3u1o"), "{text}");
+    assert!(text.contains("garbage: INVALID_ARGUMENT"), "{text}");
+    assert!(text.contains("unknown worker: INVALID_ARGUMENT"), "{text}");
+    let s = status(&url).unwrap();
+    assert!(u(&s, "chunks_refused") >= 2, "{s}");
+}
