@@ -21,7 +21,7 @@ chmod 1777 "$ctx/rootfs/tmp"
 for b in learner rollout-worker maca; do
   cp "$dir/$b" "$ctx/rootfs/usr/local/bin/"
   # Every library the binary links, at the same absolute path inside the image.
-  ldd "$dir/$b" | awk '/=>/ {print $3} /^\s*\// {print $1}' | while read -r lib; do
+  ldd "$dir/$b" | awk '/=>/ {print $3} /^[ \t]*\// {print $1}' | while read -r lib; do
     [ -e "$lib" ] || continue
     mkdir -p "$ctx/rootfs$(dirname "$lib")"
     cp -L "$lib" "$ctx/rootfs$lib"
