@@ -193,6 +193,36 @@ pub(crate) enum BenchCommand {
     ///
     /// Example: maca bench e2e --scenario 3u1o --json
     E2e(BenchE2eArgs),
+    /// Transport: experience ingest (decode + validate, transitions/s, MB/s) and weight
+    /// broadcast latency (p50/p99), over gRPC on loopback and over iceoryx2 shared memory.
+    ///
+    /// Build with --release: cargo run --release -p maca-cli -- bench transport --json
+    Transport(BenchTransportArgs),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct BenchTransportArgs {
+    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    #[arg(long, default_value = "3u1o")]
+    pub(crate) scenario: String,
+    /// Environments per chunk.
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub(crate) envs: u32,
+    /// Pool steps per chunk.
+    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub(crate) steps: u32,
+    /// Seconds per repeat.
+    #[arg(long, default_value_t = 2.0)]
+    pub(crate) seconds: f64,
+    /// Repeats per transport (the median is reported).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub(crate) repeats: u32,
+    /// Weight updates timed per transport.
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub(crate) broadcasts: u32,
+    /// Print JSON on stdout instead of the table.
+    #[arg(long)]
+    pub(crate) json: bool,
 }
 
 #[derive(Debug, Args)]

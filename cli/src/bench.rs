@@ -363,3 +363,43 @@ pub(crate) fn decision(args: &crate::args::BenchDecisionArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// `maca bench transport`.
+pub(crate) fn transport(args: &crate::args::BenchTransportArgs) -> Result<()> {
+    if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0) {
+        anyhow::bail!("--seconds must be in (0, 3600], got {}", args.seconds);
+    }
+    let opts = maca_learner::bench::TransportOptions {
+        scenario: Scenario::resolve(&args.scenario)?,
+        envs: args.envs as usize,
+        steps: args.steps as usize,
+        seconds: args.seconds,
+        repeats: args.repeats as usize,
+        broadcasts: args.broadcasts as usize,
+    };
+    let r = maca_learner::bench::transport(&opts)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(());
+    }
+    println!(
+        "{}: chunks of {} transitions ({} bytes), weights {} bytes",
+        r.scenario, r.chunk_transitions, r.chunk_bytes, r.weights_bytes
+    );
+    for (name, i) in [("grpc", &r.grpc), ("shm", &r.shm)] {
+        println!(
+            "  {name:<5} ingest {:>12.0} transitions/s (min {:.0}, max {:.0}), {:.0} MB/s",
+            i.transitions_per_s.median, i.transitions_per_s.min, i.transitions_per_s.max, i.mb_per_s
+        );
+    }
+    for (name, p) in [
+        ("grpc", &r.broadcast_latency_us.grpc),
+        ("shm", &r.broadcast_latency_us.shm),
+    ] {
+        println!(
+            "  {name:<5} weight broadcast p50 {:.1} us, p99 {:.1} us ({} updates)",
+            p.p50, p.p99, p.n
+        );
+    }
+    Ok(())
+}

@@ -60,6 +60,9 @@ fn main() -> ExitCode {
         Command::Bench {
             what: BenchCommand::E2e(a),
         } => train::bench_e2e(&a),
+        Command::Bench {
+            what: BenchCommand::Transport(a),
+        } => bench::transport(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

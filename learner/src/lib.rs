@@ -8,6 +8,7 @@
 //! [`checkpoint`] writes everything atomically. Transports (the in-process driver of
 //! `maca train`; gRPC and iceoryx2 later) only drive it.
 
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod core;

@@ -1,0 +1,461 @@
+//! `maca bench transport`: experience ingest and weight broadcast over gRPC and iceoryx2.
+//!
+//! Ingest: a sender streams copies of one real chunk (`envs x steps` pool steps of the
+//! scenario, random actions, so episodes end inside it) and the receiving side does what the
+//! learner does with each before replay: decode the protobuf and [`decode_chunk`] (sizes,
+//! finite values, action range, expansion into transitions). gRPC runs a real tonic server on a
+//! loopback port 0 with the service's message limits; shm runs an [`ExperienceSender`] and an
+//! [`ExperienceReceiver`] on two threads of this process. Broadcast latency: the time from
+//! handing an actor's weights (safetensors of the scenario's paper-sized actor) to the
+//! transport until a subscriber holds the decoded `PolicyUpdate`, measured with the
+//! publisher's wall-clock stamp on the same host.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use maca_proto::v1::learner_client::LearnerClient;
+use maca_proto::v1::learner_server::{Learner, LearnerServer};
+use maca_proto::v1::{
+    ExperienceChunk, PolicyRequest, PolicyUpdate, PushSummary, StatusRequest, TrainingStatus,
+    WatchStatusRequest, WorkerConfig, WorkerHello,
+};
+use maca_sim::{EnvPool, Scenario};
+use prost::Message;
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+use tokio::sync::{mpsc, watch};
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::error::LearnerError;
+use crate::service::MAX_MESSAGE_BYTES;
+use crate::shm::{ExperienceReceiver, ExperienceSender, PolicyPublisher, PolicyReceiver, ShmNames};
+use crate::wire::{ChunkBuilder, decode_chunk};
+
+/// Median, with the spread of the repeats.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Median {
+    /// Median of the repeats.
+    pub median: f64,
+    /// Smallest.
+    pub min: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+impl Median {
+    fn of(mut xs: Vec<f64>) -> Self {
+        xs.sort_by(f64::total_cmp);
+        let n = xs.len().max(1);
+        Self {
+            median: xs.get(n / 2).copied().unwrap_or(0.0),
+            min: xs.first().copied().unwrap_or(0.0),
+            max: xs.last().copied().unwrap_or(0.0),
+        }
+    }
+}
+
+/// Ingest throughput of one transport.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Ingest {
+    /// Transitions decoded and validated per second.
+    pub transitions_per_s: Median,
+    /// Payload megabytes (1e6) per second, at the median.
+    pub mb_per_s: f64,
+}
+
+/// Latency percentiles in microseconds.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Samples.
+    pub n: usize,
+}
+
+impl Percentiles {
+    fn of(mut xs: Vec<f64>) -> Self {
+        xs.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            xs.get(((xs.len() as f64 - 1.0) * q).round() as usize)
+                .copied()
+                .unwrap_or(0.0)
+        };
+        Self {
+            p50: at(0.5),
+            p99: at(0.99),
+            n: xs.len(),
+        }
+    }
+}
+
+/// Broadcast latency per transport.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Broadcast {
+    /// Over gRPC (SubscribePolicy).
+    pub grpc: Percentiles,
+    /// Over iceoryx2.
+    pub shm: Percentiles,
+}
+
+/// The report `maca bench transport --json` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct TransportReport {
+    /// Scenario.
+    pub scenario: String,
+    /// Transitions per chunk.
+    pub chunk_transitions: usize,
+    /// Bytes per encoded chunk.
+    pub chunk_bytes: usize,
+    /// Bytes of one weight update.
+    pub weights_bytes: usize,
+    /// gRPC ingest.
+    pub grpc: Ingest,
+    /// iceoryx2 ingest.
+    pub shm: Ingest,
+    /// Weight broadcast latency.
+    pub broadcast_latency_us: Broadcast,
+}
+
+/// How to measure.
+#[derive(Debug, Clone)]
+pub struct TransportOptions {
+    /// Scenario.
+    pub scenario: Scenario,
+    /// Environments per chunk.
+    pub envs: usize,
+    /// Pool steps per chunk.
+    pub steps: usize,
+    /// Seconds per repeat.
+    pub seconds: f64,
+    /// Repeats per transport.
+    pub repeats: usize,
+    /// Weight updates timed per transport.
+    pub broadcasts: usize,
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+fn usage(m: impl std::fmt::Display) -> LearnerError {
+    LearnerError::Usage(m.to_string())
+}
+
+/// One real chunk of the scenario.
+fn sample_chunk(sc: &Scenario, envs: usize, steps: usize) -> Result<ExperienceChunk, LearnerError> {
+    let mut pool = EnvPool::new(sc.clone(), envs, 1)?;
+    let (n, dim) = (pool.n_uavs(), pool.dim());
+    let mut b = ChunkBuilder::new(envs, n, dim);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(5);
+    let eas = vec![false; envs * n];
+    for _ in 0..steps {
+        let obs = pool.obs().to_vec();
+        let a: Vec<f32> = (0..envs * n).map(|_| rng.random_range(-1.0..=1.0)).collect();
+        let s = pool.step(&a)?;
+        b.push(&obs, &a, &eas, &s);
+    }
+    Ok(b.take(1, 0))
+}
+
+/// A server that does with each chunk what the learner does before replay, and serves
+/// weights from a watch channel.
+#[derive(Debug)]
+struct Sink {
+    n: usize,
+    dim: usize,
+    transitions: Arc<AtomicU64>,
+    policy: watch::Receiver<Arc<PolicyUpdate>>,
+}
+
+#[tonic::async_trait]
+impl Learner for Sink {
+    async fn register(&self, _: Request<WorkerHello>) -> Result<Response<WorkerConfig>, Status> {
+        Err(Status::unimplemented("benchmark server"))
+    }
+
+    async fn push_experience(
+        &self,
+        req: Request<Streaming<ExperienceChunk>>,
+    ) -> Result<Response<PushSummary>, Status> {
+        let mut s = req.into_inner();
+        while let Some(c) = s.message().await? {
+            let t = decode_chunk(&c, self.n, self.dim)
+                .map_err(|e| Status::invalid_argument(e.to_string()))?;
+            self.transitions
+                .fetch_add(t.len() as u64, Ordering::Relaxed);
+        }
+        Ok(Response::new(PushSummary::default()))
+    }
+
+    type SubscribePolicyStream = ReceiverStream<Result<PolicyUpdate, Status>>;
+
+    async fn subscribe_policy(
+        &self,
+        _: Request<PolicyRequest>,
+    ) -> Result<Response<Self::SubscribePolicyStream>, Status> {
+        let (tx, rx) = mpsc::channel(4);
+        let mut p = self.policy.clone();
+        tokio::spawn(async move {
+            while p.changed().await.is_ok() {
+                let u = (**p.borrow_and_update()).clone();
+                if tx.send(Ok(u)).await.is_err() {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+
+    async fn get_status(
+        &self,
+        _: Request<StatusRequest>,
+    ) -> Result<Response<TrainingStatus>, Status> {
+        Err(Status::unimplemented("benchmark server"))
+    }
+
+    type WatchStatusStream = ReceiverStream<Result<TrainingStatus, Status>>;
+
+    async fn watch_status(
+        &self,
+        _: Request<WatchStatusRequest>,
+    ) -> Result<Response<Self::WatchStatusStream>, Status> {
+        Err(Status::unimplemented("benchmark server"))
+    }
+}
+
+fn grpc(
+    opts: &TransportOptions,
+    chunk: &ExperienceChunk,
+    weights: &[u8],
+) -> Result<(Vec<f64>, Vec<f64>), LearnerError> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(usage)?;
+    let transitions = Arc::new(AtomicU64::new(0));
+    let (ptx, prx) = watch::channel(Arc::new(PolicyUpdate::default()));
+    let layout = opts.scenario.layout();
+    let sink = Sink {
+        n: opts.scenario.n_uavs,
+        dim: layout.dim,
+        transitions: Arc::clone(&transitions),
+        policy: prx,
+    };
+    rt.block_on(async {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .map_err(usage)?;
+        let addr = listener.local_addr().map_err(usage)?;
+        let svc = LearnerServer::new(sink)
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        tokio::spawn(
+            tonic::transport::Server::builder()
+                .tcp_nodelay(true)
+                .add_service(svc)
+                .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+        );
+        let mut client = LearnerClient::connect(format!("http://{addr}"))
+            .await
+            .map_err(usage)?
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let per = chunk.steps as usize * chunk.envs as usize;
+        let mut rates = Vec::new();
+        for _ in 0..opts.repeats {
+            let (tx, rx) = mpsc::channel::<ExperienceChunk>(4);
+            let c2 = chunk.clone();
+            let secs = opts.seconds;
+            let feeder = tokio::spawn(async move {
+                let t = Instant::now();
+                while t.elapsed().as_secs_f64() < secs {
+                    if tx.send(c2.clone()).await.is_err() {
+                        break;
+                    }
+                }
+            });
+            let before = transitions.load(Ordering::SeqCst);
+            let t = Instant::now();
+            client
+                .push_experience(ReceiverStream::new(rx))
+                .await
+                .map_err(|e| usage(e.message()))?;
+            let dt = t.elapsed().as_secs_f64();
+            let _ = feeder.await;
+            let got = transitions.load(Ordering::SeqCst) - before;
+            debug_assert_eq!(got % per as u64, 0);
+            rates.push(got as f64 / dt);
+        }
+        // Broadcast: one subscriber, `broadcasts` updates, one at a time.
+        let mut sub = client
+            .subscribe_policy(PolicyRequest::default())
+            .await
+            .map_err(|e| usage(e.message()))?
+            .into_inner();
+        let mut lat = Vec::new();
+        for v in 1..=opts.broadcasts as u64 {
+            ptx.send_replace(Arc::new(PolicyUpdate {
+                version: v,
+                actor_safetensors: weights.to_vec(),
+                env_steps: 0,
+                published_unix_ns: now_ns(),
+            }));
+            if let Some(u) = sub.message().await.map_err(|e| usage(e.message()))? {
+                lat.push(now_ns().saturating_sub(u.published_unix_ns) as f64 / 1e3);
+            }
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+        Ok((rates, lat))
+    })
+}
+
+fn shm(
+    opts: &TransportOptions,
+    chunk: &ExperienceChunk,
+    weights: &[u8],
+) -> Result<(Vec<f64>, Vec<f64>), LearnerError> {
+    let names = ShmNames::for_run(&format!("bench-{}", std::process::id()));
+    crate::shm::quiet_iceoryx2_logs();
+    let bytes = chunk.encode_to_vec();
+    let (n, dim) = (opts.scenario.n_uavs, opts.scenario.layout().dim);
+    let shm_err = |e: crate::shm::ShmError| usage(e);
+    let mut rates = Vec::new();
+    for _ in 0..opts.repeats {
+        let done = Arc::new(AtomicBool::new(false));
+        let received = Arc::new(AtomicU64::new(0));
+        let (d2, r2, names2) = (Arc::clone(&done), Arc::clone(&received), names.clone());
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
+        let reader = std::thread::spawn(move || -> Result<(), String> {
+            let mut rx = ExperienceReceiver::open(&names2, 4).map_err(|e| e.to_string())?;
+            let _ = ready_tx.send(());
+            let mut bad = None;
+            while !d2.load(Ordering::SeqCst) {
+                rx.receive(Duration::from_millis(20), |b| {
+                    match ExperienceChunk::decode(b)
+                        .map_err(|e| e.to_string())
+                        .and_then(|c| decode_chunk(&c, n, dim).map_err(|e| e.to_string()))
+                    {
+                        Ok(t) => {
+                            r2.fetch_add(t.len() as u64, Ordering::Relaxed);
+                        }
+                        Err(e) => bad = Some(e),
+                    }
+                })
+                .map_err(|e| e.to_string())?;
+            }
+            bad.map_or(Ok(()), Err)
+        });
+        let _ = ready_rx.recv_timeout(Duration::from_secs(5));
+        let mut tx = ExperienceSender::open(&names, 4).map_err(shm_err)?;
+        let t = Instant::now();
+        let mut sent = 0u64;
+        while t.elapsed().as_secs_f64() < opts.seconds {
+            if tx.send(&bytes, Duration::from_secs(2)).map_err(shm_err)? {
+                sent += 1;
+            }
+        }
+        let per = u64::from(chunk.steps) * u64::from(chunk.envs);
+        // Let the reader drain what is queued.
+        let end = Instant::now() + Duration::from_secs(5);
+        while received.load(Ordering::SeqCst) < sent * per && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let dt = t.elapsed().as_secs_f64();
+        done.store(true, Ordering::SeqCst);
+        reader
+            .join()
+            .map_err(|_| usage("shm reader panicked"))?
+            .map_err(usage)?;
+        rates.push(received.load(Ordering::SeqCst) as f64 / dt);
+        drop(tx);
+    }
+    // Broadcast latency: publisher here, receiver on another thread.
+    let mut publisher = PolicyPublisher::open(&names, 4).map_err(shm_err)?;
+    let (lat_tx, lat_rx) = std::sync::mpsc::channel::<f64>();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
+    let names2 = names.clone();
+    let count = opts.broadcasts;
+    let receiver = std::thread::spawn(move || -> Result<(), String> {
+        let mut rx = PolicyReceiver::open(&names2, 4).map_err(|e| e.to_string())?;
+        let _ = ready_tx.send(());
+        let mut got = 0;
+        let end = Instant::now() + Duration::from_secs(60);
+        while got < count && Instant::now() < end {
+            if let Some(b) = rx
+                .wait(Duration::from_millis(100))
+                .map_err(|e| e.to_string())?
+            {
+                let u = PolicyUpdate::decode(b.as_slice()).map_err(|e| e.to_string())?;
+                if u.version == 0 {
+                    continue;
+                }
+                let _ = lat_tx.send(now_ns().saturating_sub(u.published_unix_ns) as f64 / 1e3);
+                got += 1;
+            }
+        }
+        Ok(())
+    });
+    let _ = ready_rx.recv_timeout(Duration::from_secs(5));
+    publisher.update_connections().map_err(shm_err)?;
+    std::thread::sleep(Duration::from_millis(50));
+    for v in 1..=opts.broadcasts as u64 {
+        let u = PolicyUpdate {
+            version: v,
+            actor_safetensors: weights.to_vec(),
+            env_steps: 0,
+            published_unix_ns: now_ns(),
+        };
+        publisher.publish(&u.encode_to_vec()).map_err(shm_err)?;
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    receiver
+        .join()
+        .map_err(|_| usage("shm receiver panicked"))?
+        .map_err(usage)?;
+    let lat: Vec<f64> = lat_rx.try_iter().collect();
+    Ok((rates, lat))
+}
+
+/// Runs both transports.
+pub fn transport(opts: &TransportOptions) -> Result<TransportReport, LearnerError> {
+    let chunk = sample_chunk(&opts.scenario, opts.envs, opts.steps)?;
+    let chunk_bytes = chunk.encoded_len();
+    let cfg = crate::config::TrainConfig::default();
+    let trainer = crate::trainer::Trainer::new(
+        &cfg,
+        opts.scenario.n_uavs,
+        opts.scenario.layout().dim,
+        candle_core::Device::Cpu,
+    )?;
+    let weights = trainer.actor_bytes()?;
+    let per = chunk.steps as usize * chunk.envs as usize;
+    let ingest = |rates: Vec<f64>| {
+        let m = Median::of(rates);
+        Ingest {
+            transitions_per_s: m,
+            mb_per_s: m.median / per as f64 * chunk_bytes as f64 / 1e6,
+        }
+    };
+    let (g_rates, g_lat) = grpc(opts, &chunk, &weights)?;
+    let (s_rates, s_lat) = shm(opts, &chunk, &weights)?;
+    Ok(TransportReport {
+        scenario: opts.scenario.name.clone(),
+        chunk_transitions: per,
+        chunk_bytes,
+        weights_bytes: weights.len(),
+        grpc: ingest(g_rates),
+        shm: ingest(s_rates),
+        broadcast_latency_us: Broadcast {
+            grpc: Percentiles::of(g_lat),
+            shm: Percentiles::of(s_lat),
+        },
+    })
+}
