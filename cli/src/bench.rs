@@ -389,7 +389,10 @@ pub(crate) fn transport(args: &crate::args::BenchTransportArgs) -> Result<()> {
     for (name, i) in [("grpc", &r.grpc), ("shm", &r.shm)] {
         println!(
             "  {name:<5} ingest {:>12.0} transitions/s (min {:.0}, max {:.0}), {:.0} MB/s",
-            i.transitions_per_s.median, i.transitions_per_s.min, i.transitions_per_s.max, i.mb_per_s
+            i.transitions_per_s.median,
+            i.transitions_per_s.min,
+            i.transitions_per_s.max,
+            i.mb_per_s
         );
     }
     for (name, p) in [

@@ -132,9 +132,8 @@ pub(crate) fn run(args: &StatusArgs) -> Result<()> {
         .enable_all()
         .build()?;
     rt.block_on(async {
-        let ep = tonic::transport::Endpoint::from_shared(args.learner.clone())
-            .with_context(|| format!("bad --learner URL '{}'", args.learner))?
-            .connect_timeout(Duration::from_secs(3));
+        let ep = maca_learner::service::endpoint(&args.learner)
+            .with_context(|| format!("bad --learner URL '{}'", args.learner))?;
         let ch = ep
             .connect()
             .await

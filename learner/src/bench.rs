@@ -70,8 +70,12 @@ pub struct Ingest {
 pub struct Percentiles {
     /// Median.
     pub p50: f64,
+    /// 90th percentile.
+    pub p90: f64,
     /// 99th percentile.
     pub p99: f64,
+    /// Largest.
+    pub max: f64,
     /// Samples.
     pub n: usize,
 }
@@ -86,7 +90,9 @@ impl Percentiles {
         };
         Self {
             p50: at(0.5),
+            p90: at(0.9),
             p99: at(0.99),
+            max: at(1.0),
             n: xs.len(),
         }
     }
@@ -157,7 +163,9 @@ fn sample_chunk(sc: &Scenario, envs: usize, steps: usize) -> Result<ExperienceCh
     let eas = vec![false; envs * n];
     for _ in 0..steps {
         let obs = pool.obs().to_vec();
-        let a: Vec<f32> = (0..envs * n).map(|_| rng.random_range(-1.0..=1.0)).collect();
+        let a: Vec<f32> = (0..envs * n)
+            .map(|_| rng.random_range(-1.0..=1.0))
+            .collect();
         let s = pool.step(&a)?;
         b.push(&obs, &a, &eas, &s);
     }
@@ -258,14 +266,16 @@ fn grpc(
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES);
         tokio::spawn(
-            tonic::transport::Server::builder()
-                .tcp_nodelay(true)
+            crate::service::server_builder()
                 .add_service(svc)
-                .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+                .serve_with_incoming(crate::service::incoming(listener)),
         );
-        let mut client = LearnerClient::connect(format!("http://{addr}"))
-            .await
+        let ch = crate::service::endpoint(&format!("http://{addr}"))
             .map_err(usage)?
+            .connect()
+            .await
+            .map_err(usage)?;
+        let mut client = LearnerClient::new(ch)
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES);
         let per = chunk.steps as usize * chunk.envs as usize;
@@ -338,8 +348,9 @@ fn shm(
             let _ = ready_tx.send(());
             let mut bad = None;
             while !d2.load(Ordering::SeqCst) {
-                rx.receive(Duration::from_millis(20), |b| {
-                    match ExperienceChunk::decode(b)
+                rx.receive(
+                    Duration::from_millis(20),
+                    |b| match ExperienceChunk::decode(b)
                         .map_err(|e| e.to_string())
                         .and_then(|c| decode_chunk(&c, n, dim).map_err(|e| e.to_string()))
                     {
@@ -347,8 +358,8 @@ fn shm(
                             r2.fetch_add(t.len() as u64, Ordering::Relaxed);
                         }
                         Err(e) => bad = Some(e),
-                    }
-                })
+                    },
+                )
                 .map_err(|e| e.to_string())?;
             }
             bad.map_or(Ok(()), Err)

@@ -47,6 +47,43 @@ pub const SEED_BLOCK: u64 = 10_000_000;
 /// Pool steps per chunk suggested to workers.
 pub const CHUNK_STEPS: u32 = 4;
 
+/// HTTP/2 flow-control windows. h2's default of 64 KiB per stream makes a 0.5 MiB chunk wait
+/// for several window updates; these let a chunk or a weight update travel in one go
+/// (BENCHMARKS.md, "Transport").
+pub const STREAM_WINDOW: u32 = 4 << 20;
+/// Connection-level window.
+pub const CONNECTION_WINDOW: u32 = 8 << 20;
+
+/// The gRPC server with the service's settings: flow-control windows, HTTP/2 keepalive (off by
+/// default in tonic) so a vanished peer is noticed, TCP_NODELAY.
+pub fn server_builder() -> tonic::transport::Server {
+    tonic::transport::Server::builder()
+        .tcp_nodelay(true)
+        .initial_stream_window_size(STREAM_WINDOW)
+        .initial_connection_window_size(CONNECTION_WINDOW)
+        .http2_keepalive_interval(Some(Duration::from_secs(2)))
+        .http2_keepalive_timeout(Some(Duration::from_secs(5)))
+}
+
+/// Accepted connections with TCP_NODELAY set: tonic applies its own `tcp_nodelay` only to
+/// listeners it binds itself, and Nagle's algorithm with delayed ACKs stalled one weight update
+/// in ten by 40 ms (BENCHMARKS.md, "Transport").
+pub fn incoming(listener: tokio::net::TcpListener) -> tonic::transport::server::TcpIncoming {
+    tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true))
+}
+
+/// A client endpoint with the same settings, and a 3 s connect timeout.
+pub fn endpoint(url: &str) -> Result<tonic::transport::Endpoint, tonic::transport::Error> {
+    Ok(tonic::transport::Endpoint::from_shared(url.to_owned())?
+        .connect_timeout(Duration::from_secs(3))
+        .tcp_nodelay(true)
+        .initial_stream_window_size(STREAM_WINDOW)
+        .initial_connection_window_size(CONNECTION_WINDOW)
+        .http2_keep_alive_interval(Duration::from_secs(2))
+        .keep_alive_timeout(Duration::from_secs(5))
+        .keep_alive_while_idle(true))
+}
+
 /// What carries experience and weights between learner and workers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Transport {
@@ -760,11 +797,8 @@ pub fn serve(
             health_reporter
                 .set_serving::<LearnerServer<LearnerService>>()
                 .await;
-            let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
-            let r = tonic::transport::Server::builder()
-                .tcp_nodelay(true)
-                .http2_keepalive_interval(Some(Duration::from_secs(2)))
-                .http2_keepalive_timeout(Some(Duration::from_secs(5)))
+            let incoming = incoming(listener);
+            let r = server_builder()
                 .add_service(health)
                 .add_service(reflection)
                 .add_service(svc)

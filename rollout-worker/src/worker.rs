@@ -139,13 +139,8 @@ fn hello(opts: &WorkerOptions, layout: Option<maca_proto::v1::ObsLayout>) -> Wor
 }
 
 async fn connect(url: &str) -> Result<LearnerClient<Channel>, String> {
-    let ep = Endpoint::from_shared(url.to_owned())
-        .map_err(|e| format!("bad --learner URL '{url}': {e}"))?
-        .connect_timeout(Duration::from_secs(3))
-        .tcp_nodelay(true)
-        .http2_keep_alive_interval(Duration::from_secs(2))
-        .keep_alive_timeout(Duration::from_secs(5))
-        .keep_alive_while_idle(true);
+    let ep = maca_learner::service::endpoint(url)
+        .map_err(|e| format!("bad --learner URL '{url}': {e}"))?;
     let ch = ep.connect().await.map_err(|e| format!("connecting: {e}"))?;
     Ok(LearnerClient::new(ch)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
