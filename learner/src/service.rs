@@ -875,13 +875,13 @@ pub fn serve(
             shm_threads.push(t);
         }
     }
-    on_listening(addr)?;
     // The driver's channel closes only when every sender is gone; the state holds one.
-    let result = driver.run(&rx, stop);
-    let finished = result.and_then(|summary| {
-        let report = driver.finish(&summary)?;
-        Ok((summary, report))
-    });
+    let finished = on_listening(addr)
+        .and_then(|()| driver.run(&rx, stop))
+        .and_then(|summary| {
+            let report = driver.finish(&summary)?;
+            Ok((summary, report))
+        });
     shm_stop.store(true, Ordering::SeqCst);
     let _ = shutdown_tx.send(true);
     drop(rx);
