@@ -36,6 +36,9 @@ pub(crate) enum Command {
     /// eval.json (100 seeded episodes without EAS; eval_eas.json with EAS).
     ///
     /// Example: maca train --scenario 3u1o --algo maca --time-limit 5m --out runs/3u1o-maca
+    ///
+    /// Example: maca train --scenario 3u1o --workers 2 --transport shm --listen 127.0.0.1:50051
+    /// --out runs/d
     Train(TrainArgs),
     /// Show a running learner's training status (over gRPC): progress, losses, rate limiter,
     /// connected workers and their lag.

@@ -88,16 +88,8 @@ fn acting_loop(a: ActingThread) -> Result<()> {
 
 pub(crate) fn run(args: &TrainArgs) -> Result<()> {
     let prepared = prepare(&args.flags)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = Arc::clone(&stop);
-        // A second Ctrl-C while shutting down kills the process the usual way.
-        let _ = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-        });
-    }
+    // Ctrl-C or SIGTERM stops cleanly (a final checkpoint); a second one exits at once.
+    let stop = maca_learner::process::stop_on_signals()?;
     let out = prepared.opts.out.clone();
     let (driver, summary, report) = if args.workers == 0 {
         in_process(&args.flags, prepared, &stop)?

@@ -15,6 +15,7 @@ pub mod core;
 pub mod driver;
 pub mod error;
 pub mod limiter;
+pub mod process;
 pub mod replay;
 pub mod run;
 pub mod service;

@@ -118,7 +118,8 @@ pub struct ServiceOptions {
     pub max_workers: usize,
 }
 
-fn layout_pb(l: &ObsLayout) -> pb::ObsLayout {
+/// Wire form of a layout.
+pub fn layout_to_pb(l: &ObsLayout) -> pb::ObsLayout {
     pb::ObsLayout {
         version: l.version,
         ego: l.ego as u32,
@@ -129,7 +130,7 @@ fn layout_pb(l: &ObsLayout) -> pb::ObsLayout {
     }
 }
 
-/// Converts a wire layout; `None` if a value does not fit.
+/// A layout from its wire form.
 pub fn layout_from_pb(l: &pb::ObsLayout) -> ObsLayout {
     ObsLayout {
         version: l.version,
@@ -139,11 +140,6 @@ pub fn layout_from_pb(l: &pb::ObsLayout) -> ObsLayout {
         slot: l.slot as usize,
         dim: l.dim as usize,
     }
-}
-
-/// Wire form of a layout.
-pub fn layout_to_pb(l: &ObsLayout) -> pb::ObsLayout {
-    layout_pb(l)
 }
 
 fn now_unix_ns() -> u64 {
@@ -449,7 +445,7 @@ impl Learner for LearnerService {
             run_id: s.run_id.clone(),
             scenario_name: s.scenario.name.clone(),
             scenario_json: s.scenario_json.clone(),
-            layout: Some(layout_pb(&ours)),
+            layout: Some(layout_to_pb(&ours)),
             n_uavs: s.n as u32,
             algo: s.algo.clone(),
             train_config_json: s.train_json.clone(),

@@ -634,6 +634,34 @@ fn event_open_error(service: &str, e: EventOpenOrCreateError) -> ShmError {
 }
 
 /// Creates a publisher of byte slices with the given initial slice length and backpressure.
+/// Creates a port with [`with_retries`]: a full port table is retried (after cleaning up dead
+/// nodes, which may hold the slot) and then reported as [`ShmError::Full`]; any other failure
+/// as [`ShmError::Open`].
+fn create_port<T, E: fmt::Debug>(
+    name: &str,
+    (what, port): (&'static str, &'static str),
+    hint: &'static str,
+    create: impl FnMut() -> Result<T, E>,
+    is_full: impl Fn(&E) -> bool,
+) -> Result<T, ShmError> {
+    with_retries(create, |e| is_full(e).then_some(true)).map_err(|e| {
+        if is_full(&e) {
+            ShmError::Full {
+                service: name.to_owned(),
+                what,
+                hint,
+                detail: format!("{e:?}"),
+            }
+        } else {
+            ShmError::Open {
+                service: name.to_owned(),
+                what: port,
+                detail: format!("{e:?}"),
+            }
+        }
+    })
+}
+
 fn create_publisher(
     service: &BytesService,
     name: &str,
@@ -641,7 +669,10 @@ fn create_publisher(
     backpressure: Option<Arc<AtomicU64>>,
     hint: &'static str,
 ) -> Result<Publisher<Ipc, [u8], ()>, ShmError> {
-    with_retries(
+    create_port(
+        name,
+        ("publisher", "a publisher"),
+        hint,
         || {
             let builder = service
                 .publisher_builder()
@@ -666,24 +697,8 @@ fn create_publisher(
                 None => builder.create(),
             }
         },
-        |e| match e {
-            PublisherCreateError::ExceedsMaxSupportedPublishers => Some(true),
-            _ => None,
-        },
+        |e| matches!(e, PublisherCreateError::ExceedsMaxSupportedPublishers),
     )
-    .map_err(|e| match e {
-        PublisherCreateError::ExceedsMaxSupportedPublishers => ShmError::Full {
-            service: name.to_owned(),
-            what: "publisher",
-            hint,
-            detail: format!("{e:?}"),
-        },
-        _ => ShmError::Open {
-            service: name.to_owned(),
-            what: "a publisher",
-            detail: format!("{e:?}"),
-        },
-    })
 }
 
 fn create_subscriber(
@@ -692,26 +707,13 @@ fn create_subscriber(
     buffer: usize,
     hint: &'static str,
 ) -> Result<Subscriber<Ipc, [u8], ()>, ShmError> {
-    with_retries(
+    create_port(
+        name,
+        ("subscriber", "a subscriber"),
+        hint,
         || service.subscriber_builder().buffer_size(buffer).create(),
-        |e| match e {
-            SubscriberCreateError::ExceedsMaxSupportedSubscribers => Some(true),
-            _ => None,
-        },
+        |e| matches!(e, SubscriberCreateError::ExceedsMaxSupportedSubscribers),
     )
-    .map_err(|e| match e {
-        SubscriberCreateError::ExceedsMaxSupportedSubscribers => ShmError::Full {
-            service: name.to_owned(),
-            what: "subscriber",
-            hint,
-            detail: format!("{e:?}"),
-        },
-        _ => ShmError::Open {
-            service: name.to_owned(),
-            what: "a subscriber",
-            detail: format!("{e:?}"),
-        },
-    })
 }
 
 fn create_listener(
@@ -719,26 +721,13 @@ fn create_listener(
     name: &str,
     hint: &'static str,
 ) -> Result<Listener<Ipc>, ShmError> {
-    with_retries(
+    create_port(
+        name,
+        ("listener", "a listener"),
+        hint,
         || events.listener_builder().create(),
-        |e| match e {
-            ListenerCreateError::ExceedsMaxSupportedListeners => Some(true),
-            _ => None,
-        },
+        |e| matches!(e, ListenerCreateError::ExceedsMaxSupportedListeners),
     )
-    .map_err(|e| match e {
-        ListenerCreateError::ExceedsMaxSupportedListeners => ShmError::Full {
-            service: name.to_owned(),
-            what: "listener",
-            hint,
-            detail: format!("{e:?}"),
-        },
-        _ => ShmError::Open {
-            service: name.to_owned(),
-            what: "a listener",
-            detail: format!("{e:?}"),
-        },
-    })
 }
 
 fn create_notifier(
@@ -746,26 +735,13 @@ fn create_notifier(
     name: &str,
     hint: &'static str,
 ) -> Result<Notifier<Ipc>, ShmError> {
-    with_retries(
+    create_port(
+        name,
+        ("notifier", "a notifier"),
+        hint,
         || events.notifier_builder().create(),
-        |e| match e {
-            NotifierCreateError::ExceedsMaxSupportedNotifiers => Some(true),
-            _ => None,
-        },
+        |e| matches!(e, NotifierCreateError::ExceedsMaxSupportedNotifiers),
     )
-    .map_err(|e| match e {
-        NotifierCreateError::ExceedsMaxSupportedNotifiers => ShmError::Full {
-            service: name.to_owned(),
-            what: "notifier",
-            hint,
-            detail: format!("{e:?}"),
-        },
-        _ => ShmError::Open {
-            service: name.to_owned(),
-            what: "a notifier",
-            detail: format!("{e:?}"),
-        },
-    })
 }
 
 /// Wakes the readers; a failed wake-up is only logged (they also poll every `WAIT_SLICE`).

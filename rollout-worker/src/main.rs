@@ -3,8 +3,6 @@
 //!
 //! Example: rollout-worker --learner http://10.0.0.5:50051 --envs 8 --transport grpc
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Result;
@@ -62,23 +60,9 @@ fn hostname() -> String {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    maca_learner::process::init_logging("info");
     let args = Args::parse();
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = Arc::clone(&stop);
-        ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-        })?;
-    }
+    let stop = maca_learner::process::stop_on_signals()?;
     let opts = WorkerOptions {
         learner: args.learner,
         envs: args.envs,

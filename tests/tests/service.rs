@@ -113,14 +113,21 @@ fn tmp() -> (tempfile::TempDir, PathBuf) {
     (t, p)
 }
 
-/// Sends `chunks` on one PushExperience stream and returns the gRPC status code.
-fn push(url: &str, chunks: Vec<ExperienceChunk>) -> tonic::Code {
+/// Runs `f` with a gRPC client of `url` on a fresh single-threaded runtime.
+fn with_client<T, F: Future<Output = T>>(
+    url: &str,
+    f: impl FnOnce(LearnerClient<tonic::transport::Channel>) -> F,
+) -> T {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .unwrap();
-    rt.block_on(async {
-        let mut c = LearnerClient::connect(url.to_owned()).await.unwrap();
+    rt.block_on(async { f(LearnerClient::connect(url.to_owned()).await.unwrap()).await })
+}
+
+/// Sends `chunks` on one PushExperience stream and returns the gRPC status code.
+fn push(url: &str, chunks: Vec<ExperienceChunk>) -> tonic::Code {
+    with_client(url, |mut c| async move {
         match c.push_experience(tokio_stream_iter(chunks)).await {
             Ok(_) => tonic::Code::Ok,
             Err(e) => e.code(),
@@ -135,12 +142,7 @@ fn tokio_stream_iter(
 }
 
 fn register(url: &str) -> u64 {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    rt.block_on(async {
-        let mut c = LearnerClient::connect(url.to_owned()).await.unwrap();
+    with_client(url, |mut c| async move {
         let cfg = c
             .register(WorkerHello {
                 host: "test-client".into(),

@@ -9,8 +9,6 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Result;
 use clap::Parser;
@@ -53,13 +51,7 @@ fn main() -> Result<()> {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         set_env("RAYON_NUM_THREADS", "1");
     }
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    maca_learner::process::init_logging("info");
     let args = Args::parse();
     let mut flags = args.flags.clone();
     // A service has no terminal to draw a bar on.
@@ -72,15 +64,7 @@ fn main() -> Result<()> {
             .file_name()
             .map_or("run".to_owned(), |n| n.to_string_lossy().into_owned())
     });
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = Arc::clone(&stop);
-        ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-        })?;
-    }
+    let stop = maca_learner::process::stop_on_signals()?;
     let opts = ServiceOptions {
         listen: args.listen,
         run_id,
