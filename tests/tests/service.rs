@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use maca_proto::v1::learner_client::LearnerClient;
 use maca_proto::v1::{ExperienceChunk, WorkerHello};
-use maca_tests::{Proc, maca_ok, status, wait_for};
+use maca_tests::{Proc, status, wait_for};
 use serde_json::Value;
 
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -320,44 +320,82 @@ fn shm_workers_reconnect_to_a_learner_restarted_with_resume_after_sigkill() {
 }
 
 #[test]
-fn maca_train_starts_a_learner_and_local_workers() {
+fn maca_train_starts_a_learner_and_local_workers_and_remote_ones_may_join() {
     let _g = serial();
     let (_t, dir) = tmp();
     let run = dir.join("run");
-    let out = maca_ok(&[
-        "train",
-        "--scenario",
-        "2u1o",
-        "--workers",
-        "2",
-        "--transport",
-        "shm",
-        "--envs",
-        "4",
-        "--steps",
-        "4000",
-        "--eval-every",
-        "3s",
-        "--quiet",
-        "--out",
-        run.to_str().unwrap(),
-    ]);
-    assert!(out.contains("step limit"), "{out}");
+    let mut train = Proc::start(
+        "maca",
+        &[
+            "train",
+            "--scenario",
+            "2u1o",
+            "--workers",
+            "2",
+            "--transport",
+            "shm",
+            "--envs",
+            "4",
+            "--steps",
+            "12000",
+            "--eval-every",
+            "3s",
+            "--quiet",
+            "--out",
+            run.to_str().unwrap(),
+        ],
+        dir.join("train.log"),
+    );
+    let addr = wait_for(Duration::from_secs(30), || {
+        std::fs::read_to_string(run.join("learner.addr"))
+            .ok()
+            .filter(|s| s.ends_with('\n'))
+    })
+    .unwrap_or_else(|| panic!("no learner.addr:\n{}", train.output()));
+    let url = format!("http://{}", addr.trim());
+    // A worker from elsewhere joins the same run over gRPC.
+    let remote = worker(&dir, &url, "grpc", "remote");
+    let s = until(
+        &url,
+        "2 local shm workers and 1 remote gRPC worker",
+        60,
+        &[&train, &remote],
+        |s| {
+            let h = hosts(s);
+            ["local-0", "local-1", "remote"]
+                .iter()
+                .all(|x| h.contains(&(*x).to_owned()))
+        },
+    );
+    let transports: Vec<&str> = s["workers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| w["transport"].as_str().unwrap())
+        .collect();
+    assert!(
+        transports.contains(&"shm") && transports.contains(&"grpc"),
+        "{s}"
+    );
+    let end = Instant::now() + Duration::from_secs(180);
+    let code = loop {
+        if let Ok(Some(c)) = train.child.try_wait() {
+            break c;
+        }
+        assert!(
+            Instant::now() < end,
+            "maca train did not stop:\n{}",
+            train.output()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(code.success(), "{code:?}\n{}", train.output());
+    assert!(train.output().contains("step limit"), "{}", train.output());
     for f in ["config.toml", "metrics.csv", "eval.json", "learner.addr"] {
         assert!(run.join(f).is_file(), "{f} missing");
     }
     assert!(run.join("checkpoint").join("LATEST").is_file());
-    // The worker processes are gone.
-    let ps = std::process::Command::new("pgrep")
-        .args(["-f", &format!("run-id {}", "run")])
-        .output();
-    if let Ok(ps) = ps {
-        let pids = String::from_utf8_lossy(&ps.stdout).to_string();
-        assert!(
-            pids.trim().is_empty() || !ps.status.success(),
-            "left running: {pids}"
-        );
-    }
+    drop(remote);
 }
 
 /// A gRPC client in another language (Python, grpcio), built only from `proto/`, reads the
