@@ -400,11 +400,11 @@ fn shm(
         let mut got = 0;
         let end = Instant::now() + Duration::from_secs(60);
         while got < count && Instant::now() < end {
-            if let Some(b) = rx
-                .wait(Duration::from_millis(100))
+            if let Some(u) = rx
+                .wait_with(Duration::from_millis(100), |b| PolicyUpdate::decode(b))
                 .map_err(|e| e.to_string())?
             {
-                let u = PolicyUpdate::decode(b.as_slice()).map_err(|e| e.to_string())?;
+                let u = u.map_err(|e| e.to_string())?;
                 if u.version == 0 {
                     continue;
                 }
@@ -424,7 +424,12 @@ fn shm(
             env_steps: 0,
             published_unix_ns: now_ns(),
         };
-        publisher.publish(&u.encode_to_vec()).map_err(shm_err)?;
+        publisher
+            .publish_with(u.encoded_len(), |mut buf| {
+                // The buffer has exactly encoded_len() bytes: encoding cannot run out of room.
+                let _ = u.encode(&mut buf);
+            })
+            .map_err(shm_err)?;
         std::thread::sleep(Duration::from_millis(2));
     }
     receiver

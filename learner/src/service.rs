@@ -673,7 +673,11 @@ fn shm_policy_loop(
                 published_unix_ns: now_unix_ns(),
                 ..(*u).clone()
             };
-            if let Err(e) = publisher.publish(&fresh.encode_to_vec()) {
+            // Encoded straight into the shared-memory sample.
+            let written = publisher.publish_with(fresh.encoded_len(), |mut buf| {
+                let _ = fresh.encode(&mut buf);
+            });
+            if let Err(e) = written {
                 tracing::error!("publishing weights over shared memory: {e}");
             }
         }

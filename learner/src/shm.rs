@@ -1056,17 +1056,25 @@ impl PolicyPublisher {
     /// Publishes `payload` as the newest weights: every subscribed worker gets it (replacing
     /// weights it has not read yet), and workers that subscribe later get it from the history.
     pub fn publish(&mut self, payload: &[u8]) -> Result<(), ShmError> {
-        let sample = self
+        self.publish_with(payload.len(), |buf| buf.copy_from_slice(payload))
+    }
+
+    /// Like [`publish`](Self::publish), but `write` fills the `len` bytes of the sample in
+    /// shared memory itself (an encoder writes straight into it: one copy fewer).
+    pub fn publish_with(
+        &mut self,
+        len: usize,
+        write: impl FnOnce(&mut [u8]),
+    ) -> Result<(), ShmError> {
+        let mut sample = self
             .publisher
-            .loan_slice_uninit(payload.len())
-            .map_err(|e| loan_error(&self.name, payload.len(), e))?;
-        sample
-            .write_from_slice(payload)
-            .send()
-            .map_err(|e| ShmError::Send {
-                service: self.name.clone(),
-                detail: format!("{e:?}"),
-            })?;
+            .loan_slice(len)
+            .map_err(|e| loan_error(&self.name, len, e))?;
+        write(sample.payload_mut());
+        sample.send().map_err(|e| ShmError::Send {
+            service: self.name.clone(),
+            detail: format!("{e:?}"),
+        })?;
         self.subscribers = self.service.dynamic_config().number_of_subscribers();
         notify(&self.notifier, &self.ready_name);
         Ok(())
@@ -1140,6 +1148,12 @@ impl PolicyReceiver {
 
     /// The newest payload published since the last call (older ones are skipped), without waiting.
     pub fn latest(&mut self) -> Result<Option<Vec<u8>>, ShmError> {
+        self.latest_with(<[u8]>::to_vec)
+    }
+
+    /// Like [`latest`](Self::latest), but hands the payload to `read` where it lies in shared
+    /// memory (a decoder reads it in place: one copy fewer).
+    pub fn latest_with<R>(&mut self, read: impl FnOnce(&[u8]) -> R) -> Result<Option<R>, ShmError> {
         let mut newest = None;
         while let Some(sample) = self
             .subscriber
@@ -1148,16 +1162,32 @@ impl PolicyReceiver {
         {
             newest = Some(sample);
         }
-        Ok(newest.map(|sample| sample.payload().to_vec()))
+        Ok(newest.map(|sample| read(sample.payload())))
     }
 
     /// Like `latest`, but waits up to `timeout` for one.
     pub fn wait(&mut self, timeout: std::time::Duration) -> Result<Option<Vec<u8>>, ShmError> {
+        self.wait_with(timeout, <[u8]>::to_vec)
+    }
+
+    /// Like [`latest_with`](Self::latest_with), but waits up to `timeout` for one.
+    pub fn wait_with<R>(
+        &mut self,
+        timeout: std::time::Duration,
+        read: impl FnOnce(&[u8]) -> R,
+    ) -> Result<Option<R>, ShmError> {
         let deadline = Deadline::after(timeout);
+        let mut read = Some(read);
         loop {
-            if let Some(payload) = self.latest()? {
+            let mut got = None;
+            let newest = self.latest_with(|b| {
+                if let Some(f) = read.take() {
+                    got = Some(f(b));
+                }
+            })?;
+            if newest.is_some() {
                 drain_events(&self.listener);
-                return Ok(Some(payload));
+                return Ok(got);
             }
             let left = deadline.left();
             if left.is_zero() {

@@ -305,24 +305,28 @@ fn shm_loop(
     let mut tx = ExperienceSender::open(names, max_workers).map_err(|e| e.to_string())?;
     let mut policy = PolicyReceiver::open(names, max_workers).map_err(|e| e.to_string())?;
     let mut held: Option<ExperienceChunk> = None;
-    let apply = |bytes: Vec<u8>| match PolicyUpdate::decode(bytes.as_slice()) {
+    // Weights are decoded where they lie in shared memory.
+    let apply = |u: Result<PolicyUpdate, prost::DecodeError>| match u {
         Ok(u) => shared.set_actor(net, &u),
         Err(e) => tracing::warn!("weights over shared memory unreadable: {e}"),
     };
     while !stop.load(Ordering::Relaxed) {
-        if let Some(bytes) = policy.latest().map_err(|e| e.to_string())? {
-            apply(bytes);
+        if let Some(u) = policy
+            .latest_with(|b| PolicyUpdate::decode(b))
+            .map_err(|e| e.to_string())?
+        {
+            apply(u);
         }
         if held.is_none() {
             held = match chunks.try_recv() {
                 Ok(c) => Some(c),
                 Err(mpsc::error::TryRecvError::Empty) => {
                     // Nothing to send: wait a moment for weights instead.
-                    if let Some(bytes) = policy
-                        .wait(Duration::from_millis(2))
+                    if let Some(u) = policy
+                        .wait_with(Duration::from_millis(2), |b| PolicyUpdate::decode(b))
                         .map_err(|e| e.to_string())?
                     {
-                        apply(bytes);
+                        apply(u);
                     }
                     None
                 }
