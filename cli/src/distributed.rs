@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -35,6 +35,67 @@ fn worker_binary() -> Result<PathBuf> {
 #[derive(Debug, Default)]
 struct Workers(Vec<Child>);
 
+/// How local worker `k` is started (and restarted).
+#[derive(Debug, Clone)]
+struct Spawn {
+    bin: PathBuf,
+    url: String,
+    envs: u32,
+    transport: Transport,
+    run_id: String,
+}
+
+impl Spawn {
+    fn start(&self, k: u32) -> std::io::Result<Child> {
+        let mut cmd = Command::new(&self.bin);
+        cmd.args(["--learner", &self.url, "--envs", &self.envs.to_string()])
+            .args([
+                "--transport",
+                self.transport.name(),
+                "--run-id",
+                &self.run_id,
+            ])
+            .args(["--host", &format!("local-{k}")])
+            .stdin(Stdio::null());
+        if std::env::var_os("RUST_LOG").is_none() {
+            cmd.env("RUST_LOG", "warn");
+        }
+        die_with_parent(&mut cmd);
+        cmd.spawn()
+    }
+}
+
+/// Restarts a local worker that exits while the run goes on (a crash, an OOM kill), at most
+/// once per 5 s per worker, until `done`.
+fn supervise(workers: &Mutex<Workers>, spawn: &Spawn, done: &AtomicBool) {
+    let long_ago = Instant::now()
+        .checked_sub(Duration::from_secs(60))
+        .unwrap_or_else(Instant::now);
+    let mut last_restart = Vec::new();
+    while !done.load(Ordering::SeqCst) {
+        std::thread::sleep(Duration::from_millis(500));
+        let Ok(mut w) = workers.lock() else { return };
+        last_restart.resize(w.0.len(), long_ago);
+        for (k, child) in w.0.iter_mut().enumerate() {
+            let exited = matches!(child.try_wait(), Ok(Some(_)));
+            if !exited || done.load(Ordering::SeqCst) {
+                continue;
+            }
+            if last_restart[k].elapsed() < Duration::from_secs(5) {
+                continue;
+            }
+            let status = child.try_wait().ok().flatten();
+            tracing::warn!("local worker {k} exited ({status:?}); restarting it");
+            eprintln!("local worker {k} exited ({status:?}); restarting it");
+            match spawn.start(k as u32) {
+                Ok(c) => *child = c,
+                Err(e) => tracing::error!("restarting local worker {k}: {e}"),
+            }
+            last_restart[k] = Instant::now();
+        }
+    }
+}
+
 impl Drop for Workers {
     fn drop(&mut self) {
         for c in &mut self.0 {
@@ -52,6 +113,26 @@ impl Drop for Workers {
             let _ = c.wait();
         }
     }
+}
+
+/// Linux: the worker gets SIGTERM when this process dies, however it dies, so a crashed
+/// `maca train` leaves no orphans behind.
+#[allow(unsafe_code)]
+fn die_with_parent(cmd: &mut Command) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: the closure runs in the forked child before exec and only calls prctl(2),
+        // which is async-signal-safe; it touches no memory of the parent.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = cmd;
 }
 
 #[allow(unsafe_code)]
@@ -81,36 +162,47 @@ pub(crate) fn run(
         addr_file: Some(out.join("learner.addr")),
         max_workers: 64,
     };
-    let workers = Mutex::new(Workers::default());
+    let workers = Arc::new(Mutex::new(Workers::default()));
+    let done = Arc::new(AtomicBool::new(false));
     let quiet = args.flags.quiet;
-    let (n, envs, transport) = (args.workers, args.flags.envs, args.transport);
+    let n = args.workers;
+    let mut supervisor = None;
     let result = serve(prepared, &opts, stop, |addr| {
-        let url = format!("http://{addr}");
+        let spawn = Spawn {
+            bin: bin.clone(),
+            url: format!("http://{addr}"),
+            envs: args.flags.envs,
+            transport: args.transport,
+            run_id: run_id.clone(),
+        };
         if !quiet {
             eprintln!(
-                "learner on {url} (run {run_id}); starting {n} workers over {}",
-                transport.name()
+                "learner on {} (run {run_id}); starting {n} workers over {}",
+                spawn.url,
+                spawn.transport.name()
             );
         }
-        let mut w = workers
-            .lock()
-            .map_err(|_| LearnerError::Usage("worker list poisoned".to_owned()))?;
-        for k in 0..n {
-            let mut cmd = Command::new(&bin);
-            cmd.args(["--learner", &url, "--envs", &envs.to_string()])
-                .args(["--transport", transport.name(), "--run-id", &run_id])
-                .args(["--host", &format!("local-{k}")])
-                .stdin(Stdio::null());
-            if std::env::var_os("RUST_LOG").is_none() {
-                cmd.env("RUST_LOG", "warn");
+        {
+            let mut w = workers
+                .lock()
+                .map_err(|_| LearnerError::Usage("worker list poisoned".to_owned()))?;
+            for k in 0..n {
+                let child = spawn
+                    .start(k)
+                    .map_err(|e| LearnerError::Usage(format!("starting {}: {e}", bin.display())))?;
+                w.0.push(child);
             }
-            let child = cmd
-                .spawn()
-                .map_err(|e| LearnerError::Usage(format!("starting {}: {e}", bin.display())))?;
-            w.0.push(child);
         }
+        let (workers, done) = (Arc::clone(&workers), Arc::clone(&done));
+        supervisor = Some(std::thread::spawn(move || {
+            supervise(&workers, &spawn, &done);
+        }));
         Ok(())
     });
+    done.store(true, Ordering::SeqCst);
+    if let Some(t) = supervisor {
+        let _ = t.join();
+    }
     drop(workers);
     Ok(result?)
 }

@@ -4,7 +4,9 @@
 //! - `rollout`: one seeded episode, optionally recorded as a trace JSON;
 //! - `eval`: the Fig. 5 row of a policy over seeded episodes;
 //! - `plot trajectory`: a Fig. 4-style PNG of a trace;
-//! - `bench env`: simulator throughput, one thread and the batched pool.
+//! - `train`: in-process, or the learner service with local worker processes;
+//! - `status`: a running learner's training status over gRPC;
+//! - `bench env|learner|decision|e2e|transport`: the benchmarks of BENCHMARKS.md.
 //!
 //! `main` only parses arguments, sets up logging and prints errors; the work is in the
 //! modules below.
@@ -32,13 +34,26 @@ use crate::args::{BenchCommand, Cli, Command, PlotCommand};
 
 fn main() -> ExitCode {
     limit_tensor_threads();
-    // `maca eval | head` should end quietly, as other Unix tools do, not panic in `println!`.
-    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
-    #[allow(unsafe_code)]
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-    }
     let cli = Cli::parse();
+    // `maca eval | head` should end quietly, as other Unix tools do, not panic in `println!`.
+    // Not for the commands that hold network connections (train may serve the learner,
+    // bench transport and status use gRPC): a peer that vanishes would kill the process
+    // with SIGPIPE instead of being an error on one socket.
+    let networked = matches!(
+        cli.command,
+        Command::Train(_)
+            | Command::Status(_)
+            | Command::Bench {
+                what: BenchCommand::Transport(_) | BenchCommand::E2e(_)
+            }
+    );
+    if !networked {
+        // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+        #[allow(unsafe_code)]
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     set_up_logging();
     let result = match cli.command {
         Command::Rollout(a) => rollout::run(&a),

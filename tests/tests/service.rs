@@ -337,7 +337,7 @@ fn maca_train_starts_a_learner_and_local_workers_and_remote_ones_may_join() {
             "--envs",
             "4",
             "--steps",
-            "12000",
+            "16000",
             "--eval-every",
             "3s",
             "--quiet",
@@ -376,6 +376,37 @@ fn maca_train_starts_a_learner_and_local_workers_and_remote_ones_may_join() {
     assert!(
         transports.contains(&"shm") && transports.contains(&"grpc"),
         "{s}"
+    );
+    // A local worker that dies is restarted by `maca train` and rejoins under a new id.
+    let id_of = |s: &Value, host: &str| {
+        s["workers"]
+            .as_array()
+            .and_then(|w| w.iter().find(|x| x["host"] == host))
+            .and_then(|x| x["worker_id"].as_u64())
+    };
+    let old_id = id_of(&s, "local-0").unwrap();
+    let pgrep = std::process::Command::new("pgrep")
+        .args([
+            "-P",
+            &train.child.id().to_string(),
+            "-f",
+            "--",
+            "--host local-0",
+        ])
+        .output()
+        .unwrap();
+    let pids = String::from_utf8_lossy(&pgrep.stdout).to_string();
+    let pid = pids.split_whitespace().next().expect("local-0's pid");
+    std::process::Command::new("kill")
+        .args(["-KILL", pid])
+        .status()
+        .unwrap();
+    until(
+        &url,
+        "local-0 restarted under a new id",
+        30,
+        &[&train],
+        |s| id_of(s, "local-0").is_some_and(|id| id != old_id) && u(s, "workers_lost") >= 1,
     );
     let end = Instant::now() + Duration::from_secs(180);
     let code = loop {
