@@ -27,7 +27,9 @@ wait_for() { # wait_for SECONDS PYTHON-EXPR-ON-s
 compose up -d --scale rollout-worker=4
 s=$(wait_for 120 "len(s['workers']) == 4 and s['updates'] > 0")
 echo "4 workers, updates $(echo "$s" | field "s['updates']")"
-victim=$(compose ps -q rollout-worker | head -1)
+# sed, not head: head closing the pipe early would make docker-compose die of SIGPIPE,
+# which pipefail turns into a failure.
+victim=$(compose ps -q rollout-worker | sed -n 1p)
 # `docker kill` (SIGKILL) rather than stop: restart: unless-stopped would bring it back.
 docker update --restart=no "$victim" >/dev/null
 docker kill "$victim" >/dev/null
