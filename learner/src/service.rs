@@ -47,20 +47,22 @@ pub const SEED_BLOCK: u64 = 10_000_000;
 /// Pool steps per chunk suggested to workers.
 pub const CHUNK_STEPS: u32 = 4;
 
-/// HTTP/2 flow-control windows. h2's default of 64 KiB per stream makes a 0.5 MiB chunk wait
-/// for several window updates; these let a chunk or a weight update travel in one go
+/// Clients' HTTP/2 flow-control windows. h2's default of 64 KiB per stream makes a 0.3 MiB
+/// weight update wait for several window updates; this lets one travel in one go
 /// (BENCHMARKS.md, "Transport").
 pub const STREAM_WINDOW: u32 = 4 << 20;
 /// Connection-level window.
 pub const CONNECTION_WINDOW: u32 = 8 << 20;
 
-/// The gRPC server with the service's settings: flow-control windows, HTTP/2 keepalive (off by
-/// default in tonic) so a vanished peer is noticed, TCP_NODELAY.
+/// The gRPC server with the service's settings: HTTP/2 keepalive (off by default in tonic) so a
+/// vanished peer is noticed, TCP_NODELAY, and an adaptive (BDP-sized) receive window. A fixed
+/// 4 MiB window let ~200 small chunks per worker wait in flight while the rate limiter held
+/// inserts back: workers lagged 180 policy versions (~25 s); adaptive, 12-21 versions, at 80 %
+/// of the fixed window's ingest (BENCHMARKS.md, "Transport").
 pub fn server_builder() -> tonic::transport::Server {
     tonic::transport::Server::builder()
         .tcp_nodelay(true)
-        .initial_stream_window_size(STREAM_WINDOW)
-        .initial_connection_window_size(CONNECTION_WINDOW)
+        .http2_adaptive_window(Some(true))
         .http2_keepalive_interval(Some(Duration::from_secs(2)))
         .http2_keepalive_timeout(Some(Duration::from_secs(5)))
 }
