@@ -57,8 +57,8 @@ pub const CONNECTION_WINDOW: u32 = 8 << 20;
 /// The gRPC server with the service's settings: HTTP/2 keepalive (off by default in tonic) so a
 /// vanished peer is noticed, TCP_NODELAY, and an adaptive (BDP-sized) receive window. A fixed
 /// 4 MiB window let ~200 small chunks per worker wait in flight while the rate limiter held
-/// inserts back: workers lagged 180 policy versions (~25 s); adaptive, 12-21 versions, at 80 %
-/// of the fixed window's ingest (BENCHMARKS.md, "Transport").
+/// inserts back: workers lagged 180 policy versions (~25 s); adaptive, 12-21 versions, with the
+/// same bulk ingest (BENCHMARKS.md, "Transport").
 pub fn server_builder() -> tonic::transport::Server {
     tonic::transport::Server::builder()
         .tcp_nodelay(true)
