@@ -790,10 +790,9 @@ fn loan_error(name: &str, len: usize, e: LoanError) -> ShmError {
     }
 }
 
-/// The learner's end of the experience service: receives the payloads of all workers.
-///
-/// Lives on the thread that opened it (not `Send`).
-pub struct ExperienceReceiver {
+/// A subscriber of one publish-subscribe service with the listener of its wake-up event: what
+/// both receiving ends are made of. Lives on the thread that opened it (not `Send`).
+struct Subscription {
     subscriber: Subscriber<Ipc, [u8], ()>,
     listener: Listener<Ipc>,
     _service: BytesService,
@@ -801,6 +800,70 @@ pub struct ExperienceReceiver {
     _node: Node<Ipc>,
     name: String,
     ready_name: String,
+}
+
+impl Subscription {
+    /// Opens (or creates) service `name` and its event with the given settings and subscribes
+    /// with a buffer of `buffer` samples; `hint` says what a full port table means.
+    fn open(
+        name: &str,
+        role: &str,
+        pubsub: PubSubSettings,
+        event: EventSettings,
+        buffer: usize,
+        hint: &'static str,
+    ) -> Result<Self, ShmError> {
+        let ready = ready_name(name);
+        let node = open_node(role)?;
+        let service = open_pubsub(&node, name, pubsub)?;
+        let events = open_event(&node, &ready, event)?;
+        let listener = create_listener(&events, &ready, hint)?;
+        let subscriber = create_subscriber(&service, name, buffer, hint)?;
+        Ok(Self {
+            subscriber,
+            listener,
+            _service: service,
+            _events: events,
+            _node: node,
+            name: name.to_owned(),
+            ready_name: ready,
+        })
+    }
+
+    /// The next queued sample, if any, without waiting.
+    fn next(&self) -> Result<Option<iceoryx2::sample::Sample<Ipc, [u8], ()>>, ShmError> {
+        self.subscriber
+            .receive()
+            .map_err(|e| receive_error(&self.name, e))
+    }
+
+    /// Calls `take` until it returns something, waiting on the event between tries, for up to
+    /// `timeout`; `Ok(None)` when nothing came.
+    fn wait_for<R>(
+        &mut self,
+        timeout: std::time::Duration,
+        mut take: impl FnMut(&mut Self) -> Result<Option<R>, ShmError>,
+    ) -> Result<Option<R>, ShmError> {
+        let deadline = Deadline::after(timeout);
+        loop {
+            if let Some(r) = take(self)? {
+                drain_events(&self.listener);
+                return Ok(Some(r));
+            }
+            let left = deadline.left();
+            if left.is_zero() {
+                return Ok(None);
+            }
+            wait_event(&self.listener, left, &self.ready_name)?;
+        }
+    }
+}
+
+/// The learner's end of the experience service: receives the payloads of all workers.
+///
+/// Lives on the thread that opened it (not `Send`).
+pub struct ExperienceReceiver {
+    sub: Subscription,
     /// Most samples one `receive` hands out (what could be queued when it starts).
     max_batch: usize,
 }
@@ -808,7 +871,7 @@ pub struct ExperienceReceiver {
 impl fmt::Debug for ExperienceReceiver {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("ExperienceReceiver")
-            .field("service", &self.name)
+            .field("service", &self.sub.name)
             .finish_non_exhaustive()
     }
 }
@@ -818,23 +881,18 @@ impl ExperienceReceiver {
     /// subscribes to it. Only one receiver can be subscribed at a time: a second live learner
     /// with the same run id gets [`ShmError::Full`]; a dead one is cleaned up first.
     pub fn open(names: &ShmNames, max_workers: usize) -> Result<Self, ShmError> {
-        let name = names.experience.clone();
-        let ready = ready_name(&name);
-        let node = open_node("maca-experience-rx")?;
-        let service = open_pubsub(&node, &name, PubSubSettings::experience(max_workers))?;
-        let events = open_event(&node, &ready, EventSettings::experience(max_workers))?;
-        let listener = create_listener(&events, &ready, ANOTHER_LEARNER)?;
-        let subscriber = create_subscriber(&service, &name, EXPERIENCE_BUFFER, ANOTHER_LEARNER)?;
-        let max_batch = EXPERIENCE_BUFFER * PubSubSettings::experience(max_workers).max_publishers;
+        let settings = PubSubSettings::experience(max_workers);
+        let sub = Subscription::open(
+            &names.experience,
+            "maca-experience-rx",
+            settings,
+            EventSettings::experience(max_workers),
+            EXPERIENCE_BUFFER,
+            ANOTHER_LEARNER,
+        )?;
         Ok(Self {
-            subscriber,
-            listener,
-            _service: service,
-            _events: events,
-            _node: node,
-            name,
-            ready_name: ready,
-            max_batch,
+            sub,
+            max_batch: EXPERIENCE_BUFFER * settings.max_publishers,
         })
     }
 
@@ -848,37 +906,21 @@ impl ExperienceReceiver {
         timeout: std::time::Duration,
         mut f: impl FnMut(&[u8]),
     ) -> Result<usize, ShmError> {
-        let deadline = Deadline::after(timeout);
-        loop {
-            let n = self.drain(&mut f)?;
-            if n > 0 {
-                drain_events(&self.listener);
-                return Ok(n);
-            }
-            let left = deadline.left();
-            if left.is_zero() {
-                return Ok(0);
-            }
-            wait_event(&self.listener, left, &self.ready_name)?;
-        }
-    }
-
-    fn drain(&mut self, f: &mut impl FnMut(&[u8])) -> Result<usize, ShmError> {
-        let mut n = 0;
-        while n < self.max_batch {
-            match self
-                .subscriber
-                .receive()
-                .map_err(|e| receive_error(&self.name, e))?
-            {
-                Some(sample) => {
-                    f(sample.payload());
-                    n += 1;
+        let max_batch = self.max_batch;
+        let n = self.sub.wait_for(timeout, |sub| {
+            let mut n = 0;
+            while n < max_batch {
+                match sub.next()? {
+                    Some(sample) => {
+                        f(sample.payload());
+                        n += 1;
+                    }
+                    None => break,
                 }
-                None => break,
             }
-        }
-        Ok(n)
+            Ok((n > 0).then_some(n))
+        })?;
+        Ok(n.unwrap_or(0))
     }
 }
 
@@ -1107,19 +1149,13 @@ impl PolicyPublisher {
 ///
 /// Lives on the thread that opened it (not `Send`).
 pub struct PolicyReceiver {
-    subscriber: Subscriber<Ipc, [u8], ()>,
-    listener: Listener<Ipc>,
-    _service: BytesService,
-    _events: EventFactory<Ipc>,
-    _node: Node<Ipc>,
-    name: String,
-    ready_name: String,
+    sub: Subscription,
 }
 
 impl fmt::Debug for PolicyReceiver {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("PolicyReceiver")
-            .field("service", &self.name)
+            .field("service", &self.sub.name)
             .finish_non_exhaustive()
     }
 }
@@ -1128,22 +1164,15 @@ impl PolicyReceiver {
     /// Opens (or creates) the policy service of a run for up to `max_workers` workers and
     /// subscribes to it, asking for the newest published weights (history 1).
     pub fn open(names: &ShmNames, max_workers: usize) -> Result<Self, ShmError> {
-        let name = names.policy.clone();
-        let ready = ready_name(&name);
-        let node = open_node("maca-policy-rx")?;
-        let service = open_pubsub(&node, &name, PubSubSettings::policy(max_workers))?;
-        let events = open_event(&node, &ready, EventSettings::policy(max_workers))?;
-        let listener = create_listener(&events, &ready, TOO_MANY_WORKERS)?;
-        let subscriber = create_subscriber(&service, &name, POLICY_BUFFER, TOO_MANY_WORKERS)?;
-        Ok(Self {
-            subscriber,
-            listener,
-            _service: service,
-            _events: events,
-            _node: node,
-            name,
-            ready_name: ready,
-        })
+        let sub = Subscription::open(
+            &names.policy,
+            "maca-policy-rx",
+            PubSubSettings::policy(max_workers),
+            EventSettings::policy(max_workers),
+            POLICY_BUFFER,
+            TOO_MANY_WORKERS,
+        )?;
+        Ok(Self { sub })
     }
 
     /// The newest payload published since the last call (older ones are skipped), without waiting.
@@ -1154,12 +1183,12 @@ impl PolicyReceiver {
     /// Like [`latest`](Self::latest), but hands the payload to `read` where it lies in shared
     /// memory (a decoder reads it in place: one copy fewer).
     pub fn latest_with<R>(&mut self, read: impl FnOnce(&[u8]) -> R) -> Result<Option<R>, ShmError> {
+        Self::newest(&self.sub, read)
+    }
+
+    fn newest<R>(sub: &Subscription, read: impl FnOnce(&[u8]) -> R) -> Result<Option<R>, ShmError> {
         let mut newest = None;
-        while let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(|e| receive_error(&self.name, e))?
-        {
+        while let Some(sample) = sub.next()? {
             newest = Some(sample);
         }
         Ok(newest.map(|sample| read(sample.payload())))
@@ -1176,25 +1205,16 @@ impl PolicyReceiver {
         timeout: std::time::Duration,
         read: impl FnOnce(&[u8]) -> R,
     ) -> Result<Option<R>, ShmError> {
-        let deadline = Deadline::after(timeout);
         let mut read = Some(read);
-        loop {
+        self.sub.wait_for(timeout, |sub| {
             let mut got = None;
-            let newest = self.latest_with(|b| {
+            let newest = Self::newest(sub, |b| {
                 if let Some(f) = read.take() {
                     got = Some(f(b));
                 }
             })?;
-            if newest.is_some() {
-                drain_events(&self.listener);
-                return Ok(got);
-            }
-            let left = deadline.left();
-            if left.is_zero() {
-                return Ok(None);
-            }
-            wait_event(&self.listener, left, &self.ready_name)?;
-        }
+            Ok(newest.and(got))
+        })
     }
 }
 
