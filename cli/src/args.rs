@@ -109,6 +109,17 @@ pub(crate) struct TrainArgs {
     /// port; it is printed and written to runs/NAME/learner.addr).
     #[arg(long, default_value = "127.0.0.1:0", env = "MACA_LISTEN")]
     pub(crate) listen: std::net::SocketAddr,
+    /// Train once per seed, one run after another, into --out/seed-S, then write
+    /// --out/summary.md and summary.json: best and last policy per seed (failure and return on
+    /// the test seeds 0..99), median and range over seeds (e.g. --seeds 0,1,2).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        requires = "out",
+        conflicts_with = "resume",
+        env = "MACA_SEEDS"
+    )]
+    pub(crate) seeds: Vec<u64>,
 }
 
 #[derive(Debug, Args)]
@@ -160,6 +171,22 @@ pub(crate) enum PlotCommand {
     ///
     /// Example: maca plot trajectory --trace t.json --out t.png
     Trajectory(PlotTrajectoryArgs),
+    /// Training diagnostics of one or more runs (e.g. one per seed), one panel per signal
+    /// against env steps: validation failure and return, Q(s0) against the Monte-Carlo return,
+    /// TD error, saturated actions, gradient norms, final lateral offset, exploration noise.
+    ///
+    /// Example: maca plot curves --run runs/3u1o/seed-0 --run runs/3u1o/seed-1 --out curves.png
+    Curves(PlotCurvesArgs),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct PlotCurvesArgs {
+    /// A `maca train` run directory (holds metrics.csv); repeat for several runs.
+    #[arg(long, required = true)]
+    pub(crate) run: Vec<PathBuf>,
+    /// PNG to write.
+    #[arg(long, default_value = "curves.png")]
+    pub(crate) out: PathBuf,
 }
 
 #[derive(Debug, Args)]

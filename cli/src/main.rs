@@ -13,6 +13,7 @@
 
 mod args;
 mod bench;
+mod curves;
 mod distributed;
 mod eval;
 mod plot;
@@ -63,6 +64,9 @@ fn main() -> ExitCode {
         Command::Plot {
             what: PlotCommand::Trajectory(a),
         } => plot::trajectory(&a),
+        Command::Plot {
+            what: PlotCommand::Curves(a),
+        } => curves::curves(&a),
         Command::Bench {
             what: BenchCommand::Env(a),
         } => bench::env(&a),

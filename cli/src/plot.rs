@@ -15,11 +15,11 @@ use plotters::style::FontStyle;
 use crate::args::PlotTrajectoryArgs;
 
 /// Font family name registered with plotters.
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 
 /// Registers a TrueType font with plotters (which draws text with ab_glyph and no system
 /// font lookup): `MACA_FONT` if set, else the usual DejaVu / Liberation locations.
-fn register_font() -> Result<()> {
+pub(crate) fn register_font() -> Result<()> {
     let mut candidates: Vec<PathBuf> = Vec::new();
     if let Some(p) = std::env::var_os("MACA_FONT") {
         candidates.push(p.into());

@@ -25,12 +25,14 @@ pub(crate) fn to_json(s: &TrainingStatus) -> Value {
         .collect();
     let eval = s.latest_eval.as_ref().map(|e| {
         json!({"wall_s": e.wall_s, "updates": e.updates, "failure_rate": e.failure_rate,
-               "mean_return": e.mean_return, "episodes": e.episodes})
+               "mean_return": e.mean_return, "episodes": e.episodes, "q_s0": e.q_s0,
+               "mc_return": e.mc_return, "final_lateral_m": e.final_lateral_m})
     });
-    let losses = s
-        .losses
-        .as_ref()
-        .map(|l| json!({"critic": l.critic, "actor": l.actor, "q_mean": l.q_mean}));
+    let losses = s.losses.as_ref().map(|l| {
+        json!({"critic": l.critic, "actor": l.actor, "q_mean": l.q_mean, "td_abs": l.td_abs,
+                   "critic_grad_norm": l.critic_grad_norm, "actor_grad_norm": l.actor_grad_norm,
+                   "saturated": l.saturated})
+    });
     let limiter = s.limiter.as_ref().map(|l| {
         json!({"inserts": l.inserts, "samples": l.samples, "inserts_blocked": l.inserts_blocked,
                "samples_blocked": l.samples_blocked, "insert_wait_s": l.insert_wait_s,
@@ -67,8 +69,14 @@ fn print_table(s: &TrainingStatus) {
     println!("  updates {:>14} ({:.1}/s)", s.updates, s.updates_per_s);
     if let Some(l) = &s.losses {
         println!(
-            "  losses: critic {:.4}  actor {:.4}  mean Q {:.3}",
-            l.critic, l.actor, l.q_mean
+            "  losses: critic {:.4}  actor {:.4}  mean Q {:.3}  |TD| {:.3}",
+            l.critic, l.actor, l.q_mean, l.td_abs
+        );
+        println!(
+            "  grad norms: critic {:.2}  actor {:.3}   saturated actions {:.1} %",
+            l.critic_grad_norm,
+            l.actor_grad_norm,
+            100.0 * l.saturated
         );
     }
     println!(
@@ -79,11 +87,14 @@ fn print_table(s: &TrainingStatus) {
     );
     match &s.latest_eval {
         Some(e) => println!(
-            "  latest eval ({} episodes, update {}): failure {:.1} %, return {:.2}",
+            "  latest eval ({} episodes, update {}): failure {:.1} %, return {:.2}; Q(s0) {:.1} vs MC return {:.1}; final lateral offset {:.1} m",
             e.episodes,
             e.updates,
             100.0 * e.failure_rate,
-            e.mean_return
+            e.mean_return,
+            e.q_s0,
+            e.mc_return,
+            e.final_lateral_m
         ),
         None => println!("  latest eval: none yet"),
     }

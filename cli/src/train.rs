@@ -86,17 +86,148 @@ fn acting_loop(a: ActingThread) -> Result<()> {
     Ok(())
 }
 
+/// One finished run, as `--seeds` summarises it.
+#[derive(Debug, Serialize)]
+struct SeedResult {
+    seed: u64,
+    out: String,
+    reason: &'static str,
+    updates: u64,
+    env_steps: u64,
+    wall_s: f64,
+    first_target_s: Option<f64>,
+    best_failure_rate: f64,
+    best_return: f64,
+    best_eas_failure_rate: f64,
+    last_failure_rate: f64,
+    last_return: f64,
+}
+
 pub(crate) fn run(args: &TrainArgs) -> Result<()> {
-    let prepared = prepare(&args.flags)?;
     // Ctrl-C or SIGTERM stops cleanly (a final checkpoint); a second one exits at once.
     let stop = maca_learner::process::stop_on_signals()?;
+    if !args.seeds.is_empty() {
+        return run_seeds(args, &stop);
+    }
+    run_one(args, &args.flags, &stop).map(|_| ())
+}
+
+fn run_one(args: &TrainArgs, flags: &TrainFlags, stop: &Arc<AtomicBool>) -> Result<SeedResult> {
+    let prepared = prepare(flags)?;
     let out = prepared.opts.out.clone();
+    if !flags.json {
+        eprintln!("training into {}", out.display());
+    }
+    let scenario = prepared.scenario.clone();
     let (driver, summary, report) = if args.workers == 0 {
-        in_process(&args.flags, prepared, &stop)?
+        in_process(flags, prepared, stop)?
     } else {
-        crate::distributed::run(args, prepared, &stop)?
+        crate::distributed::run(args, prepared, stop)?
     };
-    print_report(&args.flags, &out, &driver, &summary, &report)
+    print_report(flags, &out, &scenario, &driver, &summary, &report)?;
+    Ok(SeedResult {
+        seed: flags.seed,
+        out: out.display().to_string(),
+        reason: summary.reason,
+        updates: driver.core().counters().updates,
+        env_steps: driver.env_steps(),
+        wall_s: summary.elapsed_s,
+        first_target_s: summary.first_target_s,
+        best_failure_rate: report.best_no_eas.failure_rate,
+        best_return: report.best_no_eas.mean_return,
+        best_eas_failure_rate: report.best_with_eas.failure_rate,
+        last_failure_rate: report.last.failure_rate,
+        last_return: report.last.mean_return,
+    })
+}
+
+/// Median, minimum and maximum.
+fn median_range(xs: &[f64]) -> (f64, f64, f64) {
+    let mut v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    let median = if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    };
+    (median, v[0], v[v.len() - 1])
+}
+
+/// `--seeds`: one run per seed into `out/seed-S`, then a summary table.
+fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
+    let base = args
+        .flags
+        .out
+        .clone()
+        .ok_or_else(|| anyhow!("--seeds needs --out (the runs go to OUT/seed-S)"))?;
+    let mut results = Vec::new();
+    for &seed in &args.seeds {
+        let mut flags = args.flags.clone();
+        flags.seed = seed;
+        flags.out = Some(base.join(format!("seed-{seed}")));
+        results.push(run_one(args, &flags, stop)?);
+        if stop.load(Ordering::SeqCst) {
+            eprintln!("interrupted: the summary covers the seeds run so far");
+            break;
+        }
+    }
+    let col = |f: fn(&SeedResult) -> f64| median_range(&results.iter().map(f).collect::<Vec<_>>());
+    let mut md = String::from(
+        "| seed | best: failure % | best: return | best + EAS: failure % | last: failure % | last: return | first at target (s) | updates | env steps |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in &results {
+        md.push_str(&format!(
+            "| {} | {:.0} | {:+.1} | {:.0} | {:.0} | {:+.1} | {} | {} | {} |\n",
+            r.seed,
+            100.0 * r.best_failure_rate,
+            r.best_return,
+            100.0 * r.best_eas_failure_rate,
+            100.0 * r.last_failure_rate,
+            r.last_return,
+            r.first_target_s
+                .map_or("-".to_owned(), |t| format!("{t:.0}")),
+            r.updates,
+            r.env_steps
+        ));
+    }
+    let cell = |(m, lo, hi): (f64, f64, f64), pct: bool| {
+        let k = if pct { 100.0 } else { 1.0 };
+        format!("{:.1} [{:.1}, {:.1}]", k * m, k * lo, k * hi)
+    };
+    let first: Vec<f64> = results
+        .iter()
+        .map(|r| r.first_target_s.unwrap_or(f64::INFINITY))
+        .collect();
+    let reached = results
+        .iter()
+        .filter(|r| r.first_target_s.is_some())
+        .count();
+    md.push_str(&format!(
+        "| median [min, max] | {} | {} | {} | {} | {} | {} of {} reached; {} | | |\n",
+        cell(col(|r| r.best_failure_rate), true),
+        cell(col(|r| r.best_return), false),
+        cell(col(|r| r.best_eas_failure_rate), true),
+        cell(col(|r| r.last_failure_rate), true),
+        cell(col(|r| r.last_return), false),
+        reached,
+        results.len(),
+        cell(median_range(&first), false),
+    ));
+    fs::write(base.join("summary.md"), &md)?;
+    maca_learner::driver::write_json_atomically(&base.join("summary.json"), &results)?;
+    if args.flags.json {
+        println!("{}", serde_json::to_string(&results)?);
+    } else {
+        println!(
+            "\nsummary over seeds ({}):\n{md}",
+            base.join("summary.md").display()
+        );
+    }
+    Ok(())
 }
 
 /// `--workers 0`: one acting thread in this process, the learner loop on this thread.
@@ -180,6 +311,7 @@ fn in_process(
 fn print_report(
     args: &TrainFlags,
     out: &Path,
+    scenario: &Scenario,
     driver: &Driver,
     summary: &Summary,
     report: &FinalReport,
@@ -189,6 +321,9 @@ fn print_report(
         println!("{}", serde_json::to_string(no_eas)?);
         return Ok(());
     }
+    // Flying straight on the same test seeds: the bar a learned policy must clear.
+    let straight =
+        maca_sim::rollout::evaluate(scenario, &mut maca_sim::rollout::Straight, 100, 0, false)?.0;
     println!(
         "{}: {} updates, {} env steps in {:.0} s ({})",
         out.display(),
@@ -211,6 +346,20 @@ fn print_report(
         100.0 * last.failure_rate,
         last.mean_return
     );
+    println!(
+        "  test, flying straight: failure {:.1} %; mean return {:.2}",
+        100.0 * straight.failure_rate,
+        straight.mean_return
+    );
+    for (what, r) in [("best", no_eas), ("last", last)] {
+        if r.mean_return < straight.mean_return {
+            println!(
+                "  warning: the {what} policy's return is below flying straight's: it avoids \
+                 collisions (if it does) by leaving its lane; train longer or see metrics.csv \
+                 (eval_final_lateral_m)"
+            );
+        }
+    }
     Ok(())
 }
 
@@ -272,6 +421,7 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
         workers: 0,
         transport: Transport::Grpc,
         listen: std::net::SocketAddr::from(([127, 0, 0, 1], 0)),
+        seeds: Vec::new(),
     })?;
     let csv = fs::read_to_string(out.join("metrics.csv"))?;
     let mut curve = Vec::new();

@@ -25,8 +25,10 @@ use crate::config::TrainConfig;
 use crate::core::CoreCounters;
 use crate::error::LearnerError;
 
-/// Format version of `meta.json`.
-pub const FORMAT: u32 = 1;
+/// Format version of `meta.json`. 2: the training config gained the TD3 fields (twin critics,
+/// critic architecture, ...) whose defaults differ from what format-1 runs trained with, so a
+/// format-1 checkpoint cannot be rebuilt faithfully and is refused.
+pub const FORMAT: u32 = 2;
 /// Checkpoints kept on disk.
 pub const KEEP: usize = 3;
 const MODEL: &str = "model.safetensors";
@@ -153,8 +155,13 @@ pub fn load_dir(dir: &Path) -> Result<(CheckpointMeta, Vec<u8>), LearnerError> {
         return Err(err(
             &meta_path,
             format!(
-                "format {} is not supported (expected {FORMAT})",
-                meta.format
+                "format {} is not supported (expected {FORMAT}){}",
+                meta.format,
+                if meta.format < FORMAT {
+                    "; it was written by an older maca whose networks differ: train anew"
+                } else {
+                    "; it was written by a newer maca"
+                }
             ),
         ));
     }

@@ -1,6 +1,6 @@
 //! Training configuration: every hyper-parameter of SPEC A3 with its default, validated.
 
-use maca_policy::Credit;
+use maca_policy::{Credit, CriticArch};
 use serde::{Deserialize, Serialize};
 
 use crate::error::LearnerError;
@@ -18,11 +18,42 @@ pub enum ActorUpdate {
     Dpg,
 }
 
+/// Where the other agents' actions in the deterministic actor loss come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DpgOthers {
+    /// The replayed actions (MADDPG): agent i's term is `Q(s, a_1..mu(o_i)..a_N)`, one critic
+    /// row per agent and sample.
+    #[default]
+    Replay,
+    /// The current policy's actions `mu(o_j)`, held constant: the sum over agents of their
+    /// terms has the gradient of `Q(s, mu(o))`, one critic row per sample.
+    Policy,
+}
+
+/// How the acting side explores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExploreKind {
+    /// TD3: uniform random actions for `warmup_steps`, then Gaussian noise of `sigma` on every
+    /// action (`dpg`).
+    #[default]
+    Gaussian,
+    /// The paper's: with probability epsilon (linear from `eps_start` to `eps_end` over
+    /// `eps_steps`) add Gaussian noise of `sigma` (`dpg`).
+    Epsilon,
+}
+
 /// Exploration of the acting side.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ExploreConfig {
-    /// Probability of adding noise at the start (`dpg`).
+    /// Gaussian after a uniform warm-up (TD3), or epsilon-noise (the paper's).
+    pub kind: ExploreKind,
+    /// Environment (swarm) steps of uniform random actions at the start of a run (both
+    /// kinds, and `pg`).
+    pub warmup_steps: u64,
+    /// Probability of adding noise at the start (`dpg`, `epsilon`).
     pub eps_start: f64,
     /// Probability after the schedule (`dpg`).
     pub eps_end: f64,
@@ -35,6 +66,8 @@ pub struct ExploreConfig {
 impl Default for ExploreConfig {
     fn default() -> Self {
         Self {
+            kind: ExploreKind::Gaussian,
+            warmup_steps: 10_000,
             eps_start: 1.0,
             eps_end: 0.1,
             eps_steps: 50_000,
@@ -44,8 +77,11 @@ impl Default for ExploreConfig {
 }
 
 impl ExploreConfig {
-    /// Noise probability after `env_steps` environment steps.
+    /// Noise probability after `env_steps` environment steps (1 for `gaussian`).
     pub fn epsilon(&self, env_steps: u64) -> f64 {
+        if self.kind == ExploreKind::Gaussian {
+            return 1.0;
+        }
         let f = (env_steps as f64 / self.eps_steps.max(1) as f64).min(1.0);
         self.eps_start + (self.eps_end - self.eps_start) * f
     }
@@ -93,6 +129,22 @@ pub struct TrainConfig {
     pub actor_hidden: usize,
     /// Width of the critic's hidden layers.
     pub critic_hidden: usize,
+    /// The critic's first layer: `mlp` (textbook MATD3) or `paper` (SPEC A2's 32-unit branches).
+    pub critic_arch: CriticArch,
+    /// Two critics, the TD target from the smaller of their targets (TD3's clipped double Q).
+    pub twin_critics: bool,
+    /// Bound of the target smoothing noise.
+    pub target_noise_clip: f64,
+    /// Other agents' actions in the `dpg` actor loss.
+    pub dpg_others: DpgOthers,
+    /// Global gradient-norm bound of both optimisers (0 = no clipping).
+    pub grad_clip: f64,
+    /// Rewards are multiplied by this before the TD target (1 = unscaled).
+    pub reward_scale: f64,
+    /// `pg`: joint actions sampled per replayed state.
+    pub pg_samples: usize,
+    /// `pg`: normalise the advantages of a batch to zero mean and unit variance.
+    pub pg_normalize: bool,
 }
 
 impl Default for TrainConfig {
@@ -102,11 +154,9 @@ impl Default for TrainConfig {
             actor_update: ActorUpdate::Dpg,
             gamma: 0.99,
             tau: 0.005,
-            lr_critic: 1e-3,
-            // Measured (BENCHMARKS.md, "Training defaults"): actor 1e-3 oscillates between
-            // flying straight and fleeing; batch 64 gives 4x the updates of 256 per second and
-            // learned faster than 128 in the same wall time.
-            lr_actor: 1e-4,
+            // TD3's 3e-4 for both (BENCHMARKS.md, "Training quality").
+            lr_critic: 3e-4,
+            lr_actor: 3e-4,
             batch: 64,
             replay_capacity: 100_000,
             limiter: LimiterConfig {
@@ -116,16 +166,23 @@ impl Default for TrainConfig {
             },
             pg_sigma: 0.1,
             explore: ExploreConfig::default(),
-            // Measured (BENCHMARKS.md, "Training defaults"): with EAS filtering the executed
-            // actions the replay holds successful dodges early, and the greedy policy (run
-            // without EAS) reached the failure target sooner than without it.
-            eas_in_training: true,
+            // BENCHMARKS.md, "Training quality": EAS filtering the executed actions during
+            // training was the old default; the textbook set-up trains without it.
+            eas_in_training: false,
             seed: 0,
             publish_every: 10,
-            actor_every: 1,
-            target_noise: 0.0,
+            actor_every: 2,
+            target_noise: 0.2,
             actor_hidden: 256,
             critic_hidden: 256,
+            critic_arch: CriticArch::Mlp,
+            twin_critics: true,
+            target_noise_clip: 0.5,
+            dpg_others: DpgOthers::Replay,
+            grad_clip: 0.0,
+            reward_scale: 1.0,
+            pg_samples: 4,
+            pg_normalize: true,
         }
     }
 }
@@ -208,6 +265,30 @@ impl TrainConfig {
         }
         if self.actor_every == 0 {
             return bad("actor_every", "must be at least 1".to_owned());
+        }
+        if !(self.target_noise_clip.is_finite() && (0.0..=2.0).contains(&self.target_noise_clip)) {
+            return bad(
+                "target_noise_clip",
+                format!("must be in [0, 2], got {}", self.target_noise_clip),
+            );
+        }
+        if !(self.grad_clip.is_finite() && self.grad_clip >= 0.0) {
+            return bad(
+                "grad_clip",
+                format!("must be >= 0 (0 = off), got {}", self.grad_clip),
+            );
+        }
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0 && self.reward_scale <= 1e3) {
+            return bad(
+                "reward_scale",
+                format!("must be in (0, 1000], got {}", self.reward_scale),
+            );
+        }
+        if self.pg_samples == 0 || self.pg_samples > 64 {
+            return bad(
+                "pg_samples",
+                format!("must be in 1..=64, got {}", self.pg_samples),
+            );
         }
         if !(self.target_noise.is_finite() && (0.0..=1.0).contains(&self.target_noise)) {
             return bad(

@@ -17,8 +17,8 @@ use std::time::{Duration, Instant};
 
 use maca_policy::plain::ActorPolicy;
 use maca_policy::{NetConfig, PlainActor, weights};
-use maca_sim::rollout::evaluate;
-use maca_sim::{EpisodeMetrics, EvalReport, Scenario};
+use maca_sim::rollout::{Policy, evaluate};
+use maca_sim::{EpisodeMetrics, EvalReport, MacaEnv, Scenario};
 use serde::Serialize;
 
 use crate::checkpoint::{self, CheckpointMeta};
@@ -26,12 +26,16 @@ use crate::config::TrainConfig;
 use crate::core::{CoreCounters, Ingest, LearnerCore, PolicySnapshot};
 use crate::error::LearnerError;
 use crate::replay::TransitionChunk;
-use crate::trainer::Losses;
+use crate::trainer::{Losses, Trainer};
 
 /// Seeds of the periodic (validation) evaluation: disjoint from the test seeds 0..99 of
 /// `eval.json` and `maca eval`, and from the training episodes (which start at 1,000,000), so
 /// picking the best policy on them does not select on the test set.
 pub const VALIDATION_SEED: u64 = 2_000_000_000;
+/// Columns of `metrics.csv`, one row per validation evaluation (docs/training.md says what
+/// each means).
+pub const METRICS_HEADER: &str = "wall_s,env_steps,episodes,updates,policy_version,train_return,train_failure_rate,eval_failure_rate,eval_return,eval_min_dist_obstacle,critic_loss,actor_loss,q_mean,updates_per_s,inserts_blocked,samples_blocked,eval_mc_return,eval_q_s0,eval_final_lateral_m,eval_saturated,td_abs,critic_grad_norm,actor_grad_norm,batch_saturated,explore_sigma,best";
+
 /// Seed of the first training episode of a fresh run.
 pub const FIRST_TRAINING_SEED: u64 = 1_000_000;
 
@@ -70,7 +74,92 @@ pub fn net_config(cfg: &TrainConfig, sc: &Scenario) -> NetConfig {
     NetConfig {
         actor_hidden: cfg.actor_hidden,
         critic_hidden: cfg.critic_hidden,
+        critic_arch: cfg.critic_arch,
         ..NetConfig::paper(sc.layout().dim, sc.n_uavs)
+    }
+}
+
+/// A validation evaluation with the diagnostics that say why a policy is where it is.
+#[derive(Debug, Clone)]
+pub struct Validation {
+    /// The Fig. 5 row of the greedy policy (no EAS).
+    pub report: EvalReport,
+    /// Mean discounted return (the run's gamma, unscaled reward) from the first state.
+    pub mc_return: f64,
+    /// Mean critic estimate `Q(s0, mu(s0))` of the same first states, in unscaled reward
+    /// units: above `mc_return` is over-estimation.
+    pub q_s0: f64,
+    /// Mean over episodes and UAVs of `|y - y0|` at the episode's end, metres: large means the
+    /// policy left its lane (fleeing).
+    pub final_lateral_m: f64,
+    /// Fraction of greedy actions with |a| > 0.95.
+    pub saturated: f64,
+}
+
+/// Evaluates the trainer's actor greedily (no EAS) on `episodes` seeded episodes from
+/// `first_seed`, with its critic's estimate of each first state.
+pub fn validate(
+    scenario: &Scenario,
+    trainer: &Trainer,
+    name: &str,
+    first_seed: u64,
+    episodes: usize,
+    gamma: f64,
+) -> Result<Validation, LearnerError> {
+    let actor = weights::plain_actor_from_bytes(&trainer.net_config(), &trainer.actor_bytes()?)?;
+    let mut policy = ActorPolicy::new(actor, name);
+    let mut env = MacaEnv::new(scenario.clone())?;
+    let n = env.n_uavs();
+    let mut actions = vec![0.0f32; n];
+    let (mut first_obs, mut all) = (Vec::new(), Vec::with_capacity(episodes));
+    let (mut disc, mut lateral, mut saturated, mut decisions) = (0.0, 0.0, 0u64, 0u64);
+    for k in 0..episodes as u64 {
+        let seed = first_seed + k;
+        first_obs.extend_from_slice(env.reset(seed));
+        policy.begin_episode(seed);
+        let mut g = 1.0;
+        loop {
+            policy.act(&env, &mut actions);
+            saturated += actions.iter().filter(|a| a.abs() > 0.95).count() as u64;
+            decisions += n as u64;
+            let step = env.step(&actions)?;
+            disc += g * step.reward;
+            g *= gamma;
+            if step.outcome.is_some() {
+                break;
+            }
+        }
+        lateral += env
+            .uavs()
+            .iter()
+            .map(|u| (u.pos.y - u.start.y).abs())
+            .sum::<f64>()
+            / n.max(1) as f64;
+        all.push(env.episode_metrics());
+    }
+    let count = episodes.max(1) as f64;
+    let q = trainer.q_greedy(&first_obs, episodes)?;
+    let report = EvalReport::from_episodes(&scenario.name, name, false, n, &all, 0.0, 0);
+    Ok(Validation {
+        report,
+        mc_return: disc / count,
+        q_s0: q.iter().map(|&x| f64::from(x)).sum::<f64>() / count,
+        final_lateral_m: lateral / count,
+        saturated: saturated as f64 / decisions.max(1) as f64,
+    })
+}
+
+/// Whether validation result `(failure, return)` should replace the kept best: a result at or
+/// under the failure `target` beats any above it; otherwise the higher return wins. Return
+/// already charges a collision (the episode ends and its remaining reward is lost) and also
+/// charges leaving the lane, so a policy that is "safe" only because it flees (return -200)
+/// no longer wins, as it did when the best was chosen by failures alone.
+pub fn better_policy(new: (f64, f64), best: Option<(f64, f64)>, target: f64) -> bool {
+    let Some(best) = best else { return true };
+    match (new.0 <= target, best.0 <= target) {
+        (true, false) => true,
+        (false, true) => false,
+        _ => new.1 > best.1,
     }
 }
 
@@ -173,6 +262,12 @@ pub struct EvalPoint {
     pub mean_return: f64,
     /// Episodes.
     pub episodes: u32,
+    /// Critic estimate `Q(s0, mu(s0))` (unscaled reward units).
+    pub q_s0: f64,
+    /// Discounted Monte-Carlo return of the same episodes.
+    pub mc_return: f64,
+    /// Mean final `|y - y0|`, metres.
+    pub final_lateral_m: f64,
 }
 
 /// What the driver reports for the status RPCs.
@@ -360,11 +455,7 @@ impl Driver {
             .open(&metrics_path)
             .map_err(io(&metrics_path))?;
         if fresh {
-            writeln!(
-                metrics,
-                "wall_s,env_steps,episodes,updates,policy_version,train_return,train_failure_rate,eval_failure_rate,eval_return,eval_min_dist_obstacle,critic_loss,actor_loss,q_mean,updates_per_s,inserts_blocked,samples_blocked"
-            )
-            .map_err(io(&metrics_path))?;
+            writeln!(metrics, "{}", METRICS_HEADER).map_err(io(&metrics_path))?;
         }
         let bar = if self.opts.progress {
             let b = match self.opts.time_limit {
@@ -469,20 +560,21 @@ impl Driver {
             let wall = self.wall0 + start.elapsed().as_secs_f64();
             // Evaluate only once there is something to evaluate.
             if last_eval.elapsed() >= self.opts.eval_every && self.core.counters().updates > 0 {
-                let actor = self.core.trainer().actor_bytes()?;
-                let r = greedy_eval(
+                let cfg = self.core.config().clone();
+                let scale = cfg.reward_scale;
+                let v = validate(
                     &self.scenario,
-                    &self.net,
-                    &actor,
-                    self.core.config().credit.name(),
-                    false,
+                    self.core.trainer(),
+                    cfg.credit.name(),
                     VALIDATION_SEED,
+                    100,
+                    cfg.gamma,
                 )?;
-                // Keep the best policy so far (fewest failures, then highest return) as a
-                // full checkpoint under best/.
-                let better = best_so_far.is_none_or(|(f, ret): (f64, f64)| {
-                    r.failure_rate < f || (r.failure_rate == f && r.mean_return > ret)
-                });
+                let r = &v.report;
+                // Keep the best policy so far as a full checkpoint under best/: by return, and
+                // any policy at or under the failure target (default 5 %) before any above it.
+                let target = self.opts.stop_at_failure.unwrap_or(0.05);
+                let better = better_policy((r.failure_rate, r.mean_return), best_so_far, target);
                 if better {
                     best_so_far = Some((r.failure_rate, r.mean_return));
                     self.save_checkpoint(&out.join("best"), wall)?;
@@ -490,9 +582,20 @@ impl Driver {
                 let c = self.core.counters();
                 let l = self.core.last_losses();
                 let (train_ret, train_fail) = return_and_failure_rate(&recent);
+                let explore_sigma = if self.env_steps < cfg.explore.warmup_steps {
+                    // Uniform on [-1, 1].
+                    1.0 / 3f64.sqrt()
+                } else {
+                    match cfg.actor_update {
+                        crate::config::ActorUpdate::Pg => cfg.pg_sigma,
+                        crate::config::ActorUpdate::Dpg => {
+                            cfg.explore.sigma * cfg.explore.epsilon(self.env_steps).sqrt()
+                        }
+                    }
+                };
                 writeln!(
                     metrics,
-                    "{wall:.2},{},{},{},{},{train_ret:.4},{train_fail:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{:.4},{updates_per_s:.1},{},{}",
+                    "{wall:.2},{},{},{},{},{train_ret:.4},{train_fail:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{:.4},{updates_per_s:.1},{},{},{:.4},{:.4},{:.3},{:.4},{:.5},{:.4},{:.4},{:.4},{explore_sigma:.4},{}",
                     self.env_steps,
                     self.episodes,
                     c.updates,
@@ -505,6 +608,15 @@ impl Driver {
                     l.q_mean,
                     c.limiter.inserts_blocked,
                     c.limiter.samples_blocked,
+                    v.mc_return,
+                    v.q_s0 / scale,
+                    v.final_lateral_m,
+                    v.saturated,
+                    l.td_abs,
+                    l.critic_grad_norm,
+                    l.actor_grad_norm,
+                    l.saturated,
+                    u8::from(better),
                 )
                 .and_then(|()| metrics.flush())
                 .map_err(io(&metrics_path))?;
@@ -533,6 +645,9 @@ impl Driver {
                     failure_rate: r.failure_rate,
                     mean_return: r.mean_return,
                     episodes: r.episodes as u32,
+                    q_s0: v.q_s0 / scale,
+                    mc_return: v.mc_return,
+                    final_lateral_m: v.final_lateral_m,
                 });
                 // The interval counts from the end of an evaluation, so a slow one (a debug
                 // build, a large swarm) cannot leave no time for training.
@@ -628,4 +743,24 @@ fn return_and_failure_rate(episodes: &[EpisodeSummary]) -> (f64, f64) {
     let ret = episodes.iter().map(|e| e.episode_return).sum::<f64>() / count;
     let fail = episodes.iter().filter(|e| e.failed).count() as f64 / count;
     (ret, fail)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_best_policy_is_chosen_by_return_under_the_failure_target() {
+        let t = 0.05;
+        assert!(better_policy((0.5, 10.0), None, t));
+        // Under the target: the higher return, even with more failures.
+        assert!(better_policy((0.04, 130.0), Some((0.0, 120.0)), t));
+        assert!(!better_policy((0.0, -200.0), Some((0.03, 120.0)), t));
+        // Under the target beats above it, whatever the returns.
+        assert!(better_policy((0.05, 20.0), Some((0.06, 140.0)), t));
+        assert!(!better_policy((0.06, 140.0), Some((0.05, 20.0)), t));
+        // Above it: the return decides (a fleeing 8 % policy does not beat a dodging 12 % one).
+        assert!(!better_policy((0.08, -100.0), Some((0.12, 110.0)), t));
+        assert!(better_policy((0.30, 113.0), Some((0.11, 86.0)), t));
+    }
 }

@@ -313,11 +313,18 @@ impl State {
                 failure_rate: e.failure_rate,
                 mean_return: e.mean_return,
                 episodes: e.episodes,
+                q_s0: e.q_s0,
+                mc_return: e.mc_return,
+                final_lateral_m: e.final_lateral_m,
             }),
             losses: Some(pb::Losses {
                 critic: f64::from(d.losses.critic),
                 actor: f64::from(d.losses.actor),
                 q_mean: f64::from(d.losses.q_mean),
+                td_abs: f64::from(d.losses.td_abs),
+                critic_grad_norm: f64::from(d.losses.critic_grad_norm),
+                actor_grad_norm: f64::from(d.losses.actor_grad_norm),
+                saturated: f64::from(d.losses.saturated),
             }),
             limiter: Some(pb::LimiterStatus {
                 inserts: c.limiter.inserts,

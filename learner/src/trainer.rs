@@ -1,5 +1,21 @@
-//! One full update: critic TD(0) against the target critic and target actor, the actor step
-//! with the configured credit assignment, and soft target updates (SPEC A3).
+//! One full update (SPEC A3, with the TD3 machinery of BENCHMARKS.md "Training quality"):
+//! the critic(s) by TD(0) against the target critic(s) and target actor, the actor step, and
+//! soft target updates.
+//!
+//! - Critic: `y = s_r r + gamma (1 - terminated) min_k Q'_k(s', clip(mu'(o') + eps))` with
+//!   `eps ~ N(0, target_noise^2)` clipped to `target_noise_clip` (TD3's target smoothing; the
+//!   min over two critics when `twin_critics`).
+//! - Actor, every `actor_every` critic steps, then the targets (TD3's delayed update):
+//!   - `dpg`: agent i's term moves only through its own action a_i = mu(o_i); the other
+//!     agents' actions are the replayed ones (`dpg_others = replay`, MADDPG) or the current
+//!     policy's held constant (`policy`). A baseline that does not depend on a_i adds nothing
+//!     to that gradient, so in `dpg` the loss is `-sum_i Q(s, a^(i))` for every credit method
+//!     (the test `dpg_gradient_is_the_same_for_every_credit` checks this against the explicit
+//!     advantages): the counterfactual rows, whose inputs (presence flags 0) never occur in
+//!     replay, are not evaluated at all.
+//!   - `pg` (paper Eq. 3): `pg_samples` fresh joint actions per replayed state from
+//!     `N(mu(o), pg_sigma^2)`, the credit method's advantages at each, optionally normalised
+//!     over the batch, loss `-mean(sum_i log pi(a_i|o_i) stopgrad(A_i))`.
 
 use candle_core::{DType, Device, Tensor};
 use maca_policy::credit::{advantages, gaussian_log_prob, mean_agent_sum};
@@ -10,19 +26,28 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ActorUpdate, TrainConfig};
+use crate::config::{ActorUpdate, DpgOthers, TrainConfig};
 use crate::error::LearnerError;
 use crate::replay::Batch;
 
 /// What one update measured.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Losses {
-    /// Critic MSE against the TD target.
+    /// Critic MSE against the TD target (the first critic).
     pub critic: f32,
-    /// Actor loss.
+    /// Actor loss (of the last actor step).
     pub actor: f32,
     /// Mean Q(s, a) over the batch.
     pub q_mean: f32,
+    /// Mean |Q(s, a) - y| over the batch (first critic).
+    pub td_abs: f32,
+    /// Critic gradient norm before clipping.
+    pub critic_grad_norm: f32,
+    /// Actor gradient norm before clipping (of the last actor step).
+    pub actor_grad_norm: f32,
+    /// Fraction of the batch's greedy actions with |mu| > 0.95 (of the last actor step).
+    pub saturated: f32,
 }
 
 /// The networks, their targets and optimisers.
@@ -33,13 +58,15 @@ pub struct Trainer {
     device: Device,
     actor: Owned<Actor>,
     critic: Owned<Critic>,
+    critic2: Option<Owned<Critic>>,
     target_actor: Owned<Actor>,
     target_critic: Owned<Critic>,
+    target_critic2: Option<Owned<Critic>>,
     opt_actor: Adam,
     opt_critic: Adam,
     rng: StdRng,
     updates: u64,
-    last_actor_loss: f32,
+    last_actor: (f32, f32, f32),
 }
 
 impl std::fmt::Debug for Trainer {
@@ -49,6 +76,10 @@ impl std::fmt::Debug for Trainer {
             .field("updates", &self.updates)
             .finish()
     }
+}
+
+fn mse(q: &Tensor, y: &Tensor) -> candle_core::Result<Tensor> {
+    (q - y)?.sqr()?.mean_all()
 }
 
 impl Trainer {
@@ -64,6 +95,7 @@ impl Trainer {
         let net = NetConfig {
             actor_hidden: cfg.actor_hidden,
             critic_hidden: cfg.critic_hidden,
+            critic_arch: cfg.critic_arch,
             ..NetConfig::paper(obs_dim, n)
         };
         let actor = new_actor(&net, &device, cfg.seed.wrapping_add(1))?;
@@ -72,8 +104,20 @@ impl Trainer {
         let target_critic = new_critic(&net, &device, 0)?;
         copy_vars(&target_actor.vars, &actor.vars)?;
         copy_vars(&target_critic.vars, &critic.vars)?;
+        let (critic2, target_critic2) = if cfg.twin_critics {
+            let c2 = new_critic(&net, &device, cfg.seed.wrapping_add(3))?;
+            let t2 = new_critic(&net, &device, 0)?;
+            copy_vars(&t2.vars, &c2.vars)?;
+            (Some(c2), Some(t2))
+        } else {
+            (None, None)
+        };
         let opt_actor = Adam::new(actor.vars.all_vars(), cfg.lr_actor);
-        let opt_critic = Adam::new(critic.vars.all_vars(), cfg.lr_critic);
+        let mut critic_vars = critic.vars.all_vars();
+        if let Some(c2) = &critic2 {
+            critic_vars.extend(c2.vars.all_vars());
+        }
+        let opt_critic = Adam::new(critic_vars, cfg.lr_critic);
         Ok(Self {
             cfg: cfg.clone(),
             net,
@@ -81,13 +125,15 @@ impl Trainer {
             device,
             actor,
             critic,
+            critic2,
             target_actor,
             target_critic,
+            target_critic2,
             opt_actor,
             opt_critic,
             rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
             updates: 0,
-            last_actor_loss: 0.0,
+            last_actor: (0.0, 0.0, 0.0),
         })
     }
 
@@ -111,132 +157,244 @@ impl Trainer {
         Ok(weights::to_bytes(&[("", &self.actor.vars)])?)
     }
 
-    /// Every network as one safetensors buffer (for checkpoints).
-    pub fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
-        Ok(weights::to_bytes(&[
+    fn groups(&self) -> Vec<(&'static str, &candle_nn::VarMap)> {
+        let mut g = vec![
             ("actor.", &self.actor.vars),
             ("critic.", &self.critic.vars),
             ("target_actor.", &self.target_actor.vars),
             ("target_critic.", &self.target_critic.vars),
-        ])?)
+        ];
+        if let (Some(c2), Some(t2)) = (&self.critic2, &self.target_critic2) {
+            g.push(("critic2.", &c2.vars));
+            g.push(("target_critic2.", &t2.vars));
+        }
+        g
     }
 
-    /// Loads every network from a checkpoint buffer; all four are checked (names, shapes,
+    /// Every network as one safetensors buffer (for checkpoints).
+    pub fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        Ok(weights::to_bytes(&self.groups())?)
+    }
+
+    /// Loads every network from a checkpoint buffer; all of them are checked (names, shapes,
     /// finiteness) before anything changes.
     pub fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<(), LearnerError> {
         let t = weights::from_bytes(bytes, &self.device)?;
-        weights::load_groups(
-            &[
-                ("actor.", &self.actor.vars),
-                ("critic.", &self.critic.vars),
-                ("target_actor.", &self.target_actor.vars),
-                ("target_critic.", &self.target_critic.vars),
-            ],
-            &t,
-        )?;
+        weights::load_groups(&self.groups(), &t)?;
         Ok(())
     }
 
-    /// One update on `batch`: critic, actor, targets.
+    /// `Q_1(s, mu(o))` for joint observations `[rows, n, dim]` (a diagnostic: the critic's
+    /// estimate of the greedy policy's value, compared with the Monte-Carlo return).
+    pub fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError> {
+        let (n, d) = (self.n, self.net.obs_dim);
+        let o = Tensor::from_slice(obs, (rows, n, d), &self.device)?;
+        let mu = self
+            .actor
+            .net
+            .forward(&o.reshape((rows * n, d))?)?
+            .reshape((rows, n))?;
+        let ones = Tensor::ones((rows, n), DType::F32, &self.device)?;
+        let q = self.critic.net.q(&o, &ones, &mu, &ones)?;
+        Ok(q.detach().to_vec1()?)
+    }
+
+    fn noise(&mut self, len: usize, sigma: f64, clip: f64) -> Vec<f32> {
+        (0..len)
+            .map(|_| {
+                (sigma * maca_sim::rng::standard_normal(&mut self.rng)).clamp(-clip, clip) as f32
+            })
+            .collect()
+    }
+
+    /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
+    /// the targets.
     pub fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
         let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
-        let dev = &self.device;
-        let obs = Tensor::from_slice(&batch.obs, (b, n, d), dev)?;
-        let next_obs = Tensor::from_slice(&batch.next_obs, (b, n, d), dev)?;
-        let act = Tensor::from_slice(&batch.actions, (b, n), dev)?;
-        let rew = Tensor::from_slice(&batch.rewards, b, dev)?;
-        let term = Tensor::from_slice(&batch.terminated, b, dev)?;
-        let ones = Tensor::ones((b, n), DType::F32, dev)?;
+        let dev = self.device.clone();
+        let obs = Tensor::from_slice(&batch.obs, (b, n, d), &dev)?;
+        let next_obs = Tensor::from_slice(&batch.next_obs, (b, n, d), &dev)?;
+        let act = Tensor::from_slice(&batch.actions, (b, n), &dev)?;
+        let rew = Tensor::from_slice(&batch.rewards, b, &dev)?;
+        let rew = if self.cfg.reward_scale == 1.0 {
+            rew
+        } else {
+            rew.affine(self.cfg.reward_scale, 0.0)?
+        };
+        let term = Tensor::from_slice(&batch.terminated, b, &dev)?;
+        let ones = Tensor::ones((b, n), DType::F32, &dev)?;
 
-        // Critic: y = r + gamma (1 - terminated) Q'(s', mu'(o')).
+        // Critic: y = r + gamma (1 - terminated) min_k Q'_k(s', mu'(o') + clipped noise).
         let mut next_a = self
             .target_actor
             .net
             .forward(&next_obs.reshape((b * n, d))?)?
             .reshape((b, n))?;
         if self.cfg.target_noise > 0.0 {
-            let s = self.cfg.target_noise;
-            let noise: Vec<f32> = (0..b * n)
-                .map(|_| {
-                    (s * maca_sim::rng::standard_normal(&mut self.rng)).clamp(-2.5 * s, 2.5 * s)
-                        as f32
-                })
-                .collect();
-            next_a = (next_a + Tensor::from_vec(noise, (b, n), dev)?)?.clamp(-1.0f32, 1.0f32)?;
+            let noise = self.noise(b * n, self.cfg.target_noise, self.cfg.target_noise_clip);
+            next_a = (next_a + Tensor::from_vec(noise, (b, n), &dev)?)?.clamp(-1.0f32, 1.0f32)?;
         }
-        let q_next = self.target_critic.net.q(&next_obs, &ones, &next_a, &ones)?;
+        let mut q_next = self.target_critic.net.q(&next_obs, &ones, &next_a, &ones)?;
+        if let Some(t2) = &self.target_critic2 {
+            q_next = q_next.minimum(&t2.net.q(&next_obs, &ones, &next_a, &ones)?)?;
+        }
         let y = (rew + ((1.0 - term)? * q_next)?.affine(self.cfg.gamma, 0.0)?)?.detach();
         let q = self.critic.net.q(&obs, &ones, &act, &ones)?;
-        let critic_loss = (q.clone() - y)?.sqr()?.mean_all()?;
-        let critic_l: f32 = critic_loss.to_scalar()?;
-        if !critic_l.is_finite() {
+        let loss1 = mse(&q, &y)?;
+        let critic_l: f32 = loss1.to_scalar()?;
+        let mut critic_loss = loss1;
+        if let Some(c2) = &self.critic2 {
+            critic_loss = (critic_loss + mse(&c2.net.q(&obs, &ones, &act, &ones)?, &y)?)?;
+        }
+        let total: f32 = critic_loss.to_scalar()?;
+        if !(critic_l.is_finite() && total.is_finite()) {
             return Err(LearnerError::NonFinite {
                 what: "critic loss",
                 update: self.updates,
             });
         }
-        self.opt_critic.backward_step(&critic_loss)?;
+        let td_abs: f32 = (&q - &y)?.abs()?.mean_all()?.to_scalar()?;
+        let q_mean: f32 = q.mean_all()?.to_scalar()?;
+        let clip = (self.cfg.grad_clip > 0.0).then_some(self.cfg.grad_clip);
+        let critic_grad_norm = self.opt_critic.backward_step_clipped(&critic_loss, clip)? as f32;
 
-        if !(self.updates + 1).is_multiple_of(self.cfg.actor_every) {
+        if (self.updates + 1).is_multiple_of(self.cfg.actor_every) {
+            self.actor_step(&obs, &act)?;
             soft_update_fused(&self.target_critic.vars, &self.critic.vars, self.cfg.tau)?;
-            self.updates += 1;
-            return Ok(Losses {
-                critic: critic_l,
-                actor: self.last_actor_loss,
-                q_mean: q.mean_all()?.to_scalar()?,
-            });
+            if let (Some(t2), Some(c2)) = (&self.target_critic2, &self.critic2) {
+                soft_update_fused(&t2.vars, &c2.vars, self.cfg.tau)?;
+            }
+            soft_update_fused(&self.target_actor.vars, &self.actor.vars, self.cfg.tau)?;
         }
-        // Actor, through a critic whose weights get no gradient.
+        self.updates += 1;
+        let (actor, actor_grad_norm, saturated) = self.last_actor;
+        Ok(Losses {
+            critic: critic_l,
+            actor,
+            q_mean,
+            td_abs,
+            critic_grad_norm,
+            actor_grad_norm,
+            saturated,
+        })
+    }
+
+    /// The actor loss of `cfg.actor_update` (before the step), and the greedy actions.
+    fn actor_loss(&mut self, obs: &Tensor, act: &Tensor) -> Result<(Tensor, Tensor), LearnerError> {
+        let (b, n, d) = obs.dims3()?;
+        let dev = self.device.clone();
+        // Through a critic whose weights get no gradient.
         let critic = self.critic.net.detached();
         let mu = self
             .actor
             .net
             .forward(&obs.reshape((b * n, d))?)?
             .reshape((b, n))?;
-        let actor_loss = match self.cfg.actor_update {
-            ActorUpdate::Dpg => {
-                let (adv, _) = advantages(&self.cfg.credit, &critic, &obs, &mu, &mut self.rng)?;
-                mean_agent_sum(&adv)?.neg()?
-            }
+        let loss = match self.cfg.actor_update {
+            ActorUpdate::Dpg => dpg_loss(&critic, obs, &mu, act, self.cfg.dpg_others)?,
             ActorUpdate::Pg => {
-                let sigma = self.cfg.pg_sigma;
+                let (k, sigma) = (self.cfg.pg_samples, self.cfg.pg_sigma);
+                let (obs_k, mu_k) = if k == 1 {
+                    (obs.clone(), mu.clone())
+                } else {
+                    (repeat_rows(obs, k)?, repeat_rows(&mu, k)?)
+                };
                 // Drawn from the trainer's seeded generator (candle's CPU one cannot be seeded).
-                let noise: Vec<f32> = (0..b * n)
-                    .map(|_| maca_sim::rng::standard_normal(&mut self.rng) as f32)
-                    .collect();
-                let noise = Tensor::from_vec(noise, (b, n), dev)?;
-                let sample = (mu.detach() + (noise * sigma)?)?;
+                let noise = self.noise(k * b * n, 1.0, f64::INFINITY);
+                let noise = Tensor::from_vec(noise, (k * b, n), &dev)?;
+                let sample = (mu_k.detach() + (noise * sigma)?)?;
                 let executed = sample.clamp(-1.0f32, 1.0f32)?;
                 let (adv, _) =
-                    advantages(&self.cfg.credit, &critic, &obs, &executed, &mut self.rng)?;
-                let logp = gaussian_log_prob(&sample, &mu, sigma)?;
-                mean_agent_sum(&(logp * adv.detach())?)?.neg()?
+                    advantages(&self.cfg.credit, &critic, &obs_k, &executed, &mut self.rng)?;
+                let mut adv = adv.detach();
+                if self.cfg.pg_normalize {
+                    let mean = adv.mean_all()?;
+                    let centred = adv.broadcast_sub(&mean)?;
+                    let std = centred.sqr()?.mean_all()?.sqrt()?;
+                    adv = centred.broadcast_div(&(std + 1e-6)?)?;
+                }
+                let logp = gaussian_log_prob(&sample, &mu_k, sigma)?;
+                mean_agent_sum(&(logp * adv)?)?.neg()?
             }
         };
-        let actor_l: f32 = actor_loss.to_scalar()?;
-        self.last_actor_loss = actor_l;
+        Ok((loss, mu))
+    }
+
+    fn actor_step(&mut self, obs: &Tensor, act: &Tensor) -> Result<(), LearnerError> {
+        let (loss, mu) = self.actor_loss(obs, act)?;
+        let actor_l: f32 = loss.to_scalar()?;
         if !actor_l.is_finite() {
             return Err(LearnerError::NonFinite {
                 what: "actor loss",
                 update: self.updates,
             });
         }
-        self.opt_actor.backward_step(&actor_loss)?;
+        let saturated: f32 = mu
+            .detach()
+            .abs()?
+            .ge(0.95f32)?
+            .to_dtype(DType::F32)?
+            .mean_all()?
+            .to_scalar()?;
+        let clip = (self.cfg.grad_clip > 0.0).then_some(self.cfg.grad_clip);
+        let norm = self.opt_actor.backward_step_clipped(&loss, clip)? as f32;
+        self.last_actor = (actor_l, norm, saturated);
+        Ok(())
+    }
+}
 
-        soft_update_fused(&self.target_critic.vars, &self.critic.vars, self.cfg.tau)?;
-        soft_update_fused(&self.target_actor.vars, &self.actor.vars, self.cfg.tau)?;
-        self.updates += 1;
-        Ok(Losses {
-            critic: critic_l,
-            actor: actor_l,
-            q_mean: q.mean_all()?.to_scalar()?,
-        })
+/// Repeats `[B, ...]` `copies` times into `[copies * B, ...]`, copy-major.
+fn repeat_rows(t: &Tensor, copies: usize) -> candle_core::Result<Tensor> {
+    let mut dims = vec![copies];
+    dims.extend_from_slice(t.dims());
+    let mut folded = t.dims().to_vec();
+    folded[0] *= copies;
+    t.unsqueeze(0)?
+        .broadcast_as(dims)?
+        .contiguous()?
+        .reshape(folded)
+}
+
+/// The deterministic actor loss: `-mean_b sum_i Q(s, a^(i))`, where `a^(i)` carries
+/// `mu(o_i)` (with gradient) in slot i and, elsewhere, the replayed actions (`replay`) or the
+/// current policy's, detached (`policy`, whose sum over i has the gradient of `Q(s, mu(o))`
+/// and is computed that way, in one row per sample).
+pub fn dpg_loss(
+    critic: &Critic,
+    obs: &Tensor,
+    mu: &Tensor,
+    act: &Tensor,
+    others: DpgOthers,
+) -> Result<Tensor, LearnerError> {
+    let (b, n, _) = obs.dims3()?;
+    let dev = obs.device();
+    match others {
+        DpgOthers::Policy => {
+            let ones = Tensor::ones((b, n), DType::F32, dev)?;
+            Ok(critic.q(obs, &ones, mu, &ones)?.mean_all()?.neg()?)
+        }
+        DpgOthers::Replay => {
+            // Row (i, b): the replayed joint action of sample b with slot i replaced by
+            // mu(o_i). The mask keeps the gradient to mu only in slot i.
+            let eye = Tensor::eye(n, DType::F32, dev)?
+                .unsqueeze(1)?
+                .broadcast_as((n, b, n))?
+                .contiguous()?
+                .reshape((n * b, n))?;
+            let keep = (1.0 - &eye)?;
+            let a = ((repeat_rows(act, n)? * keep)? + (repeat_rows(mu, n)? * &eye)?)?;
+            let ones = Tensor::ones((n * b, n), DType::F32, dev)?;
+            let q = critic.q(&repeat_rows(obs, n)?, &ones, &a, &ones)?;
+            // Sum over agents, mean over the batch.
+            Ok((q.sum_all()? / b as f64)?.neg()?)
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use maca_policy::Credit;
 
     fn batch(b: usize, n: usize, d: usize, terminated: f32, reward: f32) -> Batch {
         Batch {
@@ -341,12 +499,141 @@ mod tests {
         assert!(other.load_all_bytes(&bytes[..100]).is_err());
     }
 
+    /// The actor gradient of `sum_i A_i(s, a^(i))` computed from the credit method's explicit
+    /// advantages, agent i's term moving only through a_i (the others replayed).
+    fn explicit_dpg_gradient(t: &Trainer, credit: &Credit, obs: &Tensor, act: &Tensor) -> Vec<f32> {
+        let (b, n, d) = obs.dims3().unwrap();
+        let critic = t.critic.net.detached();
+        let mu = t
+            .actor
+            .net
+            .forward(&obs.reshape((b * n, d)).unwrap())
+            .unwrap()
+            .reshape((b, n))
+            .unwrap();
+        let mut rng = StdRng::seed_from_u64(5);
+        let mut total: Option<Tensor> = None;
+        for i in 0..n {
+            let mask: Vec<f32> = (0..b * n)
+                .map(|k| if k % n == i { 1.0 } else { 0.0 })
+                .collect();
+            let m = Tensor::from_vec(mask, (b, n), &Device::Cpu).unwrap();
+            let a_i = ((act * (1.0 - &m).unwrap()).unwrap() + (&mu * &m).unwrap()).unwrap();
+            let (adv, _) = advantages(credit, &critic, obs, &a_i, &mut rng).unwrap();
+            let term = adv.narrow(1, i, 1).unwrap().mean_all().unwrap();
+            total = Some(match total {
+                None => term,
+                Some(x) => (x + term).unwrap(),
+            });
+        }
+        let loss = total.unwrap().neg().unwrap();
+        flat_grads(t, &loss)
+    }
+
+    fn flat_grads(t: &Trainer, loss: &Tensor) -> Vec<f32> {
+        let g = loss.backward().unwrap();
+        let mut out = Vec::new();
+        let data = t.actor.vars.data().lock().unwrap();
+        let mut names: Vec<&String> = data.keys().collect();
+        names.sort();
+        for name in names {
+            let v = g.get(&data[name]).unwrap();
+            out.extend(v.flatten_all().unwrap().to_vec1::<f32>().unwrap());
+        }
+        out
+    }
+
+    #[test]
+    fn dpg_gradient_is_the_same_for_every_credit() {
+        // SPEC A3: in `dpg` agent i's term moves only through a_i, so a baseline that does not
+        // depend on a_i (MACA's null agent, COMA's samples around the detached a_i, none) adds
+        // nothing: the explicit advantages' gradient equals the plain critic gradient that
+        // `dpg_loss` computes, for every method.
+        let cfg = TrainConfig {
+            actor_hidden: 8,
+            critic_hidden: 8,
+            batch: 4,
+            ..TrainConfig::default()
+        };
+        let t = Trainer::new(&cfg, 3, 6, Device::Cpu).unwrap();
+        let mut rng = StdRng::seed_from_u64(3);
+        let obs_v: Vec<f32> = (0..4 * 3 * 6)
+            .map(|_| maca_sim::rng::standard_normal(&mut rng) as f32)
+            .collect();
+        let act_v: Vec<f32> = (0..4 * 3)
+            .map(|_| (0.5 * maca_sim::rng::standard_normal(&mut rng)).clamp(-1.0, 1.0) as f32)
+            .collect();
+        let obs = Tensor::from_vec(obs_v, (4, 3, 6), &Device::Cpu).unwrap();
+        let act = Tensor::from_vec(act_v, (4, 3), &Device::Cpu).unwrap();
+        let mu = t
+            .actor
+            .net
+            .forward(&obs.reshape((12, 6)).unwrap())
+            .unwrap()
+            .reshape((4, 3))
+            .unwrap();
+        let ours = dpg_loss(&t.critic.net.detached(), &obs, &mu, &act, DpgOthers::Replay).unwrap();
+        let ours = flat_grads(&t, &ours);
+        assert!(ours.iter().any(|g| g.abs() > 1e-7), "a gradient to compare");
+        for name in ["maca", "coma", "none"] {
+            let credit = Credit::by_name(name).unwrap();
+            let theirs = explicit_dpg_gradient(&t, &credit, &obs, &act);
+            assert_eq!(ours.len(), theirs.len());
+            let scale = ours.iter().map(|g| g.abs()).fold(0.0f32, f32::max);
+            for (x, y) in ours.iter().zip(&theirs) {
+                assert!((x - y).abs() <= 1e-4 * scale, "{name}: {x} vs {y}");
+            }
+        }
+        // Both choices of the others' actions move the actor.
+        let pol = dpg_loss(&t.critic.net.detached(), &obs, &mu, &act, DpgOthers::Policy).unwrap();
+        assert!(flat_grads(&t, &pol).iter().any(|g| g.abs() > 1e-7));
+    }
+
+    #[test]
+    fn twin_critics_round_trip_through_checkpoints() {
+        let cfg = TrainConfig {
+            actor_hidden: 8,
+            critic_hidden: 8,
+            batch: 4,
+            ..TrainConfig::default()
+        };
+        let mut a = Trainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
+        a.update(&batch(4, 3, 38, 0.0, 1.0)).unwrap();
+        let bytes = a.all_bytes().unwrap();
+        let tensors = weights::from_bytes(&bytes, &Device::Cpu).unwrap();
+        assert!(tensors.keys().any(|k| k.starts_with("critic2.")));
+        let mut b = Trainer::new(
+            &TrainConfig {
+                seed: 4,
+                ..cfg.clone()
+            },
+            3,
+            38,
+            Device::Cpu,
+        )
+        .unwrap();
+        b.load_all_bytes(&bytes).unwrap();
+        assert_eq!(b.all_bytes().unwrap(), bytes);
+        // A single-critic checkpoint lacks critic2 and is refused by a twin trainer.
+        let single = Trainer::new(
+            &TrainConfig {
+                twin_critics: false,
+                ..cfg
+            },
+            3,
+            38,
+            Device::Cpu,
+        )
+        .unwrap();
+        assert!(b.load_all_bytes(&single.all_bytes().unwrap()).is_err());
+    }
+
     #[test]
     fn every_credit_and_mode_runs_an_update() {
         for credit in ["maca", "coma", "shapley", "none"] {
             for mode in [ActorUpdate::Pg, ActorUpdate::Dpg] {
                 let cfg = TrainConfig {
-                    credit: maca_policy::Credit::by_name(credit).unwrap(),
+                    credit: Credit::by_name(credit).unwrap(),
                     actor_update: mode,
                     batch: 4,
                     actor_hidden: 8,

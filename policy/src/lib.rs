@@ -17,5 +17,5 @@ pub mod weights;
 
 pub use credit::{Credit, QFunction};
 pub use error::PolicyError;
-pub use nets::{Actor, Critic, NetConfig};
+pub use nets::{Actor, Critic, CriticArch, NetConfig};
 pub use plain::PlainActor;

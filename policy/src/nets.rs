@@ -6,10 +6,39 @@
 //! concatenated, then `256 -> 256 (ReLU) -> 1`. Presence flags let a counterfactual remove an
 //! agent (MACA's null agent: `p_i = q_i = 0`, `o_i = 0`, `a_i = 0`) or only its action
 //! (Shapley's default action: `q_i = 0`, `a_i = 0`), and pad smaller swarms to `n_max` slots.
+//!
+//! Two critic architectures share that input encoding ([`CriticArch`]): `paper` (the two
+//! 32-unit branches above) and `mlp`, the textbook MADDPG/MATD3 critic: the whole encoded input
+//! (every slot's flags, observation and action) straight into the first 256-unit layer, then
+//! `256 -> 1`. On 3U1O the paper's observation branch squeezes 3 x 39 inputs through 32 ReLUs;
+//! BENCHMARKS.md ("Training quality") measures both.
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
+
+/// The critic's first layer (see the module documentation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CriticArch {
+    /// Observation branch `Dense(32)` and action branch `Dense(32)`, concatenated, then
+    /// `256 -> 256 -> 1` (SPEC A2, the paper's).
+    Paper,
+    /// The encoded joint observation and action into `Dense(hidden)`, then `hidden -> 1`
+    /// (textbook MADDPG/MATD3).
+    #[default]
+    Mlp,
+}
+
+impl CriticArch {
+    /// The name in configs and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            CriticArch::Paper => "paper",
+            CriticArch::Mlp => "mlp",
+        }
+    }
+}
 
 /// Sizes of the networks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -24,6 +53,9 @@ pub struct NetConfig {
     pub critic_branch: usize,
     /// Width of the critic's two hidden layers.
     pub critic_hidden: usize,
+    /// The critic's first layer.
+    #[serde(default)]
+    pub critic_arch: CriticArch,
 }
 
 impl NetConfig {
@@ -35,6 +67,7 @@ impl NetConfig {
             actor_hidden: 256,
             critic_branch: 32,
             critic_hidden: 256,
+            critic_arch: CriticArch::Paper,
         }
     }
 }
@@ -93,11 +126,19 @@ impl Actor {
     }
 }
 
+/// The critic's input layer(s).
+#[derive(Debug, Clone)]
+enum CriticInput {
+    /// The paper's two branches.
+    Branches { obs: Linear, act: Linear },
+    /// The whole encoded input goes straight into `h1`.
+    Dense,
+}
+
 /// The centralized critic.
 #[derive(Debug, Clone)]
 pub struct Critic {
-    obs_branch: Linear,
-    act_branch: Linear,
+    input: CriticInput,
     h1: Linear,
     h2: Linear,
     out: Linear,
@@ -108,15 +149,26 @@ pub struct Critic {
 impl Critic {
     /// Builds (or loads) the critic.
     pub fn new(cfg: &NetConfig, vb: VarBuilder) -> Result<Self> {
+        let obs_in = cfg.n_max * (cfg.obs_dim + 1);
+        let act_in = cfg.n_max * 2;
+        let (input, h1) = match cfg.critic_arch {
+            CriticArch::Paper => (
+                CriticInput::Branches {
+                    obs: linear(obs_in, cfg.critic_branch, vb.pp("obs"), None)?,
+                    act: linear(act_in, cfg.critic_branch, vb.pp("act"), None)?,
+                },
+                linear(2 * cfg.critic_branch, cfg.critic_hidden, vb.pp("h1"), None)?,
+            ),
+            // Input -> hidden (named h1) -> hidden (h2) -> 1: two hidden layers, as the
+            // paper's trunk, without the 64-unit bottleneck in front of them.
+            CriticArch::Mlp => (
+                CriticInput::Dense,
+                linear(obs_in + act_in, cfg.critic_hidden, vb.pp("h1"), None)?,
+            ),
+        };
         Ok(Self {
-            obs_branch: linear(
-                cfg.n_max * (cfg.obs_dim + 1),
-                cfg.critic_branch,
-                vb.pp("obs"),
-                None,
-            )?,
-            act_branch: linear(cfg.n_max * 2, cfg.critic_branch, vb.pp("act"), None)?,
-            h1: linear(2 * cfg.critic_branch, cfg.critic_hidden, vb.pp("h1"), None)?,
+            input,
+            h1,
             h2: linear(cfg.critic_hidden, cfg.critic_hidden, vb.pp("h2"), None)?,
             out: linear(cfg.critic_hidden, 1, vb.pp("out"), Some(3e-3))?,
             n_max: cfg.n_max,
@@ -130,8 +182,13 @@ impl Critic {
     pub fn detached(&self) -> Self {
         let d = |l: &Linear| Linear::new(l.weight().detach(), l.bias().map(Tensor::detach));
         Self {
-            obs_branch: d(&self.obs_branch),
-            act_branch: d(&self.act_branch),
+            input: match &self.input {
+                CriticInput::Branches { obs, act } => CriticInput::Branches {
+                    obs: d(obs),
+                    act: d(act),
+                },
+                CriticInput::Dense => CriticInput::Dense,
+            },
             h1: d(&self.h1),
             h2: d(&self.h2),
             out: d(&self.out),
@@ -161,10 +218,17 @@ impl Critic {
         }
         let obs_in = obs_in.reshape((rows, self.n_max * (d + 1)))?;
         let act_in = act_in.reshape((rows, self.n_max * 2))?;
-        let zo = self.obs_branch.forward(&obs_in)?.relu()?;
-        let za = self.act_branch.forward(&act_in)?.relu()?;
-        let h = Tensor::cat(&[&zo, &za], 1)?;
-        let h = self.h1.forward(&h)?.relu()?;
+        let h = match &self.input {
+            CriticInput::Branches { obs, act } => {
+                let zo = obs.forward(&obs_in)?.relu()?;
+                let za = act.forward(&act_in)?.relu()?;
+                self.h1.forward(&Tensor::cat(&[&zo, &za], 1)?)?.relu()?
+            }
+            CriticInput::Dense => self
+                .h1
+                .forward(&Tensor::cat(&[&obs_in, &act_in], 1)?)?
+                .relu()?,
+        };
         let h = self.h2.forward(&h)?.relu()?;
         self.out.forward(&h)?.squeeze(D::Minus1)
     }

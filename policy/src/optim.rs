@@ -53,26 +53,58 @@ impl Adam {
         self.step(&grads)
     }
 
+    /// Backpropagates `loss` and takes one step with the gradient rescaled to a global L2
+    /// norm of at most `max_norm` (`None` or a non-positive value: no clipping). Returns the
+    /// norm before clipping, a training diagnostic.
+    pub fn backward_step_clipped(&mut self, loss: &Tensor, max_norm: Option<f64>) -> Result<f64> {
+        let grads = loss.backward()?;
+        self.step_clipped(&grads, max_norm)
+    }
+
     /// One step with `grads`.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.step_clipped(grads, None).map(|_| ())
+    }
+
+    /// One step with `grads`, clipped to a global norm of `max_norm`; returns the norm before
+    /// clipping.
+    pub fn step_clipped(&mut self, grads: &GradStore, max_norm: Option<f64>) -> Result<f64> {
+        let mut flat: Vec<Option<Vec<f32>>> = Vec::with_capacity(self.vars.len());
+        let mut sq = 0.0f64;
+        for var in &self.vars {
+            let g = match grads.get(var) {
+                Some(g) => {
+                    let g: Vec<f32> = g.flatten_all()?.to_vec1()?;
+                    sq += g.iter().map(|x| f64::from(*x) * f64::from(*x)).sum::<f64>();
+                    Some(g)
+                }
+                None => None,
+            };
+            flat.push(g);
+        }
+        let norm = sq.sqrt();
+        let scale = match max_norm {
+            Some(m) if m > 0.0 && norm > m => (m / norm) as f32,
+            _ => 1.0,
+        };
         self.t += 1;
         let t = self.t as i32;
         let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
         let step =
             (self.lr * (1.0 - self.beta2.powi(t)).sqrt() / (1.0 - self.beta1.powi(t))) as f32;
         let eps = self.eps as f32;
-        for ((var, m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
-            let Some(g) = grads.get(var) else { continue };
-            let g: Vec<f32> = g.flatten_all()?.to_vec1()?;
+        for (((var, m), v), g) in self.vars.iter().zip(&mut self.m).zip(&mut self.v).zip(flat) {
+            let Some(g) = g else { continue };
             let mut w: Vec<f32> = var.as_tensor().flatten_all()?.to_vec1()?;
             for (((w, g), m), v) in w.iter_mut().zip(&g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                let g = g * scale;
                 *m = b1 * *m + (1.0 - b1) * g;
                 *v = b2 * *v + (1.0 - b2) * g * g;
                 *w -= step * *m / (v.sqrt() + eps);
             }
             var.set(&Tensor::from_vec(w, var.shape(), var.device())?)?;
         }
-        Ok(())
+        Ok(norm)
     }
 }
 
@@ -141,5 +173,25 @@ mod tests {
             assert!((x - y).abs() < 1e-5, "{x} vs {y}");
         }
         let _ = DType::F32;
+    }
+
+    #[test]
+    fn clipping_reports_the_norm_and_bounds_the_first_step() {
+        // Loss 3 x0 + 4 x1: gradient (3, 4), norm 5. Adam's first step moves each weight by
+        // lr * sign(g) whatever the scale, so clipping shows in the moments: after clipping to
+        // norm 1 the first moment is 0.1 * (0.6, 0.8).
+        let dev = Device::Cpu;
+        let a = Var::from_tensor(&Tensor::new(&[0.0f32, 0.0], &dev).unwrap()).unwrap();
+        let mut opt = Adam::new(vec![a.clone()], 0.1);
+        let w = Tensor::new(&[3.0f32, 4.0], &dev).unwrap();
+        let loss = (a.as_tensor() * &w).unwrap().sum_all().unwrap();
+        let norm = opt.backward_step_clipped(&loss, Some(1.0)).unwrap();
+        assert!((norm - 5.0).abs() < 1e-6, "{norm}");
+        assert!((opt.m[0][0] - 0.06).abs() < 1e-6 && (opt.m[0][1] - 0.08).abs() < 1e-6);
+        let x: Vec<f32> = a.as_tensor().to_vec1().unwrap();
+        assert!(
+            (x[0] + 0.1).abs() < 1e-5 && (x[1] + 0.1).abs() < 1e-5,
+            "{x:?}"
+        );
     }
 }

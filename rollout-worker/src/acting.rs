@@ -3,9 +3,11 @@
 //!
 //! Every UAV's action comes from the plain-Rust actor (one forward per UAV over the pool's
 //! contiguous observations; for the paper's 38-256-256-1 actor this beats a batched candle
-//! forward, BENCHMARKS.md "Decision latency"), then exploration noise: a Gaussian policy for
-//! `pg`, epsilon-noise on the greedy action for `dpg`. EAS, when on, replaces the actions it
-//! must; the pool steps and auto-resets finished episodes.
+//! forward, BENCHMARKS.md "Decision latency"), then exploration: uniform random actions for
+//! the first `explore.warmup_steps` environment steps of the run, then a Gaussian policy for
+//! `pg`, and for `dpg` Gaussian noise on every action (`explore.kind = gaussian`, TD3) or
+//! epsilon-noise (`epsilon`, the paper's). EAS, when on, replaces the actions it must; the pool
+//! steps and auto-resets finished episodes.
 
 use maca_learner::{ActorUpdate, TrainConfig};
 use maca_policy::PlainActor;
@@ -70,11 +72,16 @@ impl Acting {
         let cfg = &self.cfg;
         let dim = self.pool.dim();
         let eps = cfg.explore.epsilon(env_steps);
+        let warmup = env_steps < cfg.explore.warmup_steps;
         for (a, o) in self
             .actions
             .iter_mut()
             .zip(self.pool.obs().chunks_exact(dim))
         {
+            if warmup {
+                *a = self.rng.random_range(-1.0f32..=1.0);
+                continue;
+            }
             let mu = actor.forward(o, &mut self.scratch);
             let noisy = match cfg.actor_update {
                 ActorUpdate::Pg => {

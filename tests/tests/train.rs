@@ -235,3 +235,91 @@ fn bad_training_input_is_refused() {
     ]);
     assert!(err.contains("stop-at-failure"), "{err}");
 }
+
+/// Environment steps and the return margin of the short run (measured: BENCHMARKS.md,
+/// "Training quality", the CI check).
+const SHORT_RUN_STEPS: &str = "160000";
+const SHORT_RUN_MARGIN: f64 = 5.0;
+
+fn json_of(text: &str) -> Value {
+    serde_json::from_str(text.trim()).unwrap()
+}
+
+/// Keeps the trainer honest: a short run must fly better than the pre-planned path (every
+/// action 0) on the test seeds 0..99, which neither training (seeds 1,000,000 and up) nor the
+/// choice of `best/` (validation seeds 2,000,000,000 and up) has seen. Judged on return, since
+/// a policy can avoid collisions by fleeing its lane (return about -100).
+#[test]
+fn a_short_training_run_beats_flying_straight_on_held_out_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    maca_ok(&[
+        "train",
+        "--scenario",
+        "3u1o",
+        "--steps",
+        SHORT_RUN_STEPS,
+        "--eval-every",
+        "5s",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let straight = json_of(&maca_ok(&[
+        "eval",
+        "--scenario",
+        "3u1o",
+        "--policy",
+        "straight",
+        "--json",
+    ]));
+    let best = json_of(&std::fs::read_to_string(out.join("eval.json")).unwrap());
+    let (s, b) = (
+        straight["mean_return"].as_f64().unwrap(),
+        best["mean_return"].as_f64().unwrap(),
+    );
+    assert_eq!(best["first_seed"], 0);
+    assert!(
+        b > s + SHORT_RUN_MARGIN,
+        "the trained policy's test return {b:.1} does not beat flying straight's {s:.1} by \
+         {SHORT_RUN_MARGIN}; metrics:\n{}",
+        std::fs::read_to_string(out.join("metrics.csv")).unwrap()
+    );
+}
+
+#[test]
+fn several_seeds_write_a_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("multi");
+    maca_ok(&[
+        "train",
+        "--scenario",
+        "2u1o",
+        "--seeds",
+        "3,4",
+        "--steps",
+        "2500",
+        "--envs",
+        "8",
+        "--eval-every",
+        "1s",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    for s in [3, 4] {
+        let config = std::fs::read_to_string(out.join(format!("seed-{s}/config.toml"))).unwrap();
+        assert!(config.contains(&format!("seed = {s}")), "{config}");
+        assert!(out.join(format!("seed-{s}/eval_last.json")).is_file());
+    }
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(
+        md.contains("| 3 |") && md.contains("| 4 |") && md.contains("median"),
+        "{md}"
+    );
+    let js = json_of(&std::fs::read_to_string(out.join("summary.json")).unwrap());
+    assert_eq!(js.as_array().unwrap().len(), 2);
+    // --seeds needs a directory to put the runs in.
+    let err = maca_err(&["train", "--seeds", "0,1", "--steps", "10"]);
+    assert!(err.contains("--out"), "{err}");
+}
