@@ -169,11 +169,15 @@ fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
         let mut flags = args.flags.clone();
         flags.seed = seed;
         flags.out = Some(base.join(format!("seed-{seed}")));
-        results.push(run_one(args, &flags, stop)?);
-        if stop.load(Ordering::SeqCst) {
+        let r = run_one(args, &flags, stop)?;
+        let interrupted = r.reason == "interrupted";
+        results.push(r);
+        if interrupted {
             eprintln!("interrupted: the summary covers the seeds run so far");
             break;
         }
+        // The finished run raised the flag to stop its own acting thread.
+        stop.store(false, Ordering::SeqCst);
     }
     let col = |f: fn(&SeedResult) -> f64| median_range(&results.iter().map(f).collect::<Vec<_>>());
     let mut md = String::from(
@@ -196,7 +200,11 @@ fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
     }
     let cell = |(m, lo, hi): (f64, f64, f64), pct: bool| {
         let k = if pct { 100.0 } else { 1.0 };
-        format!("{:.1} [{:.1}, {:.1}]", k * m, k * lo, k * hi)
+        if m.is_finite() {
+            format!("{:.1} [{:.1}, {:.1}]", k * m, k * lo, k * hi)
+        } else {
+            "-".to_owned()
+        }
     };
     let first: Vec<f64> = results
         .iter()
@@ -354,9 +362,10 @@ fn print_report(
     for (what, r) in [("best", no_eas), ("last", last)] {
         if r.mean_return < straight.mean_return {
             println!(
-                "  warning: the {what} policy's return is below flying straight's: it avoids \
-                 collisions (if it does) by leaving its lane; train longer or see metrics.csv \
-                 (eval_final_lateral_m)"
+                "  warning: the {what} policy's return ({:.1}) is below flying straight's \
+                 ({:.1}): it has not learned to dodge and return to its lane; train longer \
+                 (metrics.csv: eval_final_lateral_m shows how far it leaves the lane)",
+                r.mean_return, straight.mean_return
             );
         }
     }

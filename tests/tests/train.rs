@@ -319,7 +319,9 @@ fn several_seeds_write_a_summary() {
     );
     let js = json_of(&std::fs::read_to_string(out.join("summary.json")).unwrap());
     assert_eq!(js.as_array().unwrap().len(), 2);
-    // --seeds needs a directory to put the runs in.
-    let err = maca_err(&["train", "--seeds", "0,1", "--steps", "10"]);
+    // --seeds needs a directory to put the runs in (a usage error, before anything runs).
+    let o = maca_tests::maca(&["train", "--seeds", "0,1", "--steps", "10"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("--out"), "{err}");
 }
