@@ -236,10 +236,10 @@ fn bad_training_input_is_refused() {
     assert!(err.contains("stop-at-failure"), "{err}");
 }
 
-/// Environment steps and the return margin of the short run (measured: BENCHMARKS.md,
-/// "Training quality", the CI check).
-const SHORT_RUN_STEPS: &str = "160000";
-const SHORT_RUN_MARGIN: f64 = 5.0;
+/// Environment steps of the short run (BENCHMARKS.md, "Training quality": on every seed
+/// measured the validation return passed flying straight's between 100k and 160k env steps;
+/// at 160k one run in three had not yet cleared it on the test seeds).
+const SHORT_RUN_STEPS: &str = "200000";
 
 fn json_of(text: &str) -> Value {
     serde_json::from_str(text.trim()).unwrap()
@@ -274,15 +274,14 @@ fn a_short_training_run_beats_flying_straight_on_held_out_seeds() {
         "--json",
     ]));
     let best = json_of(&std::fs::read_to_string(out.join("eval.json")).unwrap());
-    let (s, b) = (
-        straight["mean_return"].as_f64().unwrap(),
-        best["mean_return"].as_f64().unwrap(),
-    );
+    let num = |v: &Value, k: &str| v[k].as_f64().unwrap();
     assert_eq!(best["first_seed"], 0);
+    let (sr, br) = (num(&straight, "mean_return"), num(&best, "mean_return"));
+    let (sf, bf) = (num(&straight, "failure_rate"), num(&best, "failure_rate"));
     assert!(
-        b > s + SHORT_RUN_MARGIN,
-        "the trained policy's test return {b:.1} does not beat flying straight's {s:.1} by \
-         {SHORT_RUN_MARGIN}; metrics:\n{}",
+        br > sr && bf < 0.5 * sf,
+        "the trained policy (test failure {bf:.2}, return {br:.1}) does not beat flying \
+         straight (failure {sf:.2}, return {sr:.1}); metrics:\n{}",
         std::fs::read_to_string(out.join("metrics.csv")).unwrap()
     );
 }
