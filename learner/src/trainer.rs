@@ -18,7 +18,7 @@
 //!     over the batch, loss `-mean(sum_i log pi(a_i|o_i) stopgrad(A_i))`.
 
 use candle_core::{DType, Device, Tensor};
-use maca_policy::credit::{advantages, gaussian_log_prob, mean_agent_sum};
+use maca_policy::credit::{advantages, gaussian_log_prob, mean_agent_sum, repeat_rows};
 use maca_policy::nets::{Actor, Critic, Owned, copy_vars, new_actor, new_critic};
 use maca_policy::optim::{Adam, soft_update_fused};
 use maca_policy::{NetConfig, weights};
@@ -341,18 +341,6 @@ impl Trainer {
         self.last_actor = (actor_l, norm, saturated);
         Ok(())
     }
-}
-
-/// Repeats `[B, ...]` `copies` times into `[copies * B, ...]`, copy-major.
-fn repeat_rows(t: &Tensor, copies: usize) -> candle_core::Result<Tensor> {
-    let mut dims = vec![copies];
-    dims.extend_from_slice(t.dims());
-    let mut folded = t.dims().to_vec();
-    folded[0] *= copies;
-    t.unsqueeze(0)?
-        .broadcast_as(dims)?
-        .contiguous()?
-        .reshape(folded)
 }
 
 /// The deterministic actor loss: `-mean_b sum_i Q(s, a^(i))`, where `a^(i)` carries

@@ -93,7 +93,7 @@ impl Credit {
 
 /// Repeats `[B, ...]` `copies` times along a new leading axis and folds it into the rows:
 /// `[copies * B, ...]`, copy-major.
-fn repeat_rows(t: &Tensor, copies: usize) -> Result<Tensor> {
+pub fn repeat_rows(t: &Tensor, copies: usize) -> Result<Tensor> {
     let mut dims = vec![copies];
     dims.extend_from_slice(t.dims());
     let folded: Vec<usize> = std::iter::once(copies * t.dims()[0])
