@@ -727,7 +727,21 @@ impl Driver {
         };
         let best_no_eas = evaluate(&self.scenario, &mut best, 100, 0, false)?.0;
         let best_with_eas = evaluate(&self.scenario, &mut best, 100, 0, true)?.0;
-        write_json_atomically(&out.join("eval.json"), &best_no_eas)?;
+        // eval.json is the eval JSON of the best policy, with the last policy's beside it: a
+        // run is judged by both.
+        #[derive(Serialize)]
+        struct BestAndLast<'a> {
+            #[serde(flatten)]
+            best: &'a EvalReport,
+            last: &'a EvalReport,
+        }
+        write_json_atomically(
+            &out.join("eval.json"),
+            &BestAndLast {
+                best: &best_no_eas,
+                last: &last,
+            },
+        )?;
         write_json_atomically(&out.join("eval_eas.json"), &best_with_eas)?;
         Ok(FinalReport {
             best_no_eas,

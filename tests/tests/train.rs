@@ -70,6 +70,9 @@ fn train_leaves_a_complete_run_directory_and_resumes() {
     assert_eq!(eval["method"], "maca");
     assert_eq!(eval["episodes"], 100);
     assert_eq!(eval["eas"], false);
+    // The last policy is reported beside the best.
+    assert_eq!(eval["last"]["episodes"], 100);
+    assert!(eval["last"]["mean_return"].is_number(), "{eval}");
     let meta = latest_meta(&out);
     let updates = meta["counters"]["updates"].as_u64().unwrap();
     let steps = meta["env_steps"].as_u64().unwrap();
