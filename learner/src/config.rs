@@ -154,9 +154,12 @@ impl Default for TrainConfig {
             actor_update: ActorUpdate::Dpg,
             gamma: 0.99,
             tau: 0.005,
-            // TD3's 3e-4 for both (BENCHMARKS.md, "Training quality").
+            // TD3's 3e-4 for the critic; the actor at 1e-4 (BENCHMARKS.md, "Training
+            // quality"): over 3 seeds of 5 minutes it met every goal (test failures 2 %, last
+            // policies 0-4 %, never above 10 % after first reaching 5 %), where 3e-4 reached the
+            // target sooner but fell back (to 45 % once) and left one seed at 8 %.
             lr_critic: 3e-4,
-            lr_actor: 3e-4,
+            lr_actor: 1e-4,
             batch: 64,
             replay_capacity: 100_000,
             limiter: LimiterConfig {

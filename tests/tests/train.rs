@@ -262,6 +262,10 @@ fn a_short_training_run_beats_flying_straight_on_held_out_seeds() {
         "3u1o",
         "--steps",
         SHORT_RUN_STEPS,
+        // The actor rate whose 200k-step behaviour was measured for this test (the default
+        // 1e-4 is steadier but reaches the target later, BENCHMARKS.md "Training quality").
+        "--lr-actor",
+        "3e-4",
         "--eval-every",
         "5s",
         "--quiet",
