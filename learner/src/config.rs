@@ -191,6 +191,21 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// Standard deviation of the acting side's exploration noise after `env_steps` environment
+    /// steps (a diagnostic of what `rollout-worker`'s acting does): uniform actions during the
+    /// warm-up, the Gaussian policy's sigma in `pg`, and in `dpg` the noise sigma scaled by the
+    /// square root of the probability of adding it.
+    pub fn explore_std(&self, env_steps: u64) -> f64 {
+        if env_steps < self.explore.warmup_steps {
+            // Uniform on [-1, 1].
+            return 1.0 / 3f64.sqrt();
+        }
+        match self.actor_update {
+            ActorUpdate::Pg => self.pg_sigma,
+            ActorUpdate::Dpg => self.explore.sigma * self.explore.epsilon(env_steps).sqrt(),
+        }
+    }
+
     /// Checks every field.
     pub fn validate(&self) -> Result<(), LearnerError> {
         let bad = |field: &str, reason: String| {

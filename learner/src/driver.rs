@@ -561,7 +561,6 @@ impl Driver {
             // Evaluate only once there is something to evaluate.
             if last_eval.elapsed() >= self.opts.eval_every && self.core.counters().updates > 0 {
                 let cfg = self.core.config().clone();
-                let scale = cfg.reward_scale;
                 let v = validate(
                     &self.scenario,
                     self.core.trainer(),
@@ -582,17 +581,7 @@ impl Driver {
                 let c = self.core.counters();
                 let l = self.core.last_losses();
                 let (train_ret, train_fail) = return_and_failure_rate(&recent);
-                let explore_sigma = if self.env_steps < cfg.explore.warmup_steps {
-                    // Uniform on [-1, 1].
-                    1.0 / 3f64.sqrt()
-                } else {
-                    match cfg.actor_update {
-                        crate::config::ActorUpdate::Pg => cfg.pg_sigma,
-                        crate::config::ActorUpdate::Dpg => {
-                            cfg.explore.sigma * cfg.explore.epsilon(self.env_steps).sqrt()
-                        }
-                    }
-                };
+                let explore_sigma = cfg.explore_std(self.env_steps);
                 writeln!(
                     metrics,
                     "{wall:.2},{},{},{},{},{train_ret:.4},{train_fail:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{:.4},{updates_per_s:.1},{},{},{:.4},{:.4},{:.3},{:.4},{:.5},{:.4},{:.4},{:.4},{explore_sigma:.4},{}",
@@ -609,7 +598,7 @@ impl Driver {
                     c.limiter.inserts_blocked,
                     c.limiter.samples_blocked,
                     v.mc_return,
-                    v.q_s0 / scale,
+                    v.q_s0,
                     v.final_lateral_m,
                     v.saturated,
                     l.td_abs,
@@ -645,7 +634,7 @@ impl Driver {
                     failure_rate: r.failure_rate,
                     mean_return: r.mean_return,
                     episodes: r.episodes as u32,
-                    q_s0: v.q_s0 / scale,
+                    q_s0: v.q_s0,
                     mc_return: v.mc_return,
                     final_lateral_m: v.final_lateral_m,
                 });

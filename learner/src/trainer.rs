@@ -184,8 +184,9 @@ impl Trainer {
         Ok(())
     }
 
-    /// `Q_1(s, mu(o))` for joint observations `[rows, n, dim]` (a diagnostic: the critic's
-    /// estimate of the greedy policy's value, compared with the Monte-Carlo return).
+    /// `Q_1(s, mu(o)) / reward_scale` for joint observations `[rows, n, dim]` (a diagnostic:
+    /// the critic's estimate of the greedy policy's value in reward units, compared with the
+    /// Monte-Carlo return).
     pub fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError> {
         let (n, d) = (self.n, self.net.obs_dim);
         let o = Tensor::from_slice(obs, (rows, n, d), &self.device)?;
@@ -195,8 +196,15 @@ impl Trainer {
             .forward(&o.reshape((rows * n, d))?)?
             .reshape((rows, n))?;
         let ones = Tensor::ones((rows, n), DType::F32, &self.device)?;
+        // In reward units: the critic learns the scaled reward.
         let q = self.critic.net.q(&o, &ones, &mu, &ones)?;
-        Ok(q.detach().to_vec1()?)
+        let q = q.detach().affine(1.0 / self.cfg.reward_scale, 0.0)?;
+        Ok(q.to_vec1()?)
+    }
+
+    /// The gradient-norm bound of both optimisers (`None`: no clipping).
+    fn grad_clip(&self) -> Option<f64> {
+        (self.cfg.grad_clip > 0.0).then_some(self.cfg.grad_clip)
     }
 
     fn noise(&mut self, len: usize, sigma: f64, clip: f64) -> Vec<f32> {
@@ -255,8 +263,9 @@ impl Trainer {
         }
         let td_abs: f32 = (&q - &y)?.abs()?.mean_all()?.to_scalar()?;
         let q_mean: f32 = q.mean_all()?.to_scalar()?;
-        let clip = (self.cfg.grad_clip > 0.0).then_some(self.cfg.grad_clip);
-        let critic_grad_norm = self.opt_critic.backward_step_clipped(&critic_loss, clip)? as f32;
+        let critic_grad_norm =
+            self.opt_critic
+                .backward_step_clipped(&critic_loss, self.grad_clip())? as f32;
 
         if (self.updates + 1).is_multiple_of(self.cfg.actor_every) {
             self.actor_step(&obs, &act)?;
@@ -336,8 +345,9 @@ impl Trainer {
             .to_dtype(DType::F32)?
             .mean_all()?
             .to_scalar()?;
-        let clip = (self.cfg.grad_clip > 0.0).then_some(self.cfg.grad_clip);
-        let norm = self.opt_actor.backward_step_clipped(&loss, clip)? as f32;
+        let norm = self
+            .opt_actor
+            .backward_step_clipped(&loss, self.grad_clip())? as f32;
         self.last_actor = (actor_l, norm, saturated);
         Ok(())
     }
