@@ -45,6 +45,15 @@ pub(crate) enum Command {
     ///
     /// Example: maca status --learner http://127.0.0.1:50051 --follow
     Status(StatusArgs),
+    /// Write what a secured learner needs: a CA, the learner's certificate and key, a client
+    /// certificate and key (mutual TLS), and a random run token. Files: ca.pem, learner.pem,
+    /// learner.key, client.pem, client.key, token (keys and token readable by the owner only).
+    ///
+    /// Example: maca certs --out secrets --name learner.example.org; then learner --tls-cert
+    /// secrets/learner.pem --tls-key secrets/learner.key --token-file secrets/token, and
+    /// rollout-worker --learner https://learner.example.org:50051 --tls-ca secrets/ca.pem
+    /// --token-file secrets/token
+    Certs(CertsArgs),
     /// Draw figures.
     Plot {
         #[command(subcommand)]
@@ -136,6 +145,22 @@ pub(crate) struct StatusArgs {
     /// One JSON object per status on stdout.
     #[arg(long)]
     pub(crate) json: bool,
+    #[command(flatten)]
+    pub(crate) security: maca_learner::auth::ClientFlags,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct CertsArgs {
+    /// Folder to write into (created if missing).
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// Extra names (DNS or IP) the learner's certificate is valid for, besides localhost,
+    /// 127.0.0.1, ::1 and `learner` (the compose service name). Repeatable.
+    #[arg(long)]
+    pub(crate) name: Vec<String>,
+    /// Replace files that exist (otherwise they are kept and the command fails).
+    #[arg(long)]
+    pub(crate) force: bool,
 }
 
 #[derive(Debug, Args)]

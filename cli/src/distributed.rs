@@ -152,15 +152,16 @@ pub(crate) fn run(
 ) -> Result<(Driver, Summary, FinalReport)> {
     let bin = worker_binary()?;
     let out = prepared.opts.out.clone();
-    let run_id = out
-        .file_name()
-        .map_or("run".to_owned(), |n| n.to_string_lossy().into_owned());
+    let run_id = maca_learner::run::default_run_id(&out);
     let opts = ServiceOptions {
         listen: args.listen,
         run_id: run_id.clone(),
         shm: args.transport == Transport::Shm,
         addr_file: Some(out.join("learner.addr")),
         max_workers: 64,
+        limits: maca_learner::guard::ConnectionLimits::default(),
+        token: None,
+        tls: maca_learner::auth::ServerTls::default(),
     };
     let workers = Arc::new(Mutex::new(Workers::default()));
     let done = Arc::new(AtomicBool::new(false));

@@ -6,6 +6,7 @@
 //! - `plot trajectory`: a Fig. 4-style PNG of a trace;
 //! - `train`: in-process, or the learner service with local worker processes;
 //! - `status`: a running learner's training status over gRPC;
+//! - `certs`: a CA, certificates and a token for a learner with TLS and a token;
 //! - `bench env|learner|decision|e2e|transport`: the benchmarks of BENCHMARKS.md.
 //!
 //! `main` only parses arguments, sets up logging and prints errors; the work is in the
@@ -13,6 +14,7 @@
 
 mod args;
 mod bench;
+mod certs;
 mod curves;
 mod distributed;
 mod eval;
@@ -61,6 +63,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => eval::run(&a),
         Command::Train(a) => train::run(&a),
         Command::Status(a) => status::run(&a),
+        Command::Certs(a) => certs::run(&a),
         Command::Plot {
             what: PlotCommand::Trajectory(a),
         } => plot::trajectory(&a),

@@ -2,8 +2,7 @@
 
 use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
-use maca_proto::v1::learner_client::LearnerClient;
+use anyhow::{Result, bail};
 use maca_proto::v1::{StatusRequest, TrainingStatus, WatchStatusRequest};
 use serde_json::{Value, json};
 
@@ -49,7 +48,7 @@ pub(crate) fn to_json(s: &TrainingStatus) -> Value {
         "workers": workers, "workers_lost": s.workers_lost,
         "recent_return": s.recent_return, "recent_failure_rate": s.recent_failure_rate,
         "recent_episodes": s.recent_episodes, "latest_eval": eval, "losses": losses,
-        "limiter": limiter,
+        "limiter": limiter, "warning": s.warning, "updates_skipped": s.updates_skipped,
     })
 }
 
@@ -66,7 +65,19 @@ fn print_table(s: &TrainingStatus) {
         "  transitions {:>10} ({:.0}/s)   chunks refused {}   replay {}",
         s.transitions_ingested, s.transitions_per_s, s.chunks_refused, s.replay_size
     );
-    println!("  updates {:>14} ({:.1}/s)", s.updates, s.updates_per_s);
+    if !s.warning.is_empty() {
+        println!("  WARNING: {}", s.warning);
+    }
+    println!(
+        "  updates {:>14} ({:.1}/s){}",
+        s.updates,
+        s.updates_per_s,
+        if s.updates_skipped > 0 {
+            format!(", {} skipped (non-finite loss)", s.updates_skipped)
+        } else {
+            String::new()
+        }
+    );
     if let Some(l) = &s.losses {
         println!(
             "  losses: critic {:.4}  actor {:.4}  mean Q {:.3}  |TD| {:.3}",
@@ -143,13 +154,7 @@ pub(crate) fn run(args: &StatusArgs) -> Result<()> {
         .enable_all()
         .build()?;
     rt.block_on(async {
-        let ep = maca_learner::service::endpoint(&args.learner)
-            .with_context(|| format!("bad --learner URL '{}'", args.learner))?;
-        let ch = ep
-            .connect()
-            .await
-            .with_context(|| format!("no learner answers at {}", args.learner))?;
-        let mut client = LearnerClient::new(ch);
+        let mut client = args.security.connect(&args.learner).await?;
         if args.follow {
             let req = WatchStatusRequest {
                 interval_ms: u32::try_from(args.interval.as_millis()).unwrap_or(u32::MAX),

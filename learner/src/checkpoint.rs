@@ -60,6 +60,44 @@ pub struct CheckpointMeta {
     pub model_bytes: u64,
     /// FNV-1a 64 checksum of `model.safetensors`.
     pub model_fnv64: u64,
+    /// The validation score of these weights, for `best/` (so that a resumed run replaces its
+    /// best policy only with a better one).
+    #[serde(default)]
+    pub validation: Option<ValidationScore>,
+}
+
+/// A validation result stored with a checkpoint.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ValidationScore {
+    /// Failure rate on the validation seeds.
+    pub failure_rate: f64,
+    /// Mean return on the validation seeds.
+    pub mean_return: f64,
+}
+
+/// Removes what interrupted saves leave under `root` (`.tmp-step-*` folders, `.LATEST.tmp-*`
+/// files). Call only while no other process writes there (the run folder is locked).
+/// Returns how many were removed.
+pub fn remove_stale_tmp(root: &Path) -> usize {
+    let mut removed = 0;
+    for entry in fs::read_dir(root).into_iter().flatten().flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with(".tmp-") || name.starts_with(&format!(".{LATEST}.tmp-"))) {
+            continue;
+        }
+        let p = entry.path();
+        let gone = if p.is_dir() {
+            fs::remove_dir_all(&p)
+        } else {
+            fs::remove_file(&p)
+        };
+        match gone {
+            Ok(()) => removed += 1,
+            Err(e) => tracing::warn!("cannot remove {}: {e}", p.display()),
+        }
+    }
+    removed
 }
 
 /// FNV-1a, 64 bit: enough to catch truncation and corruption of a file we wrote ourselves.
@@ -277,6 +315,7 @@ mod tests {
             wall_s: 1.5,
             model_bytes: 0,
             model_fnv64: 0,
+            validation: None,
         }
     }
 

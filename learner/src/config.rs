@@ -255,12 +255,18 @@ impl TrainConfig {
                 format!("must be > 0, got {}", l.samples_per_insert),
             );
         }
-        if !(l.error_buffer.is_finite() && l.error_buffer >= self.batch as f64) {
+        if !(l.error_buffer.is_finite()
+            && l.error_buffer >= self.batch as f64
+            && l.deadlock_free(self.batch as u64))
+        {
             return bad(
                 "limiter.error_buffer",
                 format!(
-                    "must be at least the batch ({}) or no update could ever run, got {}",
-                    self.batch, l.error_buffer
+                    "must be at least the batch ({}) and at least (samples_per_insert + batch) / 2 \
+                     ({}), or the learner and the workers could wait on each other for ever; got {}",
+                    self.batch,
+                    (l.samples_per_insert + self.batch as f64) / 2.0,
+                    l.error_buffer
                 ),
             );
         }

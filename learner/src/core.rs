@@ -44,6 +44,10 @@ pub struct CoreCounters {
     pub transitions: u64,
     /// Chunks refused as invalid.
     pub chunks_refused: u64,
+    /// Updates skipped because their loss was not finite (the batch is dropped, the weights
+    /// are untouched).
+    #[serde(default)]
+    pub updates_skipped: u64,
     /// Rate-limiter counters.
     pub limiter: LimiterState,
 }
@@ -61,7 +65,13 @@ pub struct LearnerCore {
     batch: Batch,
     counters: CoreCounters,
     last_losses: Losses,
+    bounds: Option<maca_sim::ValueBounds>,
+    nonfinite_in_a_row: u32,
 }
+
+/// Updates in a row whose loss may be non-finite before the core gives up: one bad batch is
+/// skipped, a critic that stays non-finite on every batch is broken and stops the run.
+pub const MAX_NONFINITE_IN_A_ROW: u32 = 100;
 
 impl LearnerCore {
     /// A fresh core for `n` UAVs with `dim` observation values.
@@ -77,8 +87,16 @@ impl LearnerCore {
             batch: Batch::default(),
             counters: CoreCounters::default(),
             last_losses: Losses::default(),
+            bounds: None,
+            nonfinite_in_a_row: 0,
             cfg,
         })
+    }
+
+    /// Refuses, from now on, chunks with a reward or an observation outside `bounds` (those
+    /// of the run's scenario, [`maca_sim::Scenario::value_bounds`]).
+    pub fn set_value_bounds(&mut self, bounds: maca_sim::ValueBounds) {
+        self.bounds = Some(bounds);
     }
 
     /// The configuration.
@@ -113,7 +131,13 @@ impl LearnerCore {
     /// Validates `chunk` and stores it, unless the rate limiter says to wait. An invalid chunk
     /// is counted and refused whole.
     pub fn ingest(&mut self, chunk: &TransitionChunk) -> Result<Ingest, LearnerError> {
-        if let Err(e) = chunk.validate(self.n, self.dim) {
+        let checked = chunk
+            .validate(self.n, self.dim)
+            .and_then(|()| match &self.bounds {
+                Some(b) => chunk.check_values(b),
+                None => Ok(()),
+            });
+        if let Err(e) = checked {
             self.counters.chunks_refused += 1;
             return Err(e);
         }
@@ -138,7 +162,27 @@ impl LearnerCore {
         }
         self.replay
             .sample_into(self.cfg.batch, &mut self.rng, &mut self.batch);
-        let losses = self.trainer.update(&self.batch)?;
+        let losses = match self.trainer.update(&self.batch) {
+            Ok(l) => {
+                self.nonfinite_in_a_row = 0;
+                l
+            }
+            // The check runs before the optimiser step, so the weights are untouched: drop
+            // the batch and go on, unless every batch fails (then the nets are broken).
+            Err(LearnerError::NonFinite { what, update })
+                if self.nonfinite_in_a_row + 1 < MAX_NONFINITE_IN_A_ROW =>
+            {
+                self.nonfinite_in_a_row += 1;
+                self.counters.updates_skipped += 1;
+                tracing::warn!(
+                    update,
+                    skipped = self.counters.updates_skipped,
+                    "the {what} of a batch is not finite: batch dropped, weights untouched"
+                );
+                return Ok(None);
+            }
+            Err(e) => return Err(e),
+        };
         self.last_losses = losses;
         let snapshot = if self
             .trainer
@@ -174,7 +218,9 @@ impl LearnerCore {
     /// Restores networks and counters from a checkpoint (replay starts empty and refills up to
     /// the limiter's `min_size`, counted from the restored insert count).
     pub fn restore(&mut self, weights: &[u8], counters: CoreCounters) -> Result<(), LearnerError> {
-        self.trainer.load_all_bytes(weights)?;
+        if !self.trainer.load_all_bytes(weights)? {
+            tracing::info!("the checkpoint holds no optimiser state: Adam starts afresh");
+        }
         self.trainer.set_updates(counters.updates);
         let mut lim = counters.limiter;
         // Replay is not checkpointed: make the limiter wait for min_size fresh transitions.

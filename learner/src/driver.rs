@@ -247,6 +247,8 @@ pub struct DriverOptions {
     pub progress: bool,
     /// Stop when the experience channel closes (in-process acting) instead of waiting.
     pub stop_when_disconnected: bool,
+    /// The lock on the run folder, held while the driver lives.
+    pub run_lock: Option<Arc<fs::File>>,
 }
 
 /// The latest validation evaluation.
@@ -299,6 +301,8 @@ pub struct DriverStatus {
     pub state: &'static str,
     /// Run wall time, seconds (over resumes).
     pub wall_s: f64,
+    /// What the learner cannot do right now while training goes on (empty when all is well).
+    pub warning: String,
 }
 
 /// Why the loop ended and when the target was first met.
@@ -339,6 +343,7 @@ pub struct Driver {
     env_steps: u64,
     episodes: u64,
     wall0: f64,
+    resume_best: Option<(f64, f64)>,
 }
 
 impl std::fmt::Debug for Driver {
@@ -360,6 +365,8 @@ pub struct Resume {
     pub episodes: u64,
     /// Wall time so far.
     pub wall_s: f64,
+    /// Validation score `(failure, return)` of the run's `best/` policy, if it has one.
+    pub best: Option<(f64, f64)>,
 }
 
 impl Driver {
@@ -390,6 +397,7 @@ impl Driver {
             env_steps: resume.env_steps,
             episodes: resume.episodes,
             wall0: resume.wall_s,
+            resume_best: resume.best,
         }
     }
 
@@ -415,6 +423,16 @@ impl Driver {
 
     /// Writes a checkpoint of the current state under `root`.
     pub fn save_checkpoint(&self, root: &Path, wall_s: f64) -> Result<PathBuf, LearnerError> {
+        self.save_checkpoint_scored(root, wall_s, None)
+    }
+
+    /// [`Driver::save_checkpoint`] with the validation score of the current weights.
+    pub fn save_checkpoint_scored(
+        &self,
+        root: &Path,
+        wall_s: f64,
+        validation: Option<checkpoint::ValidationScore>,
+    ) -> Result<PathBuf, LearnerError> {
         let meta = CheckpointMeta {
             format: checkpoint::FORMAT,
             scenario: self.scenario.clone(),
@@ -427,6 +445,7 @@ impl Driver {
             wall_s,
             model_bytes: 0,
             model_fnv64: 0,
+            validation,
         };
         checkpoint::save(root, &meta, &self.core.trainer().all_bytes()?)
     }
@@ -482,7 +501,10 @@ impl Driver {
         let (mut updates_per_s, mut transitions_per_s) = (0.0, 0.0);
         let mut first_target_s = None;
         let mut latest_eval: Option<EvalPoint> = None;
-        let mut best_so_far: Option<(f64, f64)> = None;
+        // A resumed run keeps its best policy unless a better one comes.
+        let mut best_so_far: Option<(f64, f64)> = self.resume_best;
+        // Write failures (a full disk) pause checkpoints and metrics; training goes on.
+        let mut write_trouble: Option<String> = None;
         let mut waited_sample = 0.0;
         let reason = loop {
             if stop.load(Ordering::Relaxed) {
@@ -575,14 +597,20 @@ impl Driver {
                 let target = self.opts.stop_at_failure.unwrap_or(0.05);
                 let better = better_policy((r.failure_rate, r.mean_return), best_so_far, target);
                 if better {
-                    best_so_far = Some((r.failure_rate, r.mean_return));
-                    self.save_checkpoint(&out.join("best"), wall)?;
+                    let score = checkpoint::ValidationScore {
+                        failure_rate: r.failure_rate,
+                        mean_return: r.mean_return,
+                    };
+                    match self.save_checkpoint_scored(&out.join("best"), wall, Some(score)) {
+                        Ok(_) => best_so_far = Some((r.failure_rate, r.mean_return)),
+                        Err(e) => note_trouble(&mut write_trouble, "best policy not saved", &e),
+                    }
                 }
                 let c = self.core.counters();
                 let l = self.core.last_losses();
                 let (train_ret, train_fail) = return_and_failure_rate(&recent);
                 let explore_sigma = cfg.explore_std(self.env_steps);
-                writeln!(
+                let written = writeln!(
                     metrics,
                     "{wall:.2},{},{},{},{},{train_ret:.4},{train_fail:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{:.4},{updates_per_s:.1},{},{},{:.4},{:.4},{:.3},{:.4},{:.5},{:.4},{:.4},{:.4},{explore_sigma:.4},{}",
                     self.env_steps,
@@ -607,8 +635,10 @@ impl Driver {
                     l.saturated,
                     u8::from(better),
                 )
-                .and_then(|()| metrics.flush())
-                .map_err(io(&metrics_path))?;
+                .and_then(|()| metrics.flush());
+                if let Err(e) = written {
+                    note_trouble(&mut write_trouble, "metrics.csv not written", &e);
+                }
                 if !self.opts.progress {
                     tracing::info!(
                         wall,
@@ -645,9 +675,22 @@ impl Driver {
                     break "target failure rate reached";
                 }
             }
-            if last_ck.elapsed() >= self.opts.checkpoint_every {
+            // After a failed write, retry every 10 s at most until one succeeds.
+            let ck_due = if write_trouble.is_some() {
+                self.opts.checkpoint_every.min(Duration::from_secs(10))
+            } else {
+                self.opts.checkpoint_every
+            };
+            if last_ck.elapsed() >= ck_due {
                 last_ck = Instant::now();
-                self.save_checkpoint(&out.join("checkpoint"), wall)?;
+                match self.save_checkpoint(&out.join("checkpoint"), wall) {
+                    Ok(_) => {
+                        if let Some(w) = write_trouble.take() {
+                            tracing::info!("checkpoints written again (after: {w})");
+                        }
+                    }
+                    Err(e) => note_trouble(&mut write_trouble, "checkpoints paused", &e),
+                }
             }
             if last_tick.elapsed() >= Duration::from_millis(200) {
                 last_tick = Instant::now();
@@ -672,6 +715,7 @@ impl Driver {
                             "waiting for data"
                         },
                         wall_s: wall,
+                        warning: write_trouble.clone().unwrap_or_default(),
                     };
                 }
                 let ev = latest_eval.as_ref().map_or("-".to_owned(), |r| {
@@ -741,6 +785,16 @@ impl Driver {
 }
 
 /// Mean return and failure rate of the recent training episodes (0 when there are none).
+/// Records a write failure: logged once per kind of trouble, then shown in the status until a
+/// checkpoint is written again.
+fn note_trouble(slot: &mut Option<String>, what: &str, e: &dyn std::fmt::Display) {
+    let msg = format!("{what}: {e} (training goes on; free disk space and it resumes)");
+    if slot.as_deref() != Some(msg.as_str()) {
+        tracing::warn!("{msg}");
+    }
+    *slot = Some(msg);
+}
+
 fn return_and_failure_rate(episodes: &[EpisodeSummary]) -> (f64, f64) {
     let count = episodes.len().max(1) as f64;
     let ret = episodes.iter().map(|e| e.episode_return).sum::<f64>() / count;

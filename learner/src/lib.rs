@@ -8,12 +8,14 @@
 //! [`checkpoint`] writes everything atomically. Transports (the in-process driver of
 //! `maca train`; gRPC and iceoryx2 later) only drive it.
 
+pub mod auth;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod core;
 pub mod driver;
 pub mod error;
+pub mod guard;
 pub mod limiter;
 pub mod process;
 pub mod replay;

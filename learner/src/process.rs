@@ -26,3 +26,31 @@ pub fn stop_on_signals() -> Result<Arc<AtomicBool>, ctrlc::Error> {
     })?;
     Ok(stop)
 }
+
+/// An exclusive lock on `path` (created if missing), held as long as the returned file lives;
+/// the kernel releases it when the process dies, even by SIGKILL. The file records the holder's
+/// pid and `label`. `Err` says who holds it, or what failed.
+pub fn lock_exclusive(path: &std::path::Path, label: &str) -> Result<std::fs::File, String> {
+    use std::io::Write;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .read(true)
+        .write(true)
+        .open(path)
+        .map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => {
+            let mut f = &file;
+            let _ = f.set_len(0);
+            let _ = writeln!(f, "{} {label}", std::process::id());
+            Ok(file)
+        }
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let holder = std::fs::read_to_string(path).unwrap_or_default();
+            let pid = holder.split_whitespace().next().unwrap_or("?").to_owned();
+            Err(format!("a live process (pid {pid}) holds it"))
+        }
+        Err(std::fs::TryLockError::Error(e)) => Err(format!("locking {}: {e}", path.display())),
+    }
+}

@@ -124,6 +124,30 @@ impl TransitionChunk {
         }
         Ok(())
     }
+
+    /// Checks every reward and observation against the ranges the run's scenario can produce
+    /// (a finite but absurd reward such as 1e19 overflows the critic's loss; 1e6 silently
+    /// poisons it). Call after [`TransitionChunk::validate`].
+    pub fn check_values(&self, bounds: &maca_sim::ValueBounds) -> Result<(), LearnerError> {
+        let out = |name: &str, e: maca_sim::OutOfBounds| {
+            Err(LearnerError::InvalidChunk(format!(
+                "{name}[{}] = {} is outside what the scenario can produce ({})",
+                e.index, e.value, e.bound
+            )))
+        };
+        for (k, &r) in self.rewards.iter().enumerate() {
+            if let Err(e) = bounds.check_reward(k, f64::from(r)) {
+                return out("rewards", e);
+            }
+        }
+        if let Err(e) = bounds.check_obs(&self.obs) {
+            return out("obs", e);
+        }
+        if let Err(e) = bounds.check_obs(&self.next_obs) {
+            return out("next_obs", e);
+        }
+        Ok(())
+    }
 }
 
 /// A sampled batch, row-major, `b` transitions.

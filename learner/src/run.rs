@@ -151,6 +151,30 @@ pub struct RunConfig {
     pub envs: u32,
 }
 
+/// The run id of a run written to `out` when none is given: the folder's name, then a hash of
+/// its canonical path, so that `runs/A/same` and `runs/B/same` get different shared-memory
+/// services while a resumed run (same folder) keeps its id.
+pub fn default_run_id(out: &std::path::Path) -> String {
+    let name = out
+        .file_name()
+        .map_or("run".to_owned(), |n| n.to_string_lossy().into_owned());
+    // Short enough for iceoryx2's service names, and only characters it accepts.
+    let name: String = name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .take(40)
+        .collect();
+    let canonical = fs::canonicalize(out).unwrap_or_else(|_| out.to_path_buf());
+    let h = checkpoint::fnv64(canonical.as_os_str().as_encoded_bytes());
+    format!("{name}-{:08x}", h >> 32)
+}
+
 fn usage(m: impl Into<String>) -> LearnerError {
     LearnerError::Usage(m.into())
 }
@@ -302,6 +326,21 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
         move |e: std::io::Error| LearnerError::Io { path: p, source: e }
     };
     fs::create_dir_all(&out).map_err(io(&out))?;
+    // One learner per run folder: a second one (say, `--resume` twice) would interleave
+    // checkpoints and metrics.
+    let lock = crate::process::lock_exclusive(&out.join(".lock"), "learner").map_err(|e| {
+        usage(format!(
+            "{} is in use by another learner ({e}): wait for it to stop, or pick another --out",
+            out.display()
+        ))
+    })?;
+    // What interrupted saves left behind (nobody else writes here now).
+    for dir in ["checkpoint", "best"] {
+        let n = checkpoint::remove_stale_tmp(&out.join(dir));
+        if n > 0 {
+            tracing::info!("removed {n} unfinished checkpoint folder(s) under {dir}/");
+        }
+    }
     let run_cfg = RunConfig {
         scenario: scenario.clone(),
         train: cfg.clone(),
@@ -312,14 +351,22 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
     fs::write(&cfg_path, text).map_err(io(&cfg_path))?;
 
     let mut core = LearnerCore::new(cfg.clone(), n, dim)?;
+    core.set_value_bounds(scenario.value_bounds());
     let mut resume = Resume::default();
     let mut first_seed = FIRST_TRAINING_SEED;
     if let Some(l) = &resumed {
         core.restore(&l.weights, l.meta.counters)?;
+        // best/ keeps the score it was validated with, so the first evaluation after a
+        // restart replaces it only when it is better.
+        let best = checkpoint::load_latest(&out.join("best"))
+            .ok()
+            .and_then(|b| b.meta.validation)
+            .map(|v| (v.failure_rate, v.mean_return));
         resume = Resume {
             env_steps: l.meta.env_steps,
             episodes: l.meta.episodes,
             wall_s: l.meta.wall_s,
+            best,
         };
         first_seed = l.meta.next_env_seed;
         eprintln!(
@@ -338,6 +385,7 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
         stop_at_failure: flags.stop_at_failure,
         progress: !flags.quiet,
         stop_when_disconnected: false,
+        run_lock: Some(std::sync::Arc::new(lock)),
     };
     Ok(Prepared {
         core,
@@ -348,4 +396,27 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
         resume,
         first_seed,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::default_run_id;
+
+    #[test]
+    fn same_named_folders_get_different_run_ids() {
+        let root = std::env::temp_dir().join(format!("maca-runid-{}", std::process::id()));
+        let (a, b) = (root.join("A").join("same"), root.join("B").join("same"));
+        std::fs::create_dir_all(&a).unwrap();
+        std::fs::create_dir_all(&b).unwrap();
+        let (ia, ib) = (default_run_id(&a), default_run_id(&b));
+        assert!(
+            ia.starts_with("same-") && ib.starts_with("same-"),
+            "{ia} {ib}"
+        );
+        assert_ne!(ia, ib);
+        // Stable for the same folder, however it is spelled.
+        let other_spelling = root.join("B").join("..").join("A").join("same");
+        assert_eq!(ia, default_run_id(&other_spelling));
+        let _ = std::fs::remove_dir_all(root);
+    }
 }

@@ -65,7 +65,19 @@ pub fn server_builder() -> tonic::transport::Server {
         .http2_adaptive_window(Some(true))
         .http2_keepalive_interval(Some(Duration::from_secs(2)))
         .http2_keepalive_timeout(Some(Duration::from_secs(5)))
+        // A worker uses two long streams (experience, weights) and a few unary calls.
+        .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION))
+        // Headers are small here; h2's default allows 16 MiB per request.
+        .http2_max_header_list_size(Some(64 << 10))
 }
+
+/// HTTP/2 streams one connection may hold open at once.
+pub const MAX_STREAMS_PER_CONNECTION: u32 = 32;
+/// Longest host name, run id, scenario or transport name a Register call may carry.
+pub const MAX_NAME_BYTES: usize = 255;
+/// Streams open at once that belong to no registered worker (SubscribePolicy with worker id
+/// 0, WatchStatus): status tools and dashboards.
+pub const MAX_OBSERVER_STREAMS: usize = 16;
 
 /// Accepted connections with TCP_NODELAY set: tonic applies its own `tcp_nodelay` only to
 /// listeners it binds itself, and Nagle's algorithm with delayed ACKs stalled one weight update
@@ -116,8 +128,14 @@ pub struct ServiceOptions {
     pub shm: bool,
     /// Where to write the bound address (for scripts), if anywhere.
     pub addr_file: Option<PathBuf>,
-    /// Most workers at once (iceoryx2 publisher slots).
+    /// Most workers registered at once (also the iceoryx2 publisher slots).
     pub max_workers: usize,
+    /// Connection cap and handshake deadline of the gRPC listener.
+    pub limits: crate::guard::ConnectionLimits,
+    /// Run token every `maca.v1.Learner` call must carry (`None`: no token).
+    pub token: Option<String>,
+    /// TLS certificate, key and client CA.
+    pub tls: crate::auth::ServerTls,
 }
 
 /// Wire form of a layout.
@@ -153,6 +171,7 @@ fn now_unix_ns() -> u64 {
 
 #[derive(Debug, Clone)]
 struct WorkerEntry {
+    key: String,
     host: String,
     envs: u32,
     transport: &'static str,
@@ -169,6 +188,7 @@ struct WorkerEntry {
 pub struct State {
     run_id: String,
     scenario: Scenario,
+    bounds: maca_sim::ValueBounds,
     scenario_json: String,
     train_json: String,
     algo: String,
@@ -185,12 +205,38 @@ pub struct State {
     chunks_refused: AtomicU64,
     chunks_accepted: AtomicU64,
     workers_lost: AtomicU64,
+    observers: Arc<std::sync::atomic::AtomicUsize>,
     policy: watch::Receiver<Arc<PolicyUpdate>>,
     shutdown: watch::Receiver<bool>,
     tx: SyncSender<Experience>,
 }
 
 impl State {
+    /// The worker whose key the request carries (compared in constant time).
+    fn worker_of(&self, md: &tonic::metadata::MetadataMap) -> Result<u64, Status> {
+        let Some(key) = md.get(crate::auth::WORKER_KEY_HEADER) else {
+            return Err(Status::permission_denied(format!(
+                "call Register first and send the worker_key it returns as {} metadata",
+                crate::auth::WORKER_KEY_HEADER
+            )));
+        };
+        let workers = self
+            .workers
+            .lock()
+            .map_err(|_| Status::internal("worker table poisoned"))?;
+        let mut found = None;
+        for (id, e) in workers.iter() {
+            if crate::auth::ct_eq(e.key.as_bytes(), key.as_bytes()) {
+                found = Some(*id);
+            }
+        }
+        found.ok_or_else(|| {
+            Status::permission_denied(
+                "unknown worker key: the worker was dropped or never registered; register again",
+            )
+        })
+    }
+
     fn current_version(&self) -> u64 {
         self.policy.borrow().version
     }
@@ -226,7 +272,29 @@ impl State {
                 c.policy_version
             )));
         }
-        let chunk = decode_chunk(c, self.n, self.dim).map_err(|e| refuse(e.to_string()))?;
+        let chunk = decode_chunk(c, self.n, self.dim)
+            .and_then(|chunk| chunk.check_values(&self.bounds).map(|()| chunk))
+            .map_err(|e| refuse(e.to_string()))?;
+        let ends = chunk
+            .terminated
+            .iter()
+            .zip(&chunk.truncated)
+            .filter(|(t, u)| **t || **u)
+            .count();
+        if c.episodes.len() > ends {
+            return Err(refuse(format!(
+                "{} episode summaries for {ends} episode ends",
+                c.episodes.len()
+            )));
+        }
+        for (k, e) in c.episodes.iter().enumerate() {
+            if let Err(m) = self
+                .bounds
+                .check_episode(f64::from(e.episode_return), e.steps)
+            {
+                return Err(refuse(format!("episodes[{k}]: {m}")));
+            }
+        }
         if let Ok(mut w) = self.workers.lock()
             && let Some(e) = w.get_mut(&c.worker_id)
         {
@@ -338,6 +406,8 @@ impl State {
             state: d.state.to_owned(),
             workers_lost: self.workers_lost.load(Ordering::Relaxed),
             chunks_accepted: self.chunks_accepted.load(Ordering::Relaxed),
+            warning: d.warning.clone(),
+            updates_skipped: c.updates_skipped,
         }
     }
 }
@@ -363,6 +433,30 @@ impl Drop for SubscriptionGuard {
     }
 }
 
+/// One of the [`MAX_OBSERVER_STREAMS`] slots for streams that belong to no worker; freed on
+/// drop.
+struct ObserverSlot(Arc<std::sync::atomic::AtomicUsize>);
+
+impl ObserverSlot {
+    fn take(count: &Arc<std::sync::atomic::AtomicUsize>) -> Result<Self, Status> {
+        let prev = count.fetch_add(1, Ordering::SeqCst);
+        if prev >= MAX_OBSERVER_STREAMS {
+            count.fetch_sub(1, Ordering::SeqCst);
+            return Err(Status::resource_exhausted(format!(
+                "{MAX_OBSERVER_STREAMS} status or weight streams are open already: close one \
+                 (workers register first and are not counted here)"
+            )));
+        }
+        Ok(Self(Arc::clone(count)))
+    }
+}
+
+impl Drop for ObserverSlot {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
 fn strip(u: &PolicyUpdate, weights: bool) -> PolicyUpdate {
     if weights {
         u.clone()
@@ -379,6 +473,19 @@ impl Learner for LearnerService {
     async fn register(&self, req: Request<WorkerHello>) -> Result<Response<WorkerConfig>, Status> {
         let h = req.into_inner();
         let s = &self.state;
+        for (field, value) in [
+            ("host", &h.host),
+            ("run_id", &h.run_id),
+            ("scenario", &h.scenario),
+            ("transport", &h.transport),
+        ] {
+            if value.len() > MAX_NAME_BYTES {
+                return Err(Status::invalid_argument(format!(
+                    "{field} is {} bytes long; at most {MAX_NAME_BYTES} are accepted",
+                    value.len()
+                )));
+            }
+        }
         if h.protocol != maca_proto::PROTOCOL_VERSION {
             return Err(Status::failed_precondition(format!(
                 "protocol {} is not spoken here (the learner speaks {}): use matching builds",
@@ -427,6 +534,14 @@ impl Learner for LearnerService {
                 )));
             }
         };
+        let registered = s.workers.lock().map(|w| w.len()).unwrap_or(usize::MAX);
+        if registered >= s.max_workers {
+            return Err(Status::resource_exhausted(format!(
+                "this learner already serves {registered} workers, its limit (learner \
+                 --max-workers): stop one or restart the learner with a higher limit"
+            )));
+        }
+        let key = crate::auth::random_hex(16).map_err(|e| Status::internal(e.to_string()))?;
         let id = s.next_worker.fetch_add(1, Ordering::SeqCst);
         let first_env_seed = s.next_env_seed.fetch_add(SEED_BLOCK, Ordering::SeqCst);
         let now = Instant::now();
@@ -434,6 +549,7 @@ impl Learner for LearnerService {
             w.insert(
                 id,
                 WorkerEntry {
+                    key: key.clone(),
                     host: h.host.clone(),
                     envs: h.envs,
                     transport,
@@ -475,6 +591,7 @@ impl Learner for LearnerService {
             },
             protocol: maca_proto::PROTOCOL_VERSION,
             shm_max_workers: s.max_workers as u32,
+            worker_key: key,
         }))
     }
 
@@ -482,6 +599,7 @@ impl Learner for LearnerService {
         &self,
         req: Request<Streaming<ExperienceChunk>>,
     ) -> Result<Response<PushSummary>, Status> {
+        let bound = self.state.worker_of(req.metadata())?;
         let mut stream = req.into_inner();
         let mut shutdown = self.state.shutdown.clone();
         let mut summary = PushSummary::default();
@@ -507,6 +625,18 @@ impl Learner for LearnerService {
                     return Err(e);
                 }
             };
+            if c.worker_id != bound {
+                self.state.chunks_refused.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!(
+                    worker = bound,
+                    tagged = c.worker_id,
+                    "refused a chunk tagged with another worker's id"
+                );
+                return Err(Status::permission_denied(format!(
+                    "this stream belongs to worker {bound}; a chunk tagged {} is refused",
+                    c.worker_id
+                )));
+            }
             let e = self.state.accept(&c)?;
             summary.chunks_accepted += 1;
             summary.transitions_accepted += e.chunk.len() as u64;
@@ -525,8 +655,20 @@ impl Learner for LearnerService {
         &self,
         req: Request<PolicyRequest>,
     ) -> Result<Response<Self::SubscribePolicyStream>, Status> {
+        let keyed = if req.metadata().contains_key(crate::auth::WORKER_KEY_HEADER) {
+            Some(self.state.worker_of(req.metadata())?)
+        } else {
+            None
+        };
         let r = req.into_inner();
         let state = Arc::clone(&self.state);
+        if r.worker_id != 0 && keyed != Some(r.worker_id) {
+            return Err(Status::permission_denied(format!(
+                "the weight stream of worker {} needs its key ({}, from Register)",
+                r.worker_id,
+                crate::auth::WORKER_KEY_HEADER
+            )));
+        }
         if r.worker_id != 0 {
             let mut w = state
                 .workers
@@ -548,10 +690,18 @@ impl Learner for LearnerService {
                 }
             }
         }
-        let (tx, rx) = mpsc::channel(2);
+        let observer = if r.worker_id == 0 {
+            Some(ObserverSlot::take(&state.observers)?)
+        } else {
+            None
+        };
+        // One update in flight: a slow reader gets the newest weights when it catches up, and
+        // never a queue of stale ones.
+        let (tx, rx) = mpsc::channel(1);
         let mut policy = state.policy.clone();
         let mut shutdown = state.shutdown.clone();
         tokio::spawn(async move {
+            let _observer = observer;
             let guard = SubscriptionGuard {
                 state: Arc::clone(&state),
                 worker: r.worker_id,
@@ -599,9 +749,11 @@ impl Learner for LearnerService {
             0 => 1000,
             m => m.clamp(50, 60_000),
         };
-        let (tx, rx) = mpsc::channel(2);
+        let observer = ObserverSlot::take(&self.state.observers)?;
+        let (tx, rx) = mpsc::channel(1);
         let state = Arc::clone(&self.state);
         tokio::spawn(async move {
+            let _observer = observer;
             let mut tick = tokio::time::interval(Duration::from_millis(u64::from(ms)));
             let mut shutdown = state.shutdown.clone();
             loop {
@@ -719,6 +871,16 @@ pub fn serve(
         first_seed,
         ..
     } = prepared;
+    // Claim the run's shared-memory services before anything else, so a learner whose run id
+    // collides with a live one stops here instead of mixing the two runs' data.
+    let _run_lock = if opts.shm {
+        Some(
+            crate::shm::RunLock::acquire(&opts.run_id)
+                .map_err(|e| LearnerError::Usage(e.to_string()))?,
+        )
+    } else {
+        None
+    };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .thread_name("grpc")
@@ -761,6 +923,7 @@ pub fn serve(
         algo: cfg.credit.name().to_owned(),
         n: scenario.n_uavs,
         dim: scenario.layout().dim,
+        bounds: scenario.value_bounds(),
         scenario,
         shm: opts.shm,
         max_workers: opts.max_workers,
@@ -773,6 +936,7 @@ pub fn serve(
         chunks_refused: AtomicU64::new(0),
         chunks_accepted: AtomicU64::new(0),
         workers_lost: AtomicU64::new(0),
+        observers: Arc::new(std::sync::atomic::AtomicUsize::new(0)),
         policy: policy_rx,
         shutdown: shutdown_rx,
         tx,
@@ -789,25 +953,38 @@ pub fn serve(
     let addr = listener
         .local_addr()
         .map_err(|e| LearnerError::Usage(format!("listening socket: {e}")))?;
+    let tls = opts.tls.config()?;
+    let check = crate::auth::TokenCheck::new(opts.token.as_deref());
     let server = {
-        let svc = LearnerServer::new(LearnerService {
-            state: Arc::clone(&state),
-        })
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let svc = tonic::service::interceptor::InterceptedService::new(
+            LearnerServer::new(LearnerService {
+                state: Arc::clone(&state),
+            })
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES),
+            check.clone(),
+        );
         let reflection = tonic_reflection::server::Builder::configure()
             .register_encoded_file_descriptor_set(maca_proto::FILE_DESCRIPTOR_SET)
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1()
             .map_err(|e| LearnerError::Usage(format!("reflection service: {e}")))?;
+        let reflection = tonic::service::interceptor::InterceptedService::new(reflection, check);
+        let mut builder = server_builder();
+        if let Some(tls) = tls {
+            builder = builder
+                .tls_config(tls)
+                .map_err(|e| LearnerError::Usage(format!("TLS: {e}")))?;
+        }
         let (health_reporter, health) = tonic_health::server::health_reporter();
         let mut shutdown = state.shutdown.clone();
+        let limits = opts.limits;
         rt.spawn(async move {
             health_reporter
                 .set_serving::<LearnerServer<LearnerService>>()
                 .await;
-            let incoming = incoming(listener);
-            let r = server_builder()
+            let (incoming, _stats) = crate::guard::guarded_incoming(listener, limits);
+            let r = builder
                 .add_service(health)
                 .add_service(reflection)
                 .add_service(svc)

@@ -140,6 +140,17 @@ impl Deadline {
 /// Errors of the shared-memory transport. Each message says what went wrong and what to do.
 #[derive(Debug, thiserror::Error)]
 pub enum ShmError {
+    /// Another learner on this host serves a run with the same id.
+    #[error(
+        "run '{run_id}' is already served over shared memory on this host ({detail}): give this \
+         learner another --out or --run-id, or stop the other one"
+    )]
+    RunLocked {
+        /// The run id.
+        run_id: String,
+        /// Who holds it, or what failed.
+        detail: String,
+    },
     /// A service or node name is not accepted by iceoryx2.
     #[error("invalid iceoryx2 name {name:?} ({detail}); use a shorter, non-empty run id")]
     InvalidName {
@@ -288,6 +299,50 @@ impl ShmNames {
             experience: format!("maca/{run_id}/experience"),
             policy: format!("maca/{run_id}/policy"),
         }
+    }
+}
+
+/// The claim of one learner on a run's shared-memory services, held for the life of the
+/// process (an exclusive lock on a file named after the run id; the kernel releases it when the
+/// process dies, even by SIGKILL, so a crash never leaves a run locked).
+///
+/// Without it a second learner whose run id collides with a live one would attach to the same
+/// iceoryx2 services: its workers would train on the other run's weights and feed the other
+/// run's replay, while it waits for ever.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
+    path: std::path::PathBuf,
+}
+
+impl RunLock {
+    /// Where the lock files live: beside iceoryx2's shared memory when there is a `/dev/shm`
+    /// (so containers that share it share the locks), else the temporary directory.
+    fn dir() -> std::path::PathBuf {
+        let shm = std::path::Path::new("/dev/shm");
+        if shm.is_dir() {
+            shm.to_path_buf()
+        } else {
+            std::env::temp_dir()
+        }
+    }
+
+    /// Takes the run's lock, or says which process holds it.
+    pub fn acquire(run_id: &str) -> Result<Self, ShmError> {
+        let key = crate::checkpoint::fnv64(run_id.as_bytes());
+        let path = Self::dir().join(format!("maca-run-{key:016x}.lock"));
+        let file = crate::process::lock_exclusive(&path, run_id).map_err(|detail| {
+            ShmError::RunLocked {
+                run_id: run_id.to_owned(),
+                detail,
+            }
+        })?;
+        Ok(Self { _file: file, path })
+    }
+
+    /// The lock file.
+    pub fn path(&self) -> &std::path::Path {
+        &self.path
     }
 }
 
@@ -1237,6 +1292,19 @@ mod tests {
             .map(|d| d.subsec_nanos())
             .unwrap_or(0);
         ShmNames::for_run(&format!("test-{tag}-{}-{n}-{nanos}", std::process::id()))
+    }
+
+    #[test]
+    fn a_run_id_is_locked_once_per_host() {
+        let id = format!("lock-test-{}", std::process::id());
+        let first = RunLock::acquire(&id).unwrap();
+        let again = RunLock::acquire(&id).unwrap_err();
+        assert!(again.to_string().contains("already served"), "{again}");
+        assert!(RunLock::acquire(&format!("{id}-other")).is_ok());
+        let path = first.path().to_path_buf();
+        drop(first);
+        let _third = RunLock::acquire(&id).unwrap();
+        let _ = std::fs::remove_file(path);
     }
 
     /// Payload `seq` of sender `sender`: a header, then words derived from both and the offset.

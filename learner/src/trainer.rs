@@ -82,6 +82,28 @@ fn mse(q: &Tensor, y: &Tensor) -> candle_core::Result<Tensor> {
     (q - y)?.sqr()?.mean_all()
 }
 
+/// Prefixes of the optimisers' state in a checkpoint buffer.
+const ADAM_ACTOR: &str = "adam_actor.";
+const ADAM_CRITIC: &str = "adam_critic.";
+
+/// The variables of `vars` named `prefix + name`, sorted by name (a `VarMap` iterates in hash
+/// order, which differs between processes).
+fn named_vars(
+    prefix: &str,
+    vars: &candle_nn::VarMap,
+) -> Result<Vec<(String, candle_core::Var)>, LearnerError> {
+    let data = vars
+        .data()
+        .lock()
+        .map_err(|_| LearnerError::Usage("variable map poisoned".to_owned()))?;
+    let mut v: Vec<(String, candle_core::Var)> = data
+        .iter()
+        .map(|(k, var)| (format!("{prefix}{k}"), var.clone()))
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(v)
+}
+
 impl Trainer {
     /// Fresh networks for `n` UAVs with `obs_dim` observation values, initialised from
     /// `cfg.seed`; targets start as copies.
@@ -112,12 +134,12 @@ impl Trainer {
         } else {
             (None, None)
         };
-        let opt_actor = Adam::new(actor.vars.all_vars(), cfg.lr_actor);
-        let mut critic_vars = critic.vars.all_vars();
+        let opt_actor = Adam::named(named_vars("actor.", &actor.vars)?, cfg.lr_actor);
+        let mut critic_vars = named_vars("critic.", &critic.vars)?;
         if let Some(c2) = &critic2 {
-            critic_vars.extend(c2.vars.all_vars());
+            critic_vars.extend(named_vars("critic2.", &c2.vars)?);
         }
-        let opt_critic = Adam::new(critic_vars, cfg.lr_critic);
+        let opt_critic = Adam::named(critic_vars, cfg.lr_critic);
         Ok(Self {
             cfg: cfg.clone(),
             net,
@@ -171,17 +193,24 @@ impl Trainer {
         g
     }
 
-    /// Every network as one safetensors buffer (for checkpoints).
+    /// Every network and both optimisers' moments as one safetensors buffer (for
+    /// checkpoints: a resumed run continues Adam where it stopped instead of restarting its
+    /// moments and bias correction).
     pub fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
-        Ok(weights::to_bytes(&self.groups())?)
+        let mut extra = self.opt_actor.state_tensors(ADAM_ACTOR)?;
+        extra.extend(self.opt_critic.state_tensors(ADAM_CRITIC)?);
+        Ok(weights::to_bytes_with(&self.groups(), extra)?)
     }
 
     /// Loads every network from a checkpoint buffer; all of them are checked (names, shapes,
-    /// finiteness) before anything changes.
-    pub fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<(), LearnerError> {
+    /// finiteness) before anything changes. Optimiser moments are restored when the buffer
+    /// has them (`Ok(false)` when it has none: they start from zero).
+    pub fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<bool, LearnerError> {
         let t = weights::from_bytes(bytes, &self.device)?;
         weights::load_groups(&self.groups(), &t)?;
-        Ok(())
+        let a = self.opt_actor.load_state(&t, ADAM_ACTOR)?;
+        let c = self.opt_critic.load_state(&t, ADAM_CRITIC)?;
+        Ok(a && c)
     }
 
     /// `Q_1(s, mu(o)) / reward_scale` for joint observations `[rows, n, dim]` (a diagnostic:

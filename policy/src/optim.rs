@@ -15,6 +15,7 @@ use candle_nn::VarMap;
 #[derive(Debug)]
 pub struct Adam {
     vars: Vec<Var>,
+    names: Vec<String>,
     m: Vec<Vec<f32>>,
     v: Vec<Vec<f32>>,
     t: u64,
@@ -28,10 +29,23 @@ pub struct Adam {
 impl Adam {
     /// Adam over `vars` with the usual betas (0.9, 0.999) and eps 1e-8.
     pub fn new(vars: Vec<Var>, lr: f64) -> Self {
+        let named = vars
+            .into_iter()
+            .enumerate()
+            .map(|(i, v)| (i.to_string(), v))
+            .collect();
+        Self::named(named, lr)
+    }
+
+    /// Adam over named variables; the names key the moments in [`Adam::state_tensors`], so a
+    /// saved state finds its variables again whatever order they come in.
+    pub fn named(named: Vec<(String, Var)>, lr: f64) -> Self {
+        let (names, vars): (Vec<String>, Vec<Var>) = named.into_iter().unzip();
         let m = vars.iter().map(|v| vec![0.0; v.elem_count()]).collect();
         let v = vars.iter().map(|v| vec![0.0; v.elem_count()]).collect();
         Self {
             vars,
+            names,
             m,
             v,
             t: 0,
@@ -45,6 +59,80 @@ impl Adam {
     /// Steps taken.
     pub fn steps(&self) -> u64 {
         self.t
+    }
+
+    /// The moments and the step count as tensors named `{prefix}m.{name}`, `{prefix}v.{name}`
+    /// and `{prefix}t` (an f64 scalar), for checkpoints.
+    pub fn state_tensors(&self, prefix: &str) -> Result<Vec<(String, Tensor)>> {
+        let dev = candle_core::Device::Cpu;
+        let mut out = Vec::with_capacity(2 * self.vars.len() + 1);
+        for ((name, m), v) in self.names.iter().zip(&self.m).zip(&self.v) {
+            out.push((
+                format!("{prefix}m.{name}"),
+                Tensor::from_slice(m, m.len(), &dev)?,
+            ));
+            out.push((
+                format!("{prefix}v.{name}"),
+                Tensor::from_slice(v, v.len(), &dev)?,
+            ));
+        }
+        out.push((
+            format!("{prefix}t"),
+            Tensor::from_slice(&[self.t as f64], 1, &dev)?,
+        ));
+        Ok(out)
+    }
+
+    /// Restores what [`Adam::state_tensors`] wrote. `Ok(false)` when `tensors` hold no state
+    /// under `prefix` (moments stay as they are); an incomplete, misshapen or non-finite state
+    /// is an error and changes nothing.
+    pub fn load_state(
+        &mut self,
+        tensors: &std::collections::HashMap<String, Tensor>,
+        prefix: &str,
+    ) -> Result<bool> {
+        let Some(t) = tensors.get(&format!("{prefix}t")) else {
+            return Ok(false);
+        };
+        let t: Vec<f64> = t
+            .flatten_all()?
+            .to_dtype(candle_core::DType::F64)?
+            .to_vec1()?;
+        let t = match t.as_slice() {
+            [t] if t.is_finite() && *t >= 0.0 => *t as u64,
+            _ => {
+                return Err(candle_core::Error::Msg(format!(
+                    "{prefix}t is not a step count"
+                )));
+            }
+        };
+        let mut staged = Vec::with_capacity(self.vars.len());
+        for (name, m) in self.names.iter().zip(&self.m) {
+            let mut pair = Vec::with_capacity(2);
+            for which in ["m", "v"] {
+                let key = format!("{prefix}{which}.{name}");
+                let x: Vec<f32> = tensors
+                    .get(&key)
+                    .ok_or_else(|| candle_core::Error::Msg(format!("missing {key}")))?
+                    .flatten_all()?
+                    .to_vec1()?;
+                if x.len() != m.len() || x.iter().any(|x| !x.is_finite()) {
+                    return Err(candle_core::Error::Msg(format!(
+                        "{key} has {} values (expected {}) or non-finite ones",
+                        x.len(),
+                        m.len()
+                    )));
+                }
+                pair.push(x);
+            }
+            staged.push(pair);
+        }
+        for ((m, v), mut pair) in self.m.iter_mut().zip(self.v.iter_mut()).zip(staged) {
+            *v = pair.pop().unwrap_or_default();
+            *m = pair.pop().unwrap_or_default();
+        }
+        self.t = t;
+        Ok(true)
     }
 
     /// Backpropagates `loss` and takes one step.
@@ -136,6 +224,54 @@ pub fn soft_update_fused(dst: &VarMap, src: &VarMap, tau: f64) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_restored_adam_continues_exactly() {
+        let dev = candle_core::Device::Cpu;
+        let mk = |x: &[f32]| Var::from_slice(x, 3, &dev).unwrap();
+        let (a, b) = (mk(&[1.0, -2.0, 0.5]), mk(&[0.3, 0.1, -0.7]));
+        let loss = |a: &Var, b: &Var| {
+            (a.as_tensor().sqr().unwrap() + b.as_tensor().exp().unwrap())
+                .unwrap()
+                .sum_all()
+                .unwrap()
+        };
+        let mut one = Adam::named(vec![("a".into(), a.clone()), ("b".into(), b.clone())], 0.05);
+        for _ in 0..5 {
+            one.backward_step(&loss(&a, &b)).unwrap();
+        }
+        let saved: std::collections::HashMap<String, Tensor> =
+            one.state_tensors("opt.").unwrap().into_iter().collect();
+        // Same values, variables in the other order, fresh moments: then restored.
+        let (a2, b2) = (
+            mk(&a.to_vec1::<f32>().unwrap()),
+            mk(&b.to_vec1::<f32>().unwrap()),
+        );
+        let mut two = Adam::named(
+            vec![("b".into(), b2.clone()), ("a".into(), a2.clone())],
+            0.05,
+        );
+        assert!(two.load_state(&saved, "opt.").unwrap());
+        assert_eq!(two.steps(), 5);
+        for _ in 0..3 {
+            one.backward_step(&loss(&a, &b)).unwrap();
+            two.backward_step(&loss(&a2, &b2)).unwrap();
+        }
+        assert_eq!(a.to_vec1::<f32>().unwrap(), a2.to_vec1::<f32>().unwrap());
+        assert_eq!(b.to_vec1::<f32>().unwrap(), b2.to_vec1::<f32>().unwrap());
+        // Absent state: false; a state for other shapes: an error, nothing changed.
+        assert!(
+            !two.load_state(&std::collections::HashMap::new(), "opt.")
+                .unwrap()
+        );
+        let mut short = saved.clone();
+        short.insert(
+            "opt.m.a".into(),
+            Tensor::zeros(2, candle_core::DType::F32, &dev).unwrap(),
+        );
+        assert!(two.load_state(&short, "opt.").is_err());
+        assert_eq!(two.steps(), 8);
+    }
     use candle_core::{DType, Device};
     use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 

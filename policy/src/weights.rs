@@ -12,7 +12,15 @@ use crate::plain::PlainActor;
 
 /// Every variable of each `(prefix, vars)` pair, named `prefix + name`, as safetensors bytes.
 pub fn to_bytes(groups: &[(&str, &VarMap)]) -> Result<Vec<u8>, PolicyError> {
-    let mut tensors: Vec<(String, Tensor)> = Vec::new();
+    to_bytes_with(groups, Vec::new())
+}
+
+/// [`to_bytes`] plus `extra` named tensors (optimiser state) in the same buffer.
+pub fn to_bytes_with(
+    groups: &[(&str, &VarMap)],
+    extra: Vec<(String, Tensor)>,
+) -> Result<Vec<u8>, PolicyError> {
+    let mut tensors: Vec<(String, Tensor)> = extra;
     for (prefix, vars) in groups {
         let data = vars
             .data()

@@ -18,5 +18,6 @@ pub mod v1 {
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/maca_v1_descriptor.bin"));
 
-/// Version of the protocol spoken over `maca.v1` (`WorkerHello.protocol`).
-pub const PROTOCOL_VERSION: u32 = 1;
+/// Version of the protocol spoken over `maca.v1` (`WorkerHello.protocol`). 2: workers send
+/// the key `Register` returns (`WorkerConfig.worker_key`) as `x-maca-worker-key` metadata.
+pub const PROTOCOL_VERSION: u32 = 2;

@@ -48,6 +48,8 @@ struct Args {
     #[arg(long, default_value = "2s", value_parser = humantime::parse_duration,
           env = "MACA_MAX_BACKOFF")]
     max_backoff: Duration,
+    #[command(flatten)]
+    security: maca_learner::auth::ClientFlags,
 }
 
 fn hostname() -> String {
@@ -72,6 +74,8 @@ fn main() -> Result<()> {
         run_id: args.run_id,
         chunk_steps: args.chunk_steps,
         max_backoff: args.max_backoff.max(Duration::from_millis(100)),
+        credentials: args.security.credentials()?,
+        tls: args.security.tls(),
     };
     let r = run(&opts, &stop)?;
     tracing::info!(

@@ -18,6 +18,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use maca_learner::TrainConfig;
+use maca_learner::auth::{ClientTls, Credentials};
 use maca_learner::driver::net_config;
 use maca_learner::service::{Transport, layout_from_pb, layout_to_pb};
 use maca_learner::shm::{ExperienceSender, PolicyReceiver, ShmNames};
@@ -30,7 +31,11 @@ use prost::Message;
 use thiserror::Error;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Channel, Endpoint};
+
+/// The worker's client: every call carries the run token and, once registered, the worker key.
+type Client = LearnerClient<InterceptedService<Channel, Credentials>>;
 
 use crate::acting::Acting;
 
@@ -74,6 +79,10 @@ pub struct WorkerOptions {
     pub chunk_steps: Option<u32>,
     /// Longest wait between reconnection attempts.
     pub max_backoff: Duration,
+    /// Run token and worker key.
+    pub credentials: Credentials,
+    /// TLS to the learner (`https://` URLs).
+    pub tls: ClientTls,
 }
 
 /// What the worker did.
@@ -138,13 +147,21 @@ fn hello(opts: &WorkerOptions, layout: Option<maca_proto::v1::ObsLayout>) -> Wor
     }
 }
 
-async fn connect(url: &str) -> Result<LearnerClient<Channel>, String> {
-    let ep = maca_learner::service::endpoint(url)
+async fn connect(opts: &WorkerOptions) -> Result<Client, String> {
+    let url = &opts.learner;
+    let mut ep = maca_learner::service::endpoint(url)
         .map_err(|e| format!("bad --learner URL '{url}': {e}"))?;
+    if let Some(tls) = opts.tls.config().map_err(|e| e.to_string())? {
+        ep = ep.tls_config(tls).map_err(|e| format!("TLS: {e}"))?;
+    }
     let ch = ep.connect().await.map_err(|e| format!("connecting: {e}"))?;
-    Ok(LearnerClient::new(ch)
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES))
+    // A fresh registration gets a fresh key.
+    opts.credentials.set_worker_key("");
+    Ok(
+        LearnerClient::with_interceptor(ch, opts.credentials.clone())
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES),
+    )
 }
 
 /// What a session learned at registration.
@@ -186,19 +203,18 @@ fn parse_config(cfg: WorkerConfig) -> Result<Session, WorkerError> {
 async fn register(
     opts: &WorkerOptions,
     layout: Option<maca_proto::v1::ObsLayout>,
-) -> Result<(LearnerClient<Channel>, WorkerConfig), tonic::Status> {
-    let mut client = connect(&opts.learner)
-        .await
-        .map_err(tonic::Status::unavailable)?;
+) -> Result<(Client, WorkerConfig), tonic::Status> {
+    let mut client = connect(opts).await.map_err(tonic::Status::unavailable)?;
     let mut req = tonic::Request::new(hello(opts, layout));
     req.set_timeout(Duration::from_secs(5));
     let cfg = client.register(req).await?.into_inner();
+    opts.credentials.set_worker_key(&cfg.worker_key);
     Ok((client, cfg))
 }
 
 /// Holds the policy stream: weights (gRPC) or version notices (shm). Returns why it ended.
 async fn policy_session(
-    mut client: LearnerClient<Channel>,
+    mut client: Client,
     shared: Arc<Shared>,
     net: NetConfig,
     worker_id: u64,
@@ -224,7 +240,7 @@ async fn policy_session(
 
 /// Streams chunks from the acting thread until the learner ends the stream.
 async fn push_session(
-    mut client: LearnerClient<Channel>,
+    mut client: Client,
     chunks: &mut mpsc::Receiver<ExperienceChunk>,
     shared: &Shared,
 ) -> String {
@@ -423,10 +439,13 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
         let (client, cfg) = match attempt {
             Ok(x) => x,
             Err(e) => {
-                // A refusal (wrong scenario or layout, wrong run) will not get better.
+                // A refusal (wrong scenario or layout, wrong run, wrong token) will not get
+                // better.
                 if matches!(
                     e.code(),
-                    tonic::Code::FailedPrecondition | tonic::Code::InvalidArgument
+                    tonic::Code::FailedPrecondition
+                        | tonic::Code::InvalidArgument
+                        | tonic::Code::Unauthenticated
                 ) {
                     return Err(WorkerError::Incompatible(format!(
                         "the learner refused this worker: {}",

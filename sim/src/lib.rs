@@ -11,6 +11,8 @@
 //! - [`env`]: [`MacaEnv`] with seeded `reset(seed)` and `step(joint_action) -> Step`.
 //! - [`pool`]: [`EnvPool`], many environments stepped together into one buffer.
 //! - [`eas`]: EAS as a pure, seeded function of one UAV's [`LocalView`].
+//! - [`bounds`]: the range of every value a scenario can emit ([`ValueBounds`]), for
+//!   checking experience that comes from outside.
 //! - [`energy`], [`metrics`]: the energy model and the Fig. 5 row.
 //! - [`rollout`]: scripted policies, the episode runner, the evaluator; [`trace`]: traces.
 //!
@@ -32,6 +34,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod bounds;
 pub mod eas;
 pub mod energy;
 pub mod env;
@@ -44,6 +47,7 @@ pub mod rollout;
 pub mod scenario;
 pub mod trace;
 
+pub use bounds::{OutOfBounds, ValueBounds};
 pub use eas::{EasDecision, EasParams, Entity, LocalView};
 pub use env::{Collision, MacaEnv, Outcome, Step};
 pub use error::{ScenarioError, SimError};

@@ -1,11 +1,14 @@
 """A gRPC client of maca.v1.Learner written only from proto/ (stubs by grpc_tools.protoc).
 
-Usage: PYTHONPATH=<generated stubs> python3 client.py HOST:PORT
+Usage: PYTHONPATH=<generated stubs> python3 client.py HOST:PORT --protocol N
+       [--token TOKEN_FILE] [--ca CA_PEM]
 
-Reads the training status, then sends bytes that are no ExperienceChunk and a well-formed
-chunk from a worker that never registered; the learner must refuse both with INVALID_ARGUMENT.
+Reads the training status (first without credentials, then with the token if one is given),
+registers, then sends bytes that are no ExperienceChunk, a chunk tagged with another worker's
+id, and a chunk without the worker key. Prints one line per call: `what: CODE[: details]`.
 """
 
+import argparse
 import sys
 
 import grpc
@@ -13,12 +16,42 @@ import grpc
 from maca.v1 import learner_pb2, learner_pb2_grpc
 
 
+def outcome(call) -> str:
+    try:
+        call()
+        return "OK"
+    except grpc.RpcError as e:
+        return f"{e.code().name}: {e.details()}"
+
+
 def main() -> int:
-    target = sys.argv[1]
-    with grpc.insecure_channel(target) as channel:
+    p = argparse.ArgumentParser()
+    p.add_argument("target")
+    p.add_argument("--protocol", type=int, required=True)
+    p.add_argument("--token")
+    p.add_argument("--ca")
+    a = p.parse_args()
+    if a.ca:
+        with open(a.ca, "rb") as f:
+            creds = grpc.ssl_channel_credentials(root_certificates=f.read())
+        channel = grpc.secure_channel(a.target, creds)
+    else:
+        channel = grpc.insecure_channel(a.target)
+    md = []
+    if a.token:
+        with open(a.token) as f:
+            md = [("authorization", "Bearer " + f.read().strip())]
+    with channel:
         stub = learner_pb2_grpc.LearnerStub(channel)
-        status = stub.GetStatus(learner_pb2.StatusRequest(), timeout=5)
+        print("status without token:", outcome(
+            lambda: stub.GetStatus(learner_pb2.StatusRequest(), timeout=5)))
+        status = stub.GetStatus(learner_pb2.StatusRequest(), timeout=5, metadata=md)
         print(f"scenario={status.scenario} algo={status.algo} state={status.state}")
+        cfg = stub.Register(
+            learner_pb2.WorkerHello(host="python", envs=1, transport="grpc",
+                                    protocol=a.protocol),
+            timeout=5, metadata=md)
+        keyed = md + [("x-maca-worker-key", cfg.worker_key)]
 
         # Raw bytes through the PushExperience method: not a protobuf ExperienceChunk.
         raw = channel.stream_unary(
@@ -26,22 +59,24 @@ def main() -> int:
             request_serializer=lambda b: b,
             response_deserializer=learner_pb2.PushSummary.FromString,
         )
-        try:
-            raw(iter([b"\xff\xff\xff\xff garbage \x00\x01"]), timeout=5)
-            print("garbage: accepted")
-        except grpc.RpcError as e:
-            print(f"garbage: {e.code().name}: {e.details()}")
+        print("garbage:", outcome(
+            lambda: raw(iter([b"\xff\xff\xff\xff garbage \x00\x01"]), timeout=5,
+                        metadata=keyed)))
 
-        chunk = learner_pb2.ExperienceChunk(
-            worker_id=424242, envs=1, steps=1, n_uavs=3, obs_dim=38,
-            obs=bytes(2 * 3 * 38 * 4), actions=bytes(3 * 4), eas=bytes(3),
-            rewards=bytes(4), done=bytes(1),
-        )
-        try:
-            stub.PushExperience(iter([chunk]), timeout=5)
-            print("unknown worker: accepted")
-        except grpc.RpcError as e:
-            print(f"unknown worker: {e.code().name}: {e.details()}")
+        def chunk(worker_id):
+            return learner_pb2.ExperienceChunk(
+                worker_id=worker_id, envs=1, steps=1, n_uavs=3, obs_dim=38,
+                obs=bytes(2 * 3 * 38 * 4), actions=bytes(3 * 4), eas=bytes(3),
+                rewards=bytes(4), done=bytes(1),
+            )
+
+        print("other worker:", outcome(
+            lambda: stub.PushExperience(iter([chunk(424242)]), timeout=5, metadata=keyed)))
+        print("no key:", outcome(
+            lambda: stub.PushExperience(iter([chunk(cfg.worker_id)]), timeout=5, metadata=md)))
+        print("own chunk:", outcome(
+            lambda: stub.PushExperience(iter([chunk(cfg.worker_id)]), timeout=5,
+                                        metadata=keyed)))
     return 0
 
 

@@ -6,177 +6,14 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+mod common;
+
 use std::time::{Duration, Instant};
 
-use maca_proto::v1::learner_client::LearnerClient;
-use maca_proto::v1::{ExperienceChunk, WorkerHello};
+use common::*;
 use maca_tests::{Proc, status, wait_for};
 use serde_json::Value;
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// Starts a learner on `listen` (port 0 for a fresh one); returns it and its URL.
-fn learner(dir: &Path, listen: &str, transport: &str, extra: &[&str]) -> (Proc, String) {
-    let addr_file = dir.join("addr");
-    let _ = std::fs::remove_file(&addr_file);
-    let run = dir.join("run");
-    let mut args = vec![
-        "--listen",
-        listen,
-        "--addr-file",
-        addr_file.to_str().unwrap(),
-        "--out",
-        run.to_str().unwrap(),
-        "--transport",
-        transport,
-        "--eval-every",
-        "4s",
-        "--checkpoint-every",
-        "2s",
-    ];
-    args.extend_from_slice(extra);
-    let n = std::fs::read_dir(dir).map(|d| d.count()).unwrap_or(0);
-    let p = Proc::start("learner", &args, dir.join(format!("learner-{n}.log")));
-    let addr = wait_for(Duration::from_secs(30), || {
-        std::fs::read_to_string(&addr_file)
-            .ok()
-            .filter(|s| s.ends_with('\n'))
-    })
-    .unwrap_or_else(|| panic!("the learner did not start:\n{}", p.output()));
-    (p, format!("http://{}", addr.trim()))
-}
-
-fn worker(dir: &Path, url: &str, transport: &str, host: &str) -> Proc {
-    Proc::start(
-        "rollout-worker",
-        &[
-            "--learner",
-            url,
-            "--envs",
-            "4",
-            "--transport",
-            transport,
-            "--host",
-            host,
-            "--max-backoff",
-            "500ms",
-        ],
-        dir.join(format!(
-            "{host}-{}.log",
-            Instant::now().elapsed().as_nanos()
-        )),
-    )
-}
-
-fn u(s: &Value, k: &str) -> u64 {
-    s[k].as_u64().unwrap_or(0)
-}
-
-fn hosts(s: &Value) -> Vec<String> {
-    s["workers"]
-        .as_array()
-        .map(|w| {
-            w.iter()
-                .map(|x| x["host"].as_str().unwrap_or("").to_owned())
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-/// Waits until `pred` holds for the status; panics with the last status and the logs.
-fn until(url: &str, what: &str, secs: u64, logs: &[&Proc], pred: impl Fn(&Value) -> bool) -> Value {
-    let mut last = None;
-    wait_for(Duration::from_secs(secs), || {
-        let s = status(url)?;
-        let ok = pred(&s);
-        last = Some(s.clone());
-        ok.then_some(s)
-    })
-    .unwrap_or_else(|| {
-        let out: Vec<String> = logs.iter().map(|p| p.output()).collect();
-        panic!(
-            "timed out waiting for {what}; last status {last:?}\nlogs:\n{}",
-            out.join("\n---\n")
-        )
-    })
-}
-
-fn tmp() -> (tempfile::TempDir, PathBuf) {
-    let t = tempfile::tempdir().unwrap();
-    let p = t.path().to_path_buf();
-    (t, p)
-}
-
-/// Runs `f` with a gRPC client of `url` on a fresh single-threaded runtime.
-fn with_client<T, F: Future<Output = T>>(
-    url: &str,
-    f: impl FnOnce(LearnerClient<tonic::transport::Channel>) -> F,
-) -> T {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    rt.block_on(async { f(LearnerClient::connect(url.to_owned()).await.unwrap()).await })
-}
-
-/// Sends `chunks` on one PushExperience stream and returns the gRPC status code.
-fn push(url: &str, chunks: Vec<ExperienceChunk>) -> tonic::Code {
-    with_client(url, |mut c| async move {
-        match c.push_experience(tokio_stream_iter(chunks)).await {
-            Ok(_) => tonic::Code::Ok,
-            Err(e) => e.code(),
-        }
-    })
-}
-
-fn tokio_stream_iter(
-    chunks: Vec<ExperienceChunk>,
-) -> impl tonic::codegen::tokio_stream::Stream<Item = ExperienceChunk> + Send + 'static {
-    tonic::codegen::tokio_stream::iter(chunks)
-}
-
-fn register(url: &str) -> u64 {
-    with_client(url, |mut c| async move {
-        let cfg = c
-            .register(WorkerHello {
-                host: "test-client".into(),
-                envs: 1,
-                transport: "grpc".into(),
-                protocol: maca_proto::PROTOCOL_VERSION,
-                ..Default::default()
-            })
-            .await
-            .unwrap()
-            .into_inner();
-        cfg.worker_id
-    })
-}
-
-/// A valid one-step chunk of 2U1O for `worker` (every value zero, action 0).
-fn chunk_2u1o(worker: u64) -> ExperienceChunk {
-    let sc = maca_sim::Scenario::named("2u1o").unwrap();
-    let (n, dim) = (sc.n_uavs, sc.layout().dim);
-    ExperienceChunk {
-        worker_id: worker,
-        policy_version: 0,
-        envs: 1,
-        steps: 1,
-        n_uavs: n as u32,
-        obs_dim: dim as u32,
-        obs: vec![0; 2 * n * dim * 4],
-        actions: vec![0; n * 4],
-        eas: vec![0; n],
-        rewards: vec![0; 4],
-        done: vec![0],
-        ..Default::default()
-    }
-}
+use std::path::Path;
 
 #[test]
 fn grpc_workers_train_survive_sigkill_and_malformed_chunks_are_refused() {
@@ -223,22 +60,35 @@ fn grpc_workers_train_survive_sigkill_and_malformed_chunks_are_refused() {
 
     // Malformed chunks are refused with INVALID_ARGUMENT, counted, and the run continues.
     let refused0 = u(&status(&url).unwrap(), "chunks_refused");
-    let id = register(&url);
+    let me = register(&url);
+    // Without the key from Register, or under another worker's id: refused.
     assert_eq!(
-        push(&url, vec![chunk_2u1o(9_999)]),
-        tonic::Code::InvalidArgument
+        push_with_key(&url, None, vec![chunk_2u1o(&me)]),
+        tonic::Code::PermissionDenied
     );
-    let mut short = chunk_2u1o(id);
+    assert_eq!(
+        push_with_key(
+            &url,
+            Some("0123456789abcdef0123456789abcdef"),
+            vec![chunk_2u1o(&me)]
+        ),
+        tonic::Code::PermissionDenied
+    );
+    assert_eq!(
+        push(&url, &me, vec![chunk_2u1o_tagged(9_999)]),
+        tonic::Code::PermissionDenied
+    );
+    let mut short = chunk_2u1o(&me);
     short.obs.truncate(8);
-    assert_eq!(push(&url, vec![short]), tonic::Code::InvalidArgument);
-    let mut nan = chunk_2u1o(id);
+    assert_eq!(push(&url, &me, vec![short]), tonic::Code::InvalidArgument);
+    let mut nan = chunk_2u1o(&me);
     nan.rewards = f32::NAN.to_le_bytes().to_vec();
-    assert_eq!(push(&url, vec![nan]), tonic::Code::InvalidArgument);
-    let mut future = chunk_2u1o(id);
+    assert_eq!(push(&url, &me, vec![nan]), tonic::Code::InvalidArgument);
+    let mut future = chunk_2u1o(&me);
     future.policy_version = u64::MAX;
-    assert_eq!(push(&url, vec![future]), tonic::Code::InvalidArgument);
+    assert_eq!(push(&url, &me, vec![future]), tonic::Code::InvalidArgument);
     // A valid chunk from the registered client is accepted.
-    assert_eq!(push(&url, vec![chunk_2u1o(id)]), tonic::Code::Ok);
+    assert_eq!(push(&url, &me, vec![chunk_2u1o(&me)]), tonic::Code::Ok);
     let s = status(&url).unwrap();
     assert_eq!(u(&s, "chunks_refused"), refused0 + 4, "{s}");
     let updates = u(&s, "updates");
@@ -466,6 +316,7 @@ fn a_python_client_built_from_the_proto_reads_status_and_is_refused_garbage() {
     let out = std::process::Command::new("python3")
         .arg(&script)
         .arg(url.trim_start_matches("http://"))
+        .args(["--protocol", &maca_proto::PROTOCOL_VERSION.to_string()])
         .env("PYTHONPATH", &gen_dir)
         .output()
         .unwrap();
@@ -478,7 +329,9 @@ fn a_python_client_built_from_the_proto_reads_status_and_is_refused_garbage() {
     );
     assert!(text.contains("scenario=3u1o"), "{text}");
     assert!(text.contains("garbage: INVALID_ARGUMENT"), "{text}");
-    assert!(text.contains("unknown worker: INVALID_ARGUMENT"), "{text}");
+    assert!(text.contains("other worker: PERMISSION_DENIED"), "{text}");
+    assert!(text.contains("no key: PERMISSION_DENIED"), "{text}");
+    assert!(text.contains("own chunk: OK"), "{text}");
     let s = status(&url).unwrap();
     assert!(u(&s, "chunks_refused") >= 2, "{s}");
 }

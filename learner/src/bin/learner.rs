@@ -26,15 +26,16 @@ struct Args {
     #[command(flatten)]
     flags: TrainFlags,
     /// gRPC address to listen on (port 0 picks a free port; it is logged and written to
-    /// --addr-file).
-    #[arg(long, default_value = "0.0.0.0:50051", env = "MACA_LISTEN")]
+    /// --addr-file). Loopback by default: pass 0.0.0.0:50051 to take workers from other
+    /// machines.
+    #[arg(long, default_value = "127.0.0.1:50051", env = "MACA_LISTEN")]
     listen: SocketAddr,
     /// shm also serves experience and weights over iceoryx2 shared memory to workers on this
     /// host (gRPC is always served, for status and remote workers).
     #[arg(long, value_enum, default_value_t = Transport::Grpc, env = "MACA_TRANSPORT")]
     transport: Transport,
-    /// Run id: names the shared-memory services; workers naming another run are refused
-    /// [default: the name of --out].
+    /// Run id: names the shared-memory services (one learner per id and host); workers naming
+    /// another run are refused [default: the name of --out and a hash of its full path].
     #[arg(long, env = "MACA_RUN_ID")]
     run_id: Option<String>,
     /// Write the bound address here once listening.
@@ -44,6 +45,29 @@ struct Args {
     #[arg(long, default_value_t = 64, env = "MACA_MAX_WORKERS",
           value_parser = clap::value_parser!(u32).range(1..=1024))]
     max_workers: u32,
+    /// Most gRPC connections open at once; further ones are closed at once (each worker holds
+    /// one, each `maca status` one while it runs).
+    #[arg(long, default_value_t = 512, env = "MACA_MAX_CONNECTIONS",
+          value_parser = clap::value_parser!(u32).range(1..=65_536))]
+    max_connections: u32,
+    /// Time a new connection has to start speaking (HTTP/2 preface or TLS hello) before it is
+    /// closed, e.g. 10s.
+    #[arg(long, default_value = "10s", env = "MACA_HANDSHAKE_TIMEOUT",
+          value_parser = humantime::parse_duration)]
+    handshake_timeout: std::time::Duration,
+    /// File holding the run's token: every client (workers, `maca status`) must then send it
+    /// (their --token-file). `maca certs --out DIR` writes one.
+    #[arg(long, env = "MACA_TOKEN_FILE")]
+    token_file: Option<PathBuf>,
+    /// TLS certificate (PEM) of this learner; serves https:// with --tls-key.
+    #[arg(long, env = "MACA_TLS_CERT", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM) for --tls-cert.
+    #[arg(long, env = "MACA_TLS_KEY", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Require client certificates signed by this CA (PEM): mutual TLS.
+    #[arg(long, env = "MACA_TLS_CLIENT_CA", requires = "tls_cert")]
+    tls_client_ca: Option<PathBuf>,
 }
 
 fn main() -> Result<()> {
@@ -57,13 +81,10 @@ fn main() -> Result<()> {
     // A service has no terminal to draw a bar on.
     flags.quiet = true;
     let prepared = prepare(&flags)?;
-    let run_id = args.run_id.clone().unwrap_or_else(|| {
-        prepared
-            .opts
-            .out
-            .file_name()
-            .map_or("run".to_owned(), |n| n.to_string_lossy().into_owned())
-    });
+    let run_id = args
+        .run_id
+        .clone()
+        .unwrap_or_else(|| maca_learner::run::default_run_id(&prepared.opts.out));
     let stop = maca_learner::process::stop_on_signals()?;
     let opts = ServiceOptions {
         listen: args.listen,
@@ -71,6 +92,20 @@ fn main() -> Result<()> {
         shm: args.transport == Transport::Shm,
         addr_file: args.addr_file.clone(),
         max_workers: args.max_workers as usize,
+        limits: maca_learner::guard::ConnectionLimits {
+            max_connections: args.max_connections as usize,
+            handshake: args.handshake_timeout,
+        },
+        token: args
+            .token_file
+            .as_deref()
+            .map(maca_learner::auth::read_token_file)
+            .transpose()?,
+        tls: maca_learner::auth::ServerTls {
+            cert: args.tls_cert.clone(),
+            key: args.tls_key.clone(),
+            client_ca: args.tls_client_ca.clone(),
+        },
     };
     let out = prepared.opts.out.clone();
     let (driver, summary, report) = serve(prepared, &opts, &stop, |addr| {

@@ -1,0 +1,107 @@
+//! `maca certs --out DIR`: a private CA, the learner's and a client's certificates, a token.
+//!
+//! For a run across machines: the learner serves TLS with `learner.pem`/`learner.key` and
+//! checks `token`; workers trust `ca.pem` and send `token` (and, for mutual TLS, present
+//! `client.pem`/`client.key`). Nothing here leaves the machine it runs on.
+
+use std::io::Write;
+use std::os::unix::fs::OpenOptionsExt;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use rcgen::{
+    BasicConstraints, CertificateParams, CertifiedIssuer, DnType, ExtendedKeyUsagePurpose, IsCa,
+    KeyPair, KeyUsagePurpose,
+};
+
+use crate::args::CertsArgs;
+
+/// Names every learner certificate carries.
+const DEFAULT_NAMES: [&str; 4] = ["localhost", "127.0.0.1", "::1", "learner"];
+
+fn write(dir: &Path, name: &str, text: &str, secret: bool, force: bool) -> Result<()> {
+    let path = dir.join(name);
+    let mut o = std::fs::OpenOptions::new();
+    o.write(true).mode(if secret { 0o600 } else { 0o644 });
+    if force {
+        o.create(true).truncate(true);
+    } else {
+        o.create_new(true);
+    }
+    let mut f = o.open(&path).with_context(|| {
+        format!(
+            "cannot create {} (pass --force to replace existing files)",
+            path.display()
+        )
+    })?;
+    f.write_all(text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn leaf(
+    cn: &str,
+    names: Vec<String>,
+    usage: ExtendedKeyUsagePurpose,
+    ca: &CertifiedIssuer<'_, KeyPair>,
+) -> Result<(String, String)> {
+    let key = KeyPair::generate()?;
+    let mut p = CertificateParams::new(names).context("a certificate name is not valid")?;
+    p.distinguished_name.push(DnType::CommonName, cn);
+    p.key_usages = vec![
+        KeyUsagePurpose::DigitalSignature,
+        KeyUsagePurpose::KeyEncipherment,
+    ];
+    p.extended_key_usages = vec![usage];
+    let cert = p.signed_by(&key, ca)?;
+    Ok((cert.pem(), key.serialize_pem()))
+}
+
+pub(crate) fn run(args: &CertsArgs) -> Result<()> {
+    for n in &args.name {
+        if n.is_empty() || n.len() > 253 {
+            bail!("--name '{n}' is not a host name or an IP address");
+        }
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let mut ca_params = CertificateParams::new(Vec::<String>::new())?;
+    ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    ca_params
+        .distinguished_name
+        .push(DnType::CommonName, "maca run CA");
+    ca_params.key_usages = vec![
+        KeyUsagePurpose::KeyCertSign,
+        KeyUsagePurpose::CrlSign,
+        KeyUsagePurpose::DigitalSignature,
+    ];
+    let ca = CertifiedIssuer::self_signed(ca_params, KeyPair::generate()?)?;
+    let mut names: Vec<String> = DEFAULT_NAMES.iter().map(|s| (*s).to_owned()).collect();
+    names.extend(args.name.iter().cloned());
+    let (server_pem, server_key) = leaf(
+        "maca learner",
+        names.clone(),
+        ExtendedKeyUsagePurpose::ServerAuth,
+        &ca,
+    )?;
+    let (client_pem, client_key) = leaf(
+        "maca worker",
+        vec!["maca-worker".to_owned()],
+        ExtendedKeyUsagePurpose::ClientAuth,
+        &ca,
+    )?;
+    let token = maca_learner::auth::random_hex(24)?;
+    let d = &args.out;
+    write(d, "ca.pem", &ca.pem(), false, args.force)?;
+    write(d, "learner.pem", &server_pem, false, args.force)?;
+    write(d, "learner.key", &server_key, true, args.force)?;
+    write(d, "client.pem", &client_pem, false, args.force)?;
+    write(d, "client.key", &client_key, true, args.force)?;
+    write(d, "token", &format!("{token}\n"), true, args.force)?;
+    println!(
+        "wrote {}/{{ca.pem, learner.pem, learner.key, client.pem, client.key, token}}; the \
+         learner certificate is valid for {}",
+        d.display(),
+        names.join(", ")
+    );
+    Ok(())
+}
