@@ -275,6 +275,9 @@ pub(crate) struct BenchTransportArgs {
     /// Weight updates timed per transport.
     #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub(crate) broadcasts: u32,
+    /// Also measure gRPC over TLS (a throw-away CA and certificate made in memory).
+    #[arg(long)]
+    pub(crate) tls: bool,
     /// Print JSON on stdout instead of the table.
     #[arg(long)]
     pub(crate) json: bool,

@@ -376,6 +376,16 @@ pub(crate) fn transport(args: &crate::args::BenchTransportArgs) -> Result<()> {
         seconds: args.seconds,
         repeats: args.repeats as usize,
         broadcasts: args.broadcasts as usize,
+        tls: if args.tls {
+            let m = crate::certs::generate(&[])?;
+            Some(maca_learner::bench::BenchTls {
+                cert: m.learner_pem.into_bytes(),
+                key: m.learner_key.into_bytes(),
+                ca: m.ca_pem.into_bytes(),
+            })
+        } else {
+            None
+        },
     };
     let r = maca_learner::bench::transport(&opts)?;
     if args.json {
@@ -386,21 +396,29 @@ pub(crate) fn transport(args: &crate::args::BenchTransportArgs) -> Result<()> {
         "{}: chunks of {} transitions ({} bytes), weights {} bytes",
         r.scenario, r.chunk_transitions, r.chunk_bytes, r.weights_bytes
     );
-    for (name, i) in [("grpc", &r.grpc), ("shm", &r.shm)] {
+    let mut rows = vec![("grpc", &r.grpc), ("shm", &r.shm)];
+    if let Some(t) = &r.grpc_tls {
+        rows.push(("grpc+tls", t));
+    }
+    for (name, i) in rows {
         println!(
-            "  {name:<5} ingest {:>12.0} transitions/s (min {:.0}, max {:.0}), {:.0} MB/s",
+            "  {name:<8} ingest {:>12.0} transitions/s (min {:.0}, max {:.0}), {:.0} MB/s",
             i.transitions_per_s.median,
             i.transitions_per_s.min,
             i.transitions_per_s.max,
             i.mb_per_s
         );
     }
-    for (name, p) in [
+    let mut rows = vec![
         ("grpc", &r.broadcast_latency_us.grpc),
         ("shm", &r.broadcast_latency_us.shm),
-    ] {
+    ];
+    if let Some(t) = &r.broadcast_latency_us.grpc_tls {
+        rows.push(("grpc+tls", t));
+    }
+    for (name, p) in rows {
         println!(
-            "  {name:<5} weight broadcast p50 {:.1} us, p99 {:.1} us ({} updates)",
+            "  {name:<8} weight broadcast p50 {:.1} us, p99 {:.1} us ({} updates)",
             p.p50, p.p99, p.n
         );
     }

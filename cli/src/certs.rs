@@ -56,14 +56,22 @@ fn leaf(
     Ok((cert.pem(), key.serialize_pem()))
 }
 
-pub(crate) fn run(args: &CertsArgs) -> Result<()> {
-    for n in &args.name {
+/// A CA, a learner certificate for `extra` names and the defaults, and a client certificate.
+pub(crate) struct Material {
+    pub(crate) ca_pem: String,
+    pub(crate) learner_pem: String,
+    pub(crate) learner_key: String,
+    pub(crate) client_pem: String,
+    pub(crate) client_key: String,
+    pub(crate) names: Vec<String>,
+}
+
+pub(crate) fn generate(extra: &[String]) -> Result<Material> {
+    for n in extra {
         if n.is_empty() || n.len() > 253 {
             bail!("--name '{n}' is not a host name or an IP address");
         }
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut ca_params = CertificateParams::new(Vec::<String>::new())?;
     ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
     ca_params
@@ -76,7 +84,7 @@ pub(crate) fn run(args: &CertsArgs) -> Result<()> {
     ];
     let ca = CertifiedIssuer::self_signed(ca_params, KeyPair::generate()?)?;
     let mut names: Vec<String> = DEFAULT_NAMES.iter().map(|s| (*s).to_owned()).collect();
-    names.extend(args.name.iter().cloned());
+    names.extend(extra.iter().cloned());
     let (server_pem, server_key) = leaf(
         "maca learner",
         names.clone(),
@@ -89,19 +97,33 @@ pub(crate) fn run(args: &CertsArgs) -> Result<()> {
         ExtendedKeyUsagePurpose::ClientAuth,
         &ca,
     )?;
+    Ok(Material {
+        ca_pem: ca.pem(),
+        learner_pem: server_pem,
+        learner_key: server_key,
+        client_pem,
+        client_key,
+        names,
+    })
+}
+
+pub(crate) fn run(args: &CertsArgs) -> Result<()> {
+    let m = generate(&args.name)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let token = maca_learner::auth::random_hex(24)?;
     let d = &args.out;
-    write(d, "ca.pem", &ca.pem(), false, args.force)?;
-    write(d, "learner.pem", &server_pem, false, args.force)?;
-    write(d, "learner.key", &server_key, true, args.force)?;
-    write(d, "client.pem", &client_pem, false, args.force)?;
-    write(d, "client.key", &client_key, true, args.force)?;
+    write(d, "ca.pem", &m.ca_pem, false, args.force)?;
+    write(d, "learner.pem", &m.learner_pem, false, args.force)?;
+    write(d, "learner.key", &m.learner_key, true, args.force)?;
+    write(d, "client.pem", &m.client_pem, false, args.force)?;
+    write(d, "client.key", &m.client_key, true, args.force)?;
     write(d, "token", &format!("{token}\n"), true, args.force)?;
     println!(
         "wrote {}/{{ca.pem, learner.pem, learner.key, client.pem, client.key, token}}; the \
          learner certificate is valid for {}",
         d.display(),
-        names.join(", ")
+        m.names.join(", ")
     );
     Ok(())
 }

@@ -105,6 +105,8 @@ pub struct Broadcast {
     pub grpc: Percentiles,
     /// Over iceoryx2.
     pub shm: Percentiles,
+    /// Over gRPC with TLS, when measured.
+    pub grpc_tls: Option<Percentiles>,
 }
 
 /// The report `maca bench transport --json` prints.
@@ -122,6 +124,8 @@ pub struct TransportReport {
     pub grpc: Ingest,
     /// iceoryx2 ingest.
     pub shm: Ingest,
+    /// gRPC ingest with TLS, when measured (same server, a TLS listener).
+    pub grpc_tls: Option<Ingest>,
     /// Weight broadcast latency.
     pub broadcast_latency_us: Broadcast,
 }
@@ -141,6 +145,19 @@ pub struct TransportOptions {
     pub repeats: usize,
     /// Weight updates timed per transport.
     pub broadcasts: usize,
+    /// Also measure gRPC over TLS with these PEM files.
+    pub tls: Option<BenchTls>,
+}
+
+/// PEM files for the TLS measurement.
+#[derive(Debug, Clone)]
+pub struct BenchTls {
+    /// Server certificate (valid for 127.0.0.1).
+    pub cert: Vec<u8>,
+    /// Its key.
+    pub key: Vec<u8>,
+    /// The CA that signed it.
+    pub ca: Vec<u8>,
 }
 
 fn now_ns() -> u64 {
@@ -242,6 +259,7 @@ fn grpc(
     opts: &TransportOptions,
     chunk: &ExperienceChunk,
     weights: &[u8],
+    tls: Option<&BenchTls>,
 ) -> Result<(Vec<f64>, Vec<f64>), LearnerError> {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -265,16 +283,30 @@ fn grpc(
         let svc = LearnerServer::new(sink)
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let mut server = crate::service::server_builder();
+        let mut ep = crate::service::endpoint(&format!(
+            "{}://{addr}",
+            if tls.is_some() { "https" } else { "http" }
+        ))
+        .map_err(usage)?;
+        if let Some(t) = tls {
+            let id = tonic::transport::Identity::from_pem(&t.cert, &t.key);
+            server = server
+                .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
+                .map_err(usage)?;
+            ep = ep
+                .tls_config(
+                    tonic::transport::ClientTlsConfig::new()
+                        .ca_certificate(tonic::transport::Certificate::from_pem(&t.ca)),
+                )
+                .map_err(usage)?;
+        }
         tokio::spawn(
-            crate::service::server_builder()
+            server
                 .add_service(svc)
                 .serve_with_incoming(crate::service::incoming(listener)),
         );
-        let ch = crate::service::endpoint(&format!("http://{addr}"))
-            .map_err(usage)?
-            .connect()
-            .await
-            .map_err(usage)?;
+        let ch = ep.connect().await.map_err(usage)?;
         let mut client = LearnerClient::new(ch)
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES);
@@ -460,7 +492,11 @@ pub fn transport(opts: &TransportOptions) -> Result<TransportReport, LearnerErro
             mb_per_s: m.median / per as f64 * chunk_bytes as f64 / 1e6,
         }
     };
-    let (g_rates, g_lat) = grpc(opts, &chunk, &weights)?;
+    let (g_rates, g_lat) = grpc(opts, &chunk, &weights, None)?;
+    let tls = match &opts.tls {
+        Some(t) => Some(grpc(opts, &chunk, &weights, Some(t))?),
+        None => None,
+    };
     let (s_rates, s_lat) = shm(opts, &chunk, &weights)?;
     Ok(TransportReport {
         scenario: opts.scenario.name.clone(),
@@ -469,9 +505,11 @@ pub fn transport(opts: &TransportOptions) -> Result<TransportReport, LearnerErro
         weights_bytes: weights.len(),
         grpc: ingest(g_rates),
         shm: ingest(s_rates),
+        grpc_tls: tls.as_ref().map(|(r, _)| ingest(r.clone())),
         broadcast_latency_us: Broadcast {
             grpc: Percentiles::of(g_lat),
             shm: Percentiles::of(s_lat),
+            grpc_tls: tls.map(|(_, l)| Percentiles::of(l)),
         },
     })
 }

@@ -34,7 +34,9 @@ def main() -> int:
     if a.ca:
         with open(a.ca, "rb") as f:
             creds = grpc.ssl_channel_credentials(root_certificates=f.read())
-        channel = grpc.secure_channel(a.target, creds)
+        # The learner's certificate names localhost (and 127.0.0.1); check it by name.
+        channel = grpc.secure_channel(
+            a.target, creds, options=(("grpc.ssl_target_name_override", "localhost"),))
     else:
         channel = grpc.insecure_channel(a.target)
     md = []

@@ -134,7 +134,14 @@ pub fn wait_for<T>(timeout: std::time::Duration, mut f: impl FnMut() -> Option<T
 
 /// `maca status --learner URL --json`, parsed; `None` while the learner does not answer.
 pub fn status(url: &str) -> Option<serde_json::Value> {
-    let out = maca(&["status", "--learner", url, "--json"]);
+    status_with(url, &[])
+}
+
+/// [`status`] with more flags (`--token-file`, `--tls-ca`, ...).
+pub fn status_with(url: &str, extra: &[&str]) -> Option<serde_json::Value> {
+    let mut args = vec!["status", "--learner", url, "--json"];
+    args.extend_from_slice(extra);
+    let out = maca(&args);
     if !out.status.success() {
         return None;
     }

@@ -127,6 +127,9 @@ fn silent_sockets_long_names_and_unread_streams_do_not_starve_a_worker() {
     );
     assert!(silent.len() > 10_000, "only {} connections", silent.len());
     assert!(fds(pid) < 1_000, "learner holds {} descriptors", fds(pid));
+    // The 128 that were let in hold their slots until their 2 s handshake deadline; then the
+    // slots are free again (the rest were closed as they came).
+    std::thread::sleep(Duration::from_secs(3));
 
     // Long names are refused before they reach the status message.
     let long = "h".repeat(1 << 20);
@@ -357,4 +360,153 @@ fn a_failing_checkpoint_write_pauses_checkpoints_and_training_goes_on() {
         .expect("learner exits");
     assert!(code.success(), "{code:?}\n{}", l.output());
     drop(w);
+}
+
+/// TLS with a run token: the worker and `maca status` get in with the CA and the token; a
+/// client without the token is refused on every RPC, and so is a plaintext one; the Python
+/// client built from proto/ connects with them and is refused without. With
+/// `--tls-client-ca` a client certificate is required too.
+#[test]
+fn tls_and_a_token_admit_workers_and_status_and_refuse_everyone_else() {
+    let _g = serial();
+    let (_t, dir) = tmp();
+    let sec = dir.join("secrets");
+    let out = maca_tests::maca_ok(&["certs", "--out", sec.to_str().unwrap()]);
+    assert!(out.contains("127.0.0.1"), "{out}");
+    let f = |n: &str| sec.join(n).to_str().unwrap().to_owned();
+    let (ca, cert, key, token) = (f("ca.pem"), f("learner.pem"), f("learner.key"), f("token"));
+    // The secrets are the owner's only.
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(&token).unwrap().permissions().mode();
+    assert_eq!(mode & 0o077, 0, "token mode {mode:o}");
+    // Running `maca certs` again does not overwrite them.
+    assert!(!maca_tests::maca(&["certs", "--out", sec.to_str().unwrap()]).status.success());
+
+    let (l, plain_url) = learner(
+        &dir,
+        "127.0.0.1:0",
+        "grpc",
+        &[
+            "--scenario",
+            "2u1o",
+            "--tls-cert",
+            &cert,
+            "--tls-key",
+            &key,
+            "--token-file",
+            &token,
+        ],
+    );
+    let url = plain_url.replace("http://", "https://");
+    let creds = ["--tls-ca", ca.as_str(), "--token-file", token.as_str()];
+    let w = worker_with(&dir, &url, "grpc", "tls-worker", &creds);
+    let s = wait_for(Duration::from_secs(120), || {
+        maca_tests::status_with(&url, &creds).filter(|s| u(s, "updates") > 0)
+    })
+    .unwrap_or_else(|| panic!("no training over TLS:\n{}\n{}", l.output(), w.output()));
+    assert_eq!(hosts(&s), ["tls-worker"]);
+
+    // maca status: without the token, and in plaintext, refused with a reason.
+    let no_token = maca_tests::maca(&["status", "--learner", &url, "--tls-ca", &ca]);
+    assert!(!no_token.status.success());
+    let e = String::from_utf8_lossy(&no_token.stderr);
+    assert!(e.contains("token"), "{e}");
+    assert!(maca_tests::status(&plain_url).is_none());
+
+    // Every RPC of a client with TLS but no token is UNAUTHENTICATED.
+    let pem = std::fs::read(&ca).unwrap();
+    let codes = {
+        let url = url.clone();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async move {
+            let tls = tonic::transport::ClientTlsConfig::new()
+                .ca_certificate(tonic::transport::Certificate::from_pem(pem));
+            let ch = tonic::transport::Endpoint::from_shared(url)
+                .unwrap()
+                .tls_config(tls)
+                .unwrap()
+                .connect()
+                .await
+                .unwrap();
+            let mut c = maca_proto::v1::learner_client::LearnerClient::new(ch);
+            let hello = WorkerHello {
+                host: "intruder".into(),
+                envs: 1,
+                protocol: maca_proto::PROTOCOL_VERSION,
+                ..Default::default()
+            };
+            vec![
+                c.register(hello).await.map(|_| ()).unwrap_err().code(),
+                c.get_status(StatusRequest {})
+                    .await
+                    .map(|_| ())
+                    .unwrap_err()
+                    .code(),
+                c.watch_status(maca_proto::v1::WatchStatusRequest { interval_ms: 100 })
+                    .await
+                    .map(|_| ())
+                    .unwrap_err()
+                    .code(),
+                c.subscribe_policy(PolicyRequest {
+                    worker_id: 0,
+                    after_version: 0,
+                    weights: true,
+                })
+                .await
+                .map(|_| ())
+                .unwrap_err()
+                .code(),
+                c.push_experience(tokio_stream_iter(vec![chunk_2u1o_tagged(1)]))
+                    .await
+                    .map(|_| ())
+                    .unwrap_err()
+                    .code(),
+            ]
+        })
+    };
+    assert!(
+        codes.iter().all(|c| *c == tonic::Code::Unauthenticated),
+        "{codes:?}"
+    );
+
+    // The Python client from proto/: refused without the token, served with it.
+    if let Some(text) = python_client(&dir, &url, &["--ca", &ca, "--token", &token]) {
+        assert!(
+            text.contains("status without token: UNAUTHENTICATED"),
+            "{text}"
+        );
+        assert!(text.contains("scenario=2u1o"), "{text}");
+        assert!(text.contains("no key: PERMISSION_DENIED"), "{text}");
+    }
+    drop((l, w));
+
+    // Mutual TLS: a client certificate signed by the CA is required.
+    let (l, plain_url) = learner(
+        &dir,
+        "127.0.0.1:0",
+        "grpc",
+        &[
+            "--scenario",
+            "2u1o",
+            "--tls-cert",
+            &cert,
+            "--tls-key",
+            &key,
+            "--tls-client-ca",
+            &ca,
+        ],
+    );
+    let url = plain_url.replace("http://", "https://");
+    assert!(maca_tests::status_with(&url, &["--tls-ca", &ca]).is_none());
+    let (ccert, ckey) = (f("client.pem"), f("client.key"));
+    let mutual = ["--tls-ca", ca.as_str(), "--tls-cert", &ccert, "--tls-key", &ckey];
+    let w = worker_with(&dir, &url, "grpc", "mtls-worker", &mutual);
+    wait_for(Duration::from_secs(120), || {
+        maca_tests::status_with(&url, &mutual).filter(|s| u(s, "updates") > 0)
+    })
+    .unwrap_or_else(|| panic!("no training over mutual TLS:\n{}\n{}", l.output(), w.output()));
+    drop((l, w));
 }

@@ -13,7 +13,6 @@ use std::time::{Duration, Instant};
 use common::*;
 use maca_tests::{Proc, status, wait_for};
 use serde_json::Value;
-use std::path::Path;
 
 #[test]
 fn grpc_workers_train_survive_sigkill_and_malformed_chunks_are_refused() {
@@ -285,48 +284,13 @@ fn maca_train_starts_a_learner_and_local_workers_and_remote_ones_may_join() {
 /// package a failure instead of a skip).
 #[test]
 fn a_python_client_built_from_the_proto_reads_status_and_is_refused_garbage() {
-    let has = std::process::Command::new("python3")
-        .args(["-c", "import grpc, grpc_tools"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !has {
-        assert!(
-            std::env::var_os("MACA_REQUIRE_PYTHON_GRPC").is_none(),
-            "python3 with grpcio and grpcio-tools is required (pip install grpcio grpcio-tools)"
-        );
-        eprintln!("skipped: python3 with grpcio and grpcio-tools not installed");
-        return;
-    }
     let _g = serial();
     let (_t, dir) = tmp();
     let (l, url) = learner(&dir, "127.0.0.1:0", "grpc", &["--scenario", "3u1o"]);
-    let proto = Path::new(env!("CARGO_MANIFEST_DIR")).join("../proto");
-    let gen_dir = dir.join("py");
-    std::fs::create_dir_all(&gen_dir).unwrap();
-    let st = std::process::Command::new("python3")
-        .args(["-m", "grpc_tools.protoc", "-I"])
-        .arg(&proto)
-        .arg(format!("--python_out={}", gen_dir.display()))
-        .arg(format!("--grpc_python_out={}", gen_dir.display()))
-        .arg(proto.join("maca/v1/learner.proto"))
-        .status()
-        .unwrap();
-    assert!(st.success(), "protoc (grpc_tools) failed");
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("py/client.py");
-    let out = std::process::Command::new("python3")
-        .arg(&script)
-        .arg(url.trim_start_matches("http://"))
-        .args(["--protocol", &maca_proto::PROTOCOL_VERSION.to_string()])
-        .env("PYTHONPATH", &gen_dir)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        out.status.success(),
-        "python client failed:\n{text}\n{}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        l.output()
-    );
+    let Some(text) = python_client(&dir, &url, &[]) else {
+        return;
+    };
+    assert!(text.contains("status without token: OK"), "{text}\n{}", l.output());
     assert!(text.contains("scenario=3u1o"), "{text}");
     assert!(text.contains("garbage: INVALID_ARGUMENT"), "{text}");
     assert!(text.contains("other worker: PERMISSION_DENIED"), "{text}");

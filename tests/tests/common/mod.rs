@@ -237,3 +237,52 @@ pub fn chunk_2u1o_tagged(worker: u64) -> ExperienceChunk {
         ..Default::default()
     }
 }
+
+/// Runs tests/py/client.py (stubs generated from proto/ by grpc_tools) against `url` with
+/// `extra` flags and returns its stdout; `None` when python3 with grpcio is missing and
+/// `MACA_REQUIRE_PYTHON_GRPC` is unset (CI sets it).
+pub fn python_client(dir: &Path, url: &str, extra: &[&str]) -> Option<String> {
+    let has = std::process::Command::new("python3")
+        .args(["-c", "import grpc, grpc_tools"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !has {
+        assert!(
+            std::env::var_os("MACA_REQUIRE_PYTHON_GRPC").is_none(),
+            "python3 with grpcio and grpcio-tools is required (pip install grpcio grpcio-tools)"
+        );
+        eprintln!("skipped: python3 with grpcio and grpcio-tools not installed");
+        return None;
+    }
+    let proto = Path::new(env!("CARGO_MANIFEST_DIR")).join("../proto");
+    let gen_dir = dir.join("py");
+    std::fs::create_dir_all(&gen_dir).unwrap();
+    let st = std::process::Command::new("python3")
+        .args(["-m", "grpc_tools.protoc", "-I"])
+        .arg(&proto)
+        .arg(format!("--python_out={}", gen_dir.display()))
+        .arg(format!("--grpc_python_out={}", gen_dir.display()))
+        .arg(proto.join("maca/v1/learner.proto"))
+        .status()
+        .unwrap();
+    assert!(st.success(), "protoc (grpc_tools) failed");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("py/client.py");
+    let target = url
+        .trim_start_matches("http://")
+        .trim_start_matches("https://");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(target)
+        .args(["--protocol", &maca_proto::PROTOCOL_VERSION.to_string()])
+        .args(extra)
+        .env("PYTHONPATH", &gen_dir)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "python client failed:\n{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(text)
+}
