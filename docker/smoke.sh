@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Brings the compose stack up with 4 workers, checks the status shows them all training, stops
+# Brings the compose stack up (TLS and a run token from `maca certs`) with 4 workers, checks the status shows them all training, stops
 # one worker container, checks training goes on and the status drops it, and tears down.
 #
 #   docker/smoke.sh [debug|release]     (default: debug, which CI has built already)
@@ -8,25 +8,35 @@ cd "$(dirname "$0")/.."
 profile="${1:-debug}"
 docker/build-image.sh "$profile"
 maca="target/$profile/maca"
-export MACA_PORT="${MACA_PORT:-50061}" MACA_RUN="smoke-$$" MACA_SCENARIO=2u1o MACA_ENVS=4
+secrets=$(mktemp -d)
+export MACA_PORT="${MACA_PORT:-50061}" MACA_RUN="smoke-$$" MACA_SCENARIO=2u1o MACA_ENVS=4 \
+  MACA_SECRETS="$secrets"
 project="macasmoke$$"
 compose() { docker-compose -p "$project" -f docker-compose.yml "$@"; }
-cleanup() { compose down -v --remove-orphans >/dev/null 2>&1 || true; }
+cleanup() { compose down -v --remove-orphans >/dev/null 2>&1 || true; rm -rf "$secrets"; }
 trap cleanup EXIT
-url="http://127.0.0.1:$MACA_PORT"
+url="https://127.0.0.1:$MACA_PORT"
+auth=(--tls-ca "$secrets/ca.pem" --token-file "$secrets/token")
 field() { python3 -c "import json,sys; s=json.load(sys.stdin); print($1)"; }
 wait_for() { # wait_for SECONDS PYTHON-EXPR-ON-s
   local end=$((SECONDS + $1))
   while [ $SECONDS -lt $end ]; do
-    if s=$("$maca" status --learner "$url" --json 2>/dev/null) && \
+    if s=$("$maca" status --learner "$url" "${auth[@]}" --json 2>/dev/null) && \
        [ "$(echo "$s" | field "$2")" = "True" ]; then echo "$s"; return 0; fi
     sleep 1
   done
   echo "timed out waiting for: $2" >&2; compose logs --tail 30 >&2; return 1
 }
+"$maca" certs --out "$secrets" >/dev/null
 compose up -d --scale rollout-worker=4
 s=$(wait_for 120 "len(s['workers']) == 4 and s['updates'] > 0")
 echo "4 workers, updates $(echo "$s" | field "s['updates']")"
+# The stack is secured: without the token, or in plaintext, the learner answers nothing.
+if "$maca" status --learner "$url" --tls-ca "$secrets/ca.pem" >/dev/null 2>&1 ||
+   "$maca" status --learner "http://127.0.0.1:$MACA_PORT" >/dev/null 2>&1; then
+  echo "the learner answered a client without the token or without TLS" >&2; exit 1
+fi
+echo "refused without token and without TLS"
 # sed, not head: head closing the pipe early would make docker-compose die of SIGPIPE,
 # which pipefail turns into a failure.
 victim=$(compose ps -q rollout-worker | sed -n 1p)

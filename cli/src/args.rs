@@ -159,8 +159,12 @@ pub(crate) struct CertsArgs {
     #[arg(long)]
     pub(crate) name: Vec<String>,
     /// Replace files that exist (otherwise they are kept and the command fails).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "if_missing")]
     pub(crate) force: bool,
+    /// Do nothing (and succeed) when the folder already holds a complete set, as a container
+    /// that runs at every start needs.
+    #[arg(long)]
+    pub(crate) if_missing: bool,
 }
 
 #[derive(Debug, Args)]

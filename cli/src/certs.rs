@@ -107,7 +107,31 @@ pub(crate) fn generate(extra: &[String]) -> Result<Material> {
     })
 }
 
+/// The files `maca certs` writes.
+const FILES: [&str; 6] = [
+    "ca.pem",
+    "learner.pem",
+    "learner.key",
+    "client.pem",
+    "client.key",
+    "token",
+];
+
 pub(crate) fn run(args: &CertsArgs) -> Result<()> {
+    if args.if_missing {
+        let present = FILES.iter().filter(|f| args.out.join(f).is_file()).count();
+        if present == FILES.len() {
+            println!("kept the certificates and token in {}", args.out.display());
+            return Ok(());
+        }
+        if present > 0 {
+            bail!(
+                "{} holds only some of {}: remove them or pass --force",
+                args.out.display(),
+                FILES.join(", ")
+            );
+        }
+    }
     let m = generate(&args.name)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;

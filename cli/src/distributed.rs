@@ -162,6 +162,8 @@ pub(crate) fn run(
         limits: maca_learner::guard::ConnectionLimits::default(),
         token: None,
         tls: maca_learner::auth::ServerTls::default(),
+        metrics_listen: None,
+        metrics_addr_file: None,
     };
     let workers = Arc::new(Mutex::new(Workers::default()));
     let done = Arc::new(AtomicBool::new(false));

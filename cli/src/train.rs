@@ -412,6 +412,7 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
         stop_at_failure: Some(args.target),
         out: Some(out.clone()),
         resume: false,
+        resume_if_any: false,
         seed: args.seed,
         envs: 16,
         eas: None,

@@ -18,6 +18,7 @@ pub mod error;
 pub mod guard;
 pub mod limiter;
 pub mod process;
+pub mod prom;
 pub mod replay;
 pub mod run;
 pub mod service;

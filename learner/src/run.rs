@@ -99,6 +99,15 @@ pub struct TrainFlags {
     /// come from it).
     #[arg(long, requires = "out", env = "MACA_RESUME")]
     pub resume: bool,
+    /// Continue when --out holds a checkpoint, start a new run when it holds none: what a
+    /// service restarted by its supervisor (compose, Swarm, Kubernetes) wants.
+    #[arg(
+        long,
+        requires = "out",
+        conflicts_with = "resume",
+        env = "MACA_RESUME_IF_ANY"
+    )]
+    pub resume_if_any: bool,
     /// Master seed (networks, sampling, environment seeds); recorded in config.toml.
     #[arg(long, default_value_t = 0, env = "MACA_SEED")]
     pub seed: u64,
@@ -277,7 +286,9 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
             PathBuf::from("runs").join(format!("{name}-{algo}-{stamp}"))
         }
     };
-    let resumed = if flags.resume {
+    let resume_flag =
+        flags.resume || (flags.resume_if_any && out.join("checkpoint").join("LATEST").is_file());
+    let resumed = if resume_flag {
         let l = checkpoint::load_latest(&out).map_err(|e| {
             usage(format!(
                 "--resume: no usable checkpoint under {}: {e}",

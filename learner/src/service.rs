@@ -136,6 +136,10 @@ pub struct ServiceOptions {
     pub token: Option<String>,
     /// TLS certificate, key and client CA.
     pub tls: crate::auth::ServerTls,
+    /// Where to serve Prometheus metrics (`GET /metrics`), if anywhere.
+    pub metrics_listen: Option<SocketAddr>,
+    /// Where to write the bound metrics address.
+    pub metrics_addr_file: Option<PathBuf>,
 }
 
 /// Wire form of a layout.
@@ -183,6 +187,85 @@ struct WorkerEntry {
     subscribed: bool,
 }
 
+/// Why a chunk was refused (the `reason` label of `maca_chunks_refused_total`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// Not tagged with a registered worker id.
+    UnknownWorker,
+    /// Tagged with a policy version the learner never published.
+    PolicyVersion,
+    /// Sizes, flags, finiteness or action range wrong.
+    Malformed,
+    /// A reward or observation outside what the scenario can produce.
+    OutOfBounds,
+    /// An episode summary that cannot be.
+    Summary,
+    /// Tagged with another worker's id than the stream's key.
+    WrongWorker,
+    /// Bytes that are not an ExperienceChunk.
+    NotAChunk,
+}
+
+impl Refusal {
+    /// Every reason, in label order.
+    pub const ALL: [Refusal; 7] = [
+        Refusal::UnknownWorker,
+        Refusal::PolicyVersion,
+        Refusal::Malformed,
+        Refusal::OutOfBounds,
+        Refusal::Summary,
+        Refusal::WrongWorker,
+        Refusal::NotAChunk,
+    ];
+
+    /// The label.
+    pub fn label(self) -> &'static str {
+        match self {
+            Refusal::UnknownWorker => "unknown_worker",
+            Refusal::PolicyVersion => "policy_version",
+            Refusal::Malformed => "malformed",
+            Refusal::OutOfBounds => "out_of_bounds",
+            Refusal::Summary => "episode_summary",
+            Refusal::WrongWorker => "wrong_worker",
+            Refusal::NotAChunk => "not_a_chunk",
+        }
+    }
+}
+
+/// Refusal counts by reason, and their log lines: at most one per reason per second, with the
+/// number suppressed since, so a client that sends garbage in a loop cannot flood the log.
+#[derive(Debug, Default)]
+pub struct Refusals {
+    counts: [AtomicU64; 7],
+    logged: Mutex<[Option<(Instant, u64)>; 7]>,
+}
+
+impl Refusals {
+    fn note(&self, reason: Refusal, worker: u64, msg: &str) {
+        let k = reason as usize;
+        let total = self.counts[k].fetch_add(1, Ordering::Relaxed) + 1;
+        let Ok(mut logged) = self.logged.lock() else {
+            return;
+        };
+        let due = logged[k].is_none_or(|(t, _)| t.elapsed() >= Duration::from_secs(1));
+        if due {
+            let suppressed = logged[k].map_or(0, |(_, at)| total - at - 1);
+            logged[k] = Some((Instant::now(), total));
+            tracing::warn!(
+                worker,
+                reason = reason.label(),
+                suppressed,
+                "refused a chunk: {msg}"
+            );
+        }
+    }
+
+    /// Refusals so far, by reason.
+    pub fn counts(&self) -> [(Refusal, u64); 7] {
+        Refusal::ALL.map(|r| (r, self.counts[r as usize].load(Ordering::Relaxed)))
+    }
+}
+
 /// State shared by the RPC handlers and the shm threads.
 #[derive(Debug)]
 pub struct State {
@@ -205,6 +288,8 @@ pub struct State {
     chunks_refused: AtomicU64,
     chunks_accepted: AtomicU64,
     workers_lost: AtomicU64,
+    refusals: Refusals,
+    connections: Mutex<Option<Arc<crate::guard::ConnectionStats>>>,
     observers: Arc<std::sync::atomic::AtomicUsize>,
     policy: watch::Receiver<Arc<PolicyUpdate>>,
     shutdown: watch::Receiver<bool>,
@@ -244,37 +329,46 @@ impl State {
     /// Checks a chunk from `transport` and turns it into experience for the driver. A refusal
     /// is counted and logged, and nothing of the chunk is kept.
     pub fn accept(&self, c: &ExperienceChunk) -> Result<Experience, Status> {
-        let refuse = |msg: String| {
+        let refuse_for = |reason: Refusal, msg: String| {
             self.chunks_refused.fetch_add(1, Ordering::Relaxed);
             if let Ok(mut w) = self.workers.lock()
                 && let Some(e) = w.get_mut(&c.worker_id)
             {
                 e.chunks_refused += 1;
             }
-            tracing::warn!(worker = c.worker_id, seq = c.seq, "refused a chunk: {msg}");
+            self.refusals.note(reason, c.worker_id, &msg);
             Status::invalid_argument(msg)
         };
+        let refuse = |msg: String| refuse_for(Refusal::Summary, msg);
         let known = self
             .workers
             .lock()
             .map(|w| w.contains_key(&c.worker_id))
             .unwrap_or(false);
         if !known {
-            return Err(refuse(format!(
-                "unknown worker {}: call Register first and tag chunks with the worker_id it returns",
-                c.worker_id
-            )));
+            return Err(refuse_for(
+                Refusal::UnknownWorker,
+                format!(
+                    "unknown worker {}: call Register first and tag chunks with the worker_id it returns",
+                    c.worker_id
+                ),
+            ));
         }
         let current = self.current_version();
         if c.policy_version > current {
-            return Err(refuse(format!(
-                "policy version {} is newer than the learner's {current}",
-                c.policy_version
-            )));
+            return Err(refuse_for(
+                Refusal::PolicyVersion,
+                format!(
+                    "policy version {} is newer than the learner's {current}",
+                    c.policy_version
+                ),
+            ));
         }
         let chunk = decode_chunk(c, self.n, self.dim)
-            .and_then(|chunk| chunk.check_values(&self.bounds).map(|()| chunk))
-            .map_err(|e| refuse(e.to_string()))?;
+            .map_err(|e| refuse_for(Refusal::Malformed, e.to_string()))?;
+        chunk
+            .check_values(&self.bounds)
+            .map_err(|e| refuse_for(Refusal::OutOfBounds, e.to_string()))?;
         let ends = chunk
             .terminated
             .iter()
@@ -616,7 +710,9 @@ impl Learner for LearnerService {
                     if e.code() == tonic::Code::Internal || e.code() == tonic::Code::InvalidArgument
                     {
                         self.state.chunks_refused.fetch_add(1, Ordering::Relaxed);
-                        tracing::warn!("refused a malformed message: {}", e.message());
+                        self.state
+                            .refusals
+                            .note(Refusal::NotAChunk, bound, e.message());
                         return Err(Status::invalid_argument(format!(
                             "not an ExperienceChunk: {}",
                             e.message()
@@ -627,10 +723,10 @@ impl Learner for LearnerService {
             };
             if c.worker_id != bound {
                 self.state.chunks_refused.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!(
-                    worker = bound,
-                    tagged = c.worker_id,
-                    "refused a chunk tagged with another worker's id"
+                self.state.refusals.note(
+                    Refusal::WrongWorker,
+                    bound,
+                    &format!("a chunk tagged with worker {}'s id", c.worker_id),
                 );
                 return Err(Status::permission_denied(format!(
                     "this stream belongs to worker {bound}; a chunk tagged {} is refused",
@@ -791,8 +887,10 @@ fn shm_experience_loop(state: &State, names: &ShmNames, max_workers: usize, stop
                 }
                 Err(e) => {
                     state.chunks_refused.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!(
-                        "refused a shared-memory sample that is not an ExperienceChunk: {e}"
+                    state.refusals.note(
+                        Refusal::NotAChunk,
+                        0,
+                        &format!("a shared-memory sample: {e}"),
                     );
                 }
             },
@@ -936,6 +1034,8 @@ pub fn serve(
         chunks_refused: AtomicU64::new(0),
         chunks_accepted: AtomicU64::new(0),
         workers_lost: AtomicU64::new(0),
+        refusals: Refusals::default(),
+        connections: Mutex::new(None),
         observers: Arc::new(std::sync::atomic::AtomicUsize::new(0)),
         policy: policy_rx,
         shutdown: shutdown_rx,
@@ -978,12 +1078,17 @@ pub fn serve(
         }
         let (health_reporter, health) = tonic_health::server::health_reporter();
         let mut shutdown = state.shutdown.clone();
-        let limits = opts.limits;
+        let (incoming, stats) = {
+            let _rt = rt.enter();
+            crate::guard::guarded_incoming(listener, opts.limits)
+        };
+        if let Ok(mut c) = state.connections.lock() {
+            *c = Some(stats);
+        }
         rt.spawn(async move {
             health_reporter
                 .set_serving::<LearnerServer<LearnerService>>()
                 .await;
-            let (incoming, _stats) = crate::guard::guarded_incoming(listener, limits);
             let r = builder
                 .add_service(health)
                 .add_service(reflection)
@@ -1004,6 +1109,34 @@ pub fn serve(
         })?;
     }
     tracing::info!(%addr, run = %opts.run_id, shm = opts.shm, "learner listening");
+    if let Some(maddr) = opts.metrics_listen {
+        let l = rt
+            .block_on(tokio::net::TcpListener::bind(maddr))
+            .map_err(|e| {
+                LearnerError::Usage(format!("cannot listen on --metrics-listen {maddr}: {e}"))
+            })?;
+        let bound = l
+            .local_addr()
+            .map_err(|e| LearnerError::Usage(format!("metrics socket: {e}")))?;
+        if let Some(path) = &opts.metrics_addr_file {
+            std::fs::write(path, format!("{bound}\n")).map_err(|e| LearnerError::Io {
+                path: path.display().to_string(),
+                source: e,
+            })?;
+        }
+        let exporter = Arc::new(crate::prom::Exporter::new());
+        rt.spawn(crate::prom::serve(l, Arc::clone(&exporter)));
+        let state = Arc::clone(&state);
+        rt.spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_secs(1));
+            loop {
+                tick.tick().await;
+                let conns = state.connections.lock().ok().and_then(|c| c.clone());
+                exporter.update(&state.status(), &state.refusals.counts(), conns.as_deref());
+            }
+        });
+        tracing::info!(addr = %bound, "Prometheus metrics at http://{bound}/metrics");
+    }
 
     // Workers that registered but never opened their policy stream are dropped after 10 s.
     {

@@ -33,7 +33,20 @@ fn a_worker_with_300_envs_does_not_freeze_the_learner() {
 fn absurd_values_are_refused_and_the_learner_keeps_training() {
     let _g = serial();
     let (_t, dir) = tmp();
-    let (mut l, url) = learner(&dir, "127.0.0.1:0", "grpc", &["--scenario", "2u1o"]);
+    let maddr = dir.join("metrics-addr");
+    let (mut l, url) = learner(
+        &dir,
+        "127.0.0.1:0",
+        "grpc",
+        &[
+            "--scenario",
+            "2u1o",
+            "--metrics-listen",
+            "127.0.0.1:0",
+            "--metrics-addr-file",
+            maddr.to_str().unwrap(),
+        ],
+    );
     let w = worker(&dir, &url, "grpc", "w");
     until(&url, "training", 120, &[&l, &w], |s| u(s, "updates") > 0);
     let key = register(&url);
@@ -77,6 +90,21 @@ fn absurd_values_are_refused_and_the_learner_keeps_training() {
     let s = until(&url, "training to go on", 60, &[&l], |s| {
         u(s, "updates") > updates + 50
     });
+    // The refusals by reason, and the training counters, on /metrics for Prometheus.
+    let maddr = std::fs::read_to_string(&maddr).unwrap().trim().to_owned();
+    let text = wait_for(Duration::from_secs(10), || {
+        let t = http_get(&maddr, "/metrics");
+        t.contains("maca_chunks_refused_total{reason=\"out_of_bounds\"} 6")
+            .then_some(t)
+    })
+    .unwrap_or_else(|| panic!("metrics: {}", http_get(&maddr, "/metrics")));
+    assert!(
+        text.contains("maca_chunks_refused_total{reason=\"episode_summary\"} 2"),
+        "{text}"
+    );
+    assert!(text.contains("maca_worker_policy_lag{worker="), "{text}");
+    assert!(text.contains("# TYPE maca_updates_total counter"), "{text}");
+    assert!(http_get(&maddr, "/other").starts_with("HTTP/1.1 404"));
     let ret = s["recent_return"].as_f64().unwrap();
     assert!(ret.abs() < 1_000.0, "recent return {ret}");
     assert!(
@@ -271,6 +299,7 @@ fn same_named_shm_runs_are_isolated_and_a_live_run_id_is_refused() {
 /// interrupted saves left.
 #[test]
 fn resume_keeps_best_and_removes_unfinished_checkpoints() {
+    let _g = serial();
     let (_t, dir) = tmp();
     let run = dir.join("run");
     let args = |extra: &[&str]| {
@@ -380,7 +409,11 @@ fn tls_and_a_token_admit_workers_and_status_and_refuse_everyone_else() {
     let mode = std::fs::metadata(&token).unwrap().permissions().mode();
     assert_eq!(mode & 0o077, 0, "token mode {mode:o}");
     // Running `maca certs` again does not overwrite them.
-    assert!(!maca_tests::maca(&["certs", "--out", sec.to_str().unwrap()]).status.success());
+    assert!(
+        !maca_tests::maca(&["certs", "--out", sec.to_str().unwrap()])
+            .status
+            .success()
+    );
 
     let (l, plain_url) = learner(
         &dir,
@@ -483,9 +516,11 @@ fn tls_and_a_token_admit_workers_and_status_and_refuse_everyone_else() {
     }
     drop((l, w));
 
-    // Mutual TLS: a client certificate signed by the CA is required.
+    // Mutual TLS: a client certificate signed by the CA is required (a run folder of its own).
+    let mdir = dir.join("mtls");
+    std::fs::create_dir_all(&mdir).unwrap();
     let (l, plain_url) = learner(
-        &dir,
+        &mdir,
         "127.0.0.1:0",
         "grpc",
         &[
@@ -502,11 +537,37 @@ fn tls_and_a_token_admit_workers_and_status_and_refuse_everyone_else() {
     let url = plain_url.replace("http://", "https://");
     assert!(maca_tests::status_with(&url, &["--tls-ca", &ca]).is_none());
     let (ccert, ckey) = (f("client.pem"), f("client.key"));
-    let mutual = ["--tls-ca", ca.as_str(), "--tls-cert", &ccert, "--tls-key", &ckey];
-    let w = worker_with(&dir, &url, "grpc", "mtls-worker", &mutual);
+    let mutual = [
+        "--tls-ca",
+        ca.as_str(),
+        "--tls-cert",
+        &ccert,
+        "--tls-key",
+        &ckey,
+    ];
+    let w = worker_with(&mdir, &url, "grpc", "mtls-worker", &mutual);
     wait_for(Duration::from_secs(120), || {
         maca_tests::status_with(&url, &mutual).filter(|s| u(s, "updates") > 0)
     })
-    .unwrap_or_else(|| panic!("no training over mutual TLS:\n{}\n{}", l.output(), w.output()));
+    .unwrap_or_else(|| {
+        panic!(
+            "no training over mutual TLS:\n{}\n{}",
+            l.output(),
+            w.output()
+        )
+    });
     drop((l, w));
+}
+
+/// A plain HTTP/1.1 GET of `path` from `addr`; the whole response as text.
+fn http_get(addr: &str, path: &str) -> String {
+    use std::io::{Read, Write};
+    let Ok(mut s) = std::net::TcpStream::connect(addr) else {
+        return String::new();
+    };
+    let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
+    let _ = write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\n\r\n");
+    let mut out = String::new();
+    let _ = s.read_to_string(&mut out);
+    out
 }

@@ -290,7 +290,11 @@ fn a_python_client_built_from_the_proto_reads_status_and_is_refused_garbage() {
     let Some(text) = python_client(&dir, &url, &[]) else {
         return;
     };
-    assert!(text.contains("status without token: OK"), "{text}\n{}", l.output());
+    assert!(
+        text.contains("status without token: OK"),
+        "{text}\n{}",
+        l.output()
+    );
     assert!(text.contains("scenario=3u1o"), "{text}");
     assert!(text.contains("garbage: INVALID_ARGUMENT"), "{text}");
     assert!(text.contains("other worker: PERMISSION_DENIED"), "{text}");

@@ -68,6 +68,13 @@ struct Args {
     /// Require client certificates signed by this CA (PEM): mutual TLS.
     #[arg(long, env = "MACA_TLS_CLIENT_CA", requires = "tls_cert")]
     tls_client_ca: Option<PathBuf>,
+    /// Serve Prometheus metrics at http://ADDR/metrics (e.g. 127.0.0.1:9464; port 0 picks one,
+    /// written to --metrics-addr-file). Off unless given.
+    #[arg(long, env = "MACA_METRICS_LISTEN")]
+    metrics_listen: Option<SocketAddr>,
+    /// Write the bound metrics address here.
+    #[arg(long, env = "MACA_METRICS_ADDR_FILE", requires = "metrics_listen")]
+    metrics_addr_file: Option<PathBuf>,
 }
 
 fn main() -> Result<()> {
@@ -106,6 +113,8 @@ fn main() -> Result<()> {
             key: args.tls_key.clone(),
             client_ca: args.tls_client_ca.clone(),
         },
+        metrics_listen: args.metrics_listen,
+        metrics_addr_file: args.metrics_addr_file.clone(),
     };
     let out = prepared.opts.out.clone();
     let (driver, summary, report) = serve(prepared, &opts, &stop, |addr| {
