@@ -38,8 +38,13 @@ services:
       - maca_learner_cert
       - maca_learner_key
       - maca_ca
+    # Published on the node that runs the learner (Swarm's routing mesh needs IPVS, which not
+    # every host has; a single learner does not need a load balancer).
     ports:
-      - "${MACA_PORT:-50051}:50051"
+      - target: 50051
+        published: ${MACA_PORT:-50051}
+        protocol: tcp
+        mode: host
     volumes:
       - runs:/runs
     # A learner stopped with SIGTERM writes its final checkpoint and eval.json first.
@@ -52,6 +57,8 @@ services:
       retries: 12
     deploy:
       replicas: 1
+      # Workers find the learner's task by DNS, without a virtual IP (which needs IPVS too).
+      endpoint_mode: dnsrr
       restart_policy:
         condition: on-failure
 

@@ -19,7 +19,9 @@ url="https://127.0.0.1:$MACA_PORT"
 auth=(--tls-ca "$secrets/ca.pem" --token-file "$secrets/token")
 joined=no
 if [ "$(docker info --format '{{.Swarm.LocalNodeState}}')" != "active" ]; then
-  docker swarm init --advertise-addr 127.0.0.1 >/dev/null
+  # Advertise the address of the default route (a loopback one leaves the overlay unusable).
+  addr=$(ip -4 route get 1.1.1.1 2>/dev/null | awk '{for (i = 1; i < NF; i++) if ($i == "src") print $(i + 1)}')
+  docker swarm init ${addr:+--advertise-addr "$addr"} >/dev/null
   joined=yes
 fi
 cleanup() {

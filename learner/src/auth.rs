@@ -31,6 +31,27 @@ pub const WORKER_KEY_HEADER: &str = "x-maca-worker-key";
 /// Shortest run token accepted (bytes, after trimming whitespace).
 pub const MIN_TOKEN_BYTES: usize = 16;
 
+/// `e` and every error below it, joined with ": " (tonic's transport errors say only
+/// "transport error" at the top; the cause, such as a refused connection or a certificate
+/// that does not match, is further down).
+pub fn error_chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        let t = c.to_string();
+        if !s.ends_with(&t) {
+            s.push_str(": ");
+            s.push_str(&t);
+        }
+        cur = c.source();
+    }
+    if !s.contains(": ") {
+        // Some of tonic's errors keep their cause only in the Debug form.
+        s = format!("{s} ({e:?})");
+    }
+    s
+}
+
 /// Equality of two byte strings in time that depends only on their lengths.
 pub fn ct_eq(a: &[u8], b: &[u8]) -> bool {
     if a.len() != b.len() {
@@ -251,10 +272,9 @@ impl ClientFlags {
                 .tls_config(tls)
                 .map_err(|e| LearnerError::Usage(format!("TLS: {e}")))?;
         }
-        let ch = ep
-            .connect()
-            .await
-            .map_err(|e| LearnerError::Usage(format!("no learner answers at {url}: {e}")))?;
+        let ch = ep.connect().await.map_err(|e| {
+            LearnerError::Usage(format!("no learner answers at {url}: {}", error_chain(&e)))
+        })?;
         Ok(
             maca_proto::v1::learner_client::LearnerClient::with_interceptor(
                 ch,

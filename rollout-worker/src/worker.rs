@@ -154,7 +154,10 @@ async fn connect(opts: &WorkerOptions) -> Result<Client, String> {
     if let Some(tls) = opts.tls.config().map_err(|e| e.to_string())? {
         ep = ep.tls_config(tls).map_err(|e| format!("TLS: {e}"))?;
     }
-    let ch = ep.connect().await.map_err(|e| format!("connecting: {e}"))?;
+    let ch = ep
+        .connect()
+        .await
+        .map_err(|e| format!("connecting: {}", maca_learner::auth::error_chain(&e)))?;
     // A fresh registration gets a fresh key.
     opts.credentials.set_worker_key("");
     Ok(
