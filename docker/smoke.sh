@@ -17,16 +17,9 @@ cleanup() { compose down -v --remove-orphans >/dev/null 2>&1 || true; rm -rf "$s
 trap cleanup EXIT
 url="https://127.0.0.1:$MACA_PORT"
 auth=(--tls-ca "$secrets/ca.pem" --token-file "$secrets/token")
-field() { python3 -c "import json,sys; s=json.load(sys.stdin); print($1)"; }
-wait_for() { # wait_for SECONDS PYTHON-EXPR-ON-s
-  local end=$((SECONDS + $1))
-  while [ $SECONDS -lt $end ]; do
-    if s=$("$maca" status --learner "$url" "${auth[@]}" --json 2>/dev/null) && \
-       [ "$(echo "$s" | field "$2")" = "True" ]; then echo "$s"; return 0; fi
-    sleep 1
-  done
-  echo "timed out waiting for: $2" >&2; compose logs --tail 30 >&2; return 1
-}
+on_timeout() { compose logs --tail 30 >&2; }
+# shellcheck source=docker/status-lib.sh
+. docker/status-lib.sh
 "$maca" certs --out "$secrets" >/dev/null
 compose up -d --scale rollout-worker=4
 s=$(wait_for 120 "len(s['workers']) == 4 and s['updates'] > 0")

@@ -35,19 +35,12 @@ cleanup() {
   rm -rf "$secrets"
 }
 trap cleanup EXIT
-field() { python3 -c "import json,sys; s=json.load(sys.stdin); print($1)"; }
-wait_for() { # wait_for SECONDS PYTHON-EXPR-ON-s
-  local end=$((SECONDS + $1))
-  while [ $SECONDS -lt $end ]; do
-    if s=$("$maca" status --learner "$url" "${auth[@]}" --json 2>/dev/null) && \
-       [ "$(echo "$s" | field "$2")" = "True" ]; then echo "$s"; return 0; fi
-    sleep 1
-  done
-  echo "timed out waiting for: $2" >&2
+on_timeout() {
   docker stack ps "$stack" --no-trunc >&2 || true
   docker service logs --tail 30 "${stack}_learner" >&2 || true
-  return 1
 }
+# shellcheck source=docker/status-lib.sh
+. docker/status-lib.sh
 "$maca" certs --out "$secrets" >/dev/null
 docker stack deploy -c docker-compose.yml "$stack" >/dev/null
 s=$(wait_for 180 "len(s['workers']) == 4 and s['updates'] > 0")

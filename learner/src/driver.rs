@@ -380,12 +380,15 @@ impl Driver {
         publish: PublishFn,
     ) -> Self {
         let net = net_config(core.config(), &scenario);
+        let counters = core.counters();
         Self {
             core,
             scenario,
             net,
             opts,
             status: Arc::new(Mutex::new(DriverStatus {
+                // A resumed run shows its restored counters from the start.
+                counters,
                 state: "waiting for data",
                 env_steps: resume.env_steps,
                 episodes: resume.episodes,

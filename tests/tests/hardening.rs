@@ -415,22 +415,14 @@ fn tls_and_a_token_admit_workers_and_status_and_refuse_everyone_else() {
             .success()
     );
 
-    let (l, plain_url) = learner(
-        &dir,
-        "127.0.0.1:0",
-        "grpc",
-        &[
-            "--scenario",
-            "2u1o",
-            "--tls-cert",
-            &cert,
-            "--tls-key",
-            &key,
-            "--token-file",
-            &token,
-        ],
-    );
-    let url = plain_url.replace("http://", "https://");
+    let tls_learner = |d: &std::path::Path, more: &[&str]| {
+        let mut args = vec!["--scenario", "2u1o", "--tls-cert", &cert, "--tls-key", &key];
+        args.extend_from_slice(more);
+        let (l, plain_url) = learner(d, "127.0.0.1:0", "grpc", &args);
+        let url = plain_url.replace("http://", "https://");
+        (l, plain_url, url)
+    };
+    let (l, plain_url, url) = tls_learner(&dir, &["--token-file", &token]);
     let creds = ["--tls-ca", ca.as_str(), "--token-file", token.as_str()];
     let w = worker_with(&dir, &url, "grpc", "tls-worker", &creds);
     let s = wait_for(Duration::from_secs(120), || {
@@ -519,22 +511,7 @@ fn tls_and_a_token_admit_workers_and_status_and_refuse_everyone_else() {
     // Mutual TLS: a client certificate signed by the CA is required (a run folder of its own).
     let mdir = dir.join("mtls");
     std::fs::create_dir_all(&mdir).unwrap();
-    let (l, plain_url) = learner(
-        &mdir,
-        "127.0.0.1:0",
-        "grpc",
-        &[
-            "--scenario",
-            "2u1o",
-            "--tls-cert",
-            &cert,
-            "--tls-key",
-            &key,
-            "--tls-client-ca",
-            &ca,
-        ],
-    );
-    let url = plain_url.replace("http://", "https://");
+    let (l, _, url) = tls_learner(&mdir, &["--tls-client-ca", &ca]);
     assert!(maca_tests::status_with(&url, &["--tls-ca", &ca]).is_none());
     let (ccert, ckey) = (f("client.pem"), f("client.key"));
     let mutual = [
