@@ -319,11 +319,18 @@ fn resume_keeps_best_and_removes_unfinished_checkpoints() {
         a.extend_from_slice(extra);
         a.iter().map(|s| (*s).to_owned()).collect::<Vec<String>>()
     };
-    let first = args(&["30000"]);
+    let first = args(&["12000"]);
     let first: Vec<&str> = first.iter().map(String::as_str).collect();
     maca_tests::maca_ok(&first);
     let best = run.join("best");
     let latest = std::fs::read_to_string(best.join("LATEST")).unwrap();
+    let evals = |p: &std::path::Path| {
+        std::fs::read_to_string(p.join("metrics.csv"))
+            .unwrap()
+            .lines()
+            .count()
+    };
+    let evals_before = evals(&run);
     // A score no policy can beat, as if the first run had found a perfect one.
     let meta_path = best.join(latest.trim()).join("meta.json");
     let mut meta: Value =
@@ -336,10 +343,14 @@ fn resume_keeps_best_and_removes_unfinished_checkpoints() {
     std::fs::create_dir_all(&stale).unwrap();
     std::fs::write(stale.join("model.safetensors"), b"half").unwrap();
 
-    let second = args(&["60000", "--resume"]);
+    let second = args(&["24000", "--resume"]);
     let second: Vec<&str> = second.iter().map(String::as_str).collect();
     maca_tests::maca_ok(&second);
     assert!(!stale.exists(), "the unfinished checkpoint is removed");
+    assert!(
+        evals(&run) > evals_before + 1,
+        "the resumed run evaluated (and could have replaced best/)"
+    );
     assert_eq!(
         std::fs::read_to_string(best.join("LATEST")).unwrap(),
         latest,
