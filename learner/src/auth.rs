@@ -256,32 +256,35 @@ impl ClientFlags {
     }
 
     /// A connected client of the learner at `url` that sends these credentials.
-    pub async fn connect(
-        &self,
-        url: &str,
-    ) -> Result<
-        maca_proto::v1::learner_client::LearnerClient<
-            tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Credentials>,
-        >,
-        LearnerError,
-    > {
-        let mut ep = crate::service::endpoint(url)
-            .map_err(|e| LearnerError::Usage(format!("bad learner URL '{url}': {e}")))?;
-        if let Some(tls) = self.tls().config()? {
-            ep = ep
-                .tls_config(tls)
-                .map_err(|e| LearnerError::Usage(format!("TLS: {e}")))?;
-        }
-        let ch = ep.connect().await.map_err(|e| {
-            LearnerError::Usage(format!("no learner answers at {url}: {}", error_chain(&e)))
-        })?;
-        Ok(
-            maca_proto::v1::learner_client::LearnerClient::with_interceptor(
-                ch,
-                self.credentials()?,
-            ),
-        )
+    pub async fn connect(&self, url: &str) -> Result<Client, LearnerError> {
+        connect(url, &self.tls(), self.credentials()?).await
     }
+}
+
+/// A client of `maca.v1.Learner` whose every call carries [`Credentials`].
+pub type Client = maca_proto::v1::learner_client::LearnerClient<
+    tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Credentials>,
+>;
+
+/// Connects to the learner at `url` with the service's endpoint settings, `tls` when set, and
+/// `credentials` on every call. The error names the cause (a refused connection, a certificate
+/// that does not match), not only tonic's "transport error".
+pub async fn connect(
+    url: &str,
+    tls: &ClientTls,
+    credentials: Credentials,
+) -> Result<Client, LearnerError> {
+    let mut ep = crate::service::endpoint(url)
+        .map_err(|e| LearnerError::Usage(format!("bad learner URL '{url}': {e}")))?;
+    if let Some(tls) = tls.config()? {
+        ep = ep
+            .tls_config(tls)
+            .map_err(|e| LearnerError::Usage(format!("TLS: {e}")))?;
+    }
+    let ch = ep.connect().await.map_err(|e| {
+        LearnerError::Usage(format!("no learner answers at {url}: {}", error_chain(&e)))
+    })?;
+    Ok(maca_proto::v1::learner_client::LearnerClient::with_interceptor(ch, credentials))
 }
 
 /// TLS files of a client (worker, `maca status`).

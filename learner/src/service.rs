@@ -232,7 +232,8 @@ impl Refusal {
     }
 }
 
-/// Refusal counts by reason, and their log lines: at most one per reason per second, with the
+/// Refusal counts by reason (every refusal of the service is counted here, once), and their
+/// log lines: at most one per reason per second, with the
 /// number suppressed since, so a client that sends garbage in a loop cannot flood the log.
 #[derive(Debug, Default)]
 pub struct Refusals {
@@ -260,6 +261,11 @@ impl Refusals {
         }
     }
 
+    /// Refusals so far, all reasons together.
+    pub fn total(&self) -> u64 {
+        self.counts.iter().map(|c| c.load(Ordering::Relaxed)).sum()
+    }
+
     /// Refusals so far, by reason.
     pub fn counts(&self) -> [(Refusal, u64); 7] {
         Refusal::ALL.map(|r| (r, self.counts[r as usize].load(Ordering::Relaxed)))
@@ -285,11 +291,9 @@ pub struct State {
     workers: Mutex<BTreeMap<u64, WorkerEntry>>,
     next_worker: AtomicU64,
     next_env_seed: Arc<AtomicU64>,
-    chunks_refused: AtomicU64,
     chunks_accepted: AtomicU64,
     workers_lost: AtomicU64,
     refusals: Refusals,
-    connections: Mutex<Option<Arc<crate::guard::ConnectionStats>>>,
     observers: Arc<std::sync::atomic::AtomicUsize>,
     policy: watch::Receiver<Arc<PolicyUpdate>>,
     shutdown: watch::Receiver<bool>,
@@ -330,7 +334,6 @@ impl State {
     /// is counted and logged, and nothing of the chunk is kept.
     pub fn accept(&self, c: &ExperienceChunk) -> Result<Experience, Status> {
         let refuse_for = |reason: Refusal, msg: String| {
-            self.chunks_refused.fetch_add(1, Ordering::Relaxed);
             if let Ok(mut w) = self.workers.lock()
                 && let Some(e) = w.get_mut(&c.worker_id)
             {
@@ -339,7 +342,7 @@ impl State {
             self.refusals.note(reason, c.worker_id, &msg);
             Status::invalid_argument(msg)
         };
-        let refuse = |msg: String| refuse_for(Refusal::Summary, msg);
+        let refuse_summary = |msg: String| refuse_for(Refusal::Summary, msg);
         let known = self
             .workers
             .lock()
@@ -376,7 +379,7 @@ impl State {
             .filter(|(t, u)| **t || **u)
             .count();
         if c.episodes.len() > ends {
-            return Err(refuse(format!(
+            return Err(refuse_summary(format!(
                 "{} episode summaries for {ends} episode ends",
                 c.episodes.len()
             )));
@@ -386,7 +389,7 @@ impl State {
                 .bounds
                 .check_episode(f64::from(e.episode_return), e.steps)
             {
-                return Err(refuse(format!("episodes[{k}]: {m}")));
+                return Err(refuse_summary(format!("episodes[{k}]: {m}")));
             }
         }
         if let Ok(mut w) = self.workers.lock()
@@ -459,7 +462,7 @@ impl State {
             env_steps: d.env_steps,
             episodes: d.episodes,
             transitions_ingested: c.transitions,
-            chunks_refused: self.chunks_refused.load(Ordering::Relaxed) + c.chunks_refused,
+            chunks_refused: self.refusals.total() + c.chunks_refused,
             replay_size: d.replay_len,
             updates: c.updates,
             updates_per_s: d.updates_per_s,
@@ -709,7 +712,6 @@ impl Learner for LearnerService {
                     // Bytes that are not an ExperienceChunk are refused and counted too.
                     if e.code() == tonic::Code::Internal || e.code() == tonic::Code::InvalidArgument
                     {
-                        self.state.chunks_refused.fetch_add(1, Ordering::Relaxed);
                         self.state
                             .refusals
                             .note(Refusal::NotAChunk, bound, e.message());
@@ -722,7 +724,6 @@ impl Learner for LearnerService {
                 }
             };
             if c.worker_id != bound {
-                self.state.chunks_refused.fetch_add(1, Ordering::Relaxed);
                 self.state.refusals.note(
                     Refusal::WrongWorker,
                     bound,
@@ -886,7 +887,6 @@ fn shm_experience_loop(state: &State, names: &ShmNames, max_workers: usize, stop
                     }
                 }
                 Err(e) => {
-                    state.chunks_refused.fetch_add(1, Ordering::Relaxed);
                     state.refusals.note(
                         Refusal::NotAChunk,
                         0,
@@ -1031,11 +1031,9 @@ pub fn serve(
         workers: Mutex::new(BTreeMap::new()),
         next_worker: AtomicU64::new(1),
         next_env_seed,
-        chunks_refused: AtomicU64::new(0),
         chunks_accepted: AtomicU64::new(0),
         workers_lost: AtomicU64::new(0),
         refusals: Refusals::default(),
-        connections: Mutex::new(None),
         observers: Arc::new(std::sync::atomic::AtomicUsize::new(0)),
         policy: policy_rx,
         shutdown: shutdown_rx,
@@ -1055,6 +1053,10 @@ pub fn serve(
         .map_err(|e| LearnerError::Usage(format!("listening socket: {e}")))?;
     let tls = opts.tls.config()?;
     let check = crate::auth::TokenCheck::new(opts.token.as_deref());
+    let (incoming, conn_stats) = {
+        let _rt = rt.enter();
+        crate::guard::guarded_incoming(listener, opts.limits)
+    };
     let server = {
         let svc = tonic::service::interceptor::InterceptedService::new(
             LearnerServer::new(LearnerService {
@@ -1078,13 +1080,6 @@ pub fn serve(
         }
         let (health_reporter, health) = tonic_health::server::health_reporter();
         let mut shutdown = state.shutdown.clone();
-        let (incoming, stats) = {
-            let _rt = rt.enter();
-            crate::guard::guarded_incoming(listener, opts.limits)
-        };
-        if let Ok(mut c) = state.connections.lock() {
-            *c = Some(stats);
-        }
         rt.spawn(async move {
             health_reporter
                 .set_serving::<LearnerServer<LearnerService>>()
@@ -1127,12 +1122,12 @@ pub fn serve(
         let exporter = Arc::new(crate::prom::Exporter::new());
         rt.spawn(crate::prom::serve(l, Arc::clone(&exporter)));
         let state = Arc::clone(&state);
+        let conn_stats = Arc::clone(&conn_stats);
         rt.spawn(async move {
             let mut tick = tokio::time::interval(Duration::from_secs(1));
             loop {
                 tick.tick().await;
-                let conns = state.connections.lock().ok().and_then(|c| c.clone());
-                exporter.update(&state.status(), &state.refusals.counts(), conns.as_deref());
+                exporter.update(&state.status(), &state.refusals.counts(), Some(&conn_stats));
             }
         });
         tracing::info!(addr = %bound, "Prometheus metrics at http://{bound}/metrics");

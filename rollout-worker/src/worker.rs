@@ -18,24 +18,19 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use maca_learner::TrainConfig;
-use maca_learner::auth::{ClientTls, Credentials};
+use maca_learner::auth::{Client, ClientTls, Credentials};
 use maca_learner::driver::net_config;
 use maca_learner::service::{Transport, layout_from_pb, layout_to_pb};
 use maca_learner::shm::{ExperienceSender, PolicyReceiver, ShmNames};
 use maca_learner::wire::ChunkBuilder;
 use maca_policy::{NetConfig, PlainActor, weights};
-use maca_proto::v1::learner_client::LearnerClient;
 use maca_proto::v1::{ExperienceChunk, PolicyRequest, PolicyUpdate, WorkerConfig, WorkerHello};
 use maca_sim::Scenario;
 use prost::Message;
 use thiserror::Error;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
-
-/// The worker's client: every call carries the run token and, once registered, the worker key.
-type Client = LearnerClient<InterceptedService<Channel, Credentials>>;
+use tonic::transport::Endpoint;
 
 use crate::acting::Acting;
 
@@ -148,23 +143,14 @@ fn hello(opts: &WorkerOptions, layout: Option<maca_proto::v1::ObsLayout>) -> Wor
 }
 
 async fn connect(opts: &WorkerOptions) -> Result<Client, String> {
-    let url = &opts.learner;
-    let mut ep = maca_learner::service::endpoint(url)
-        .map_err(|e| format!("bad --learner URL '{url}': {e}"))?;
-    if let Some(tls) = opts.tls.config().map_err(|e| e.to_string())? {
-        ep = ep.tls_config(tls).map_err(|e| format!("TLS: {e}"))?;
-    }
-    let ch = ep
-        .connect()
-        .await
-        .map_err(|e| format!("connecting: {}", maca_learner::auth::error_chain(&e)))?;
     // A fresh registration gets a fresh key.
     opts.credentials.set_worker_key("");
-    Ok(
-        LearnerClient::with_interceptor(ch, opts.credentials.clone())
-            .max_decoding_message_size(MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(MAX_MESSAGE_BYTES),
-    )
+    let client = maca_learner::auth::connect(&opts.learner, &opts.tls, opts.credentials.clone())
+        .await
+        .map_err(|e| e.to_string())?;
+    Ok(client
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES))
 }
 
 /// What a session learned at registration.

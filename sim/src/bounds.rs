@@ -97,37 +97,37 @@ impl Scenario {
         hi[6] = dev_max / d_max;
         hi[7] = travel / d_max;
         let mut flags = Vec::new();
-        let mut slot = |off: usize, rel: (f64, f64), speed: f64| {
+        // A slot: presence flag, offset (x, y) / R, velocity / v, distance / R.
+        let mut slot = |off: usize, rel: (f64, f64), dist: f64, speed: f64| {
             flags.push(off);
             hi[off] = 1.0;
             hi[off + 1] = rel.0 / r;
             hi[off + 2] = rel.1 / r;
             hi[off + 3] = speed / v;
             hi[off + 4] = speed / v;
-            hi[off + 5] = rel.0.hypot(rel.1) / r;
+            hi[off + 5] = dist / r;
         };
+        // Neighbours are observed within the sensing radius only.
         for k in 0..lay.k_neighbors {
-            slot(lay.neighbor_offset(k), (r, r), v);
+            slot(lay.neighbor_offset(k), (r, r), r, v);
         }
-        let obstacle_rel = if self.sensing.share_detections {
-            (
+        // So are obstacles, unless detections are shared: then at any range.
+        let (obstacle_rel, obstacle_dist) = if self.sensing.share_detections {
+            let rel = (
                 (ox.1 - ux.0).abs().max((ux.1 - ox.0).abs()),
                 (oy.1 - uy.0).abs().max((uy.1 - oy.0).abs()),
-            )
+            );
+            (rel, rel.0.hypot(rel.1))
         } else {
-            (r, r)
+            ((r, r), r)
         };
         for k in 0..lay.k_obstacles {
-            slot(lay.obstacle_offset(k), obstacle_rel, o.speed.abs());
-        }
-        // A slot's distance column never exceeds the radius without sharing.
-        if !self.sensing.share_detections {
-            for k in 0..lay.k_obstacles {
-                hi[lay.obstacle_offset(k) + 5] = 1.0;
-            }
-        }
-        for k in 0..lay.k_neighbors {
-            hi[lay.neighbor_offset(k) + 5] = 1.0;
+            slot(
+                lay.obstacle_offset(k),
+                obstacle_rel,
+                obstacle_dist,
+                o.speed.abs(),
+            );
         }
         ValueBounds {
             reward_min,
