@@ -96,6 +96,7 @@ struct SeedResult {
     env_steps: u64,
     wall_s: f64,
     first_target_s: Option<f64>,
+    worst_after_target: Option<f64>,
     best_failure_rate: f64,
     best_return: f64,
     best_eas_failure_rate: f64,
@@ -133,6 +134,7 @@ fn run_one(args: &TrainArgs, flags: &TrainFlags, stop: &Arc<AtomicBool>) -> Resu
         env_steps: driver.env_steps(),
         wall_s: summary.elapsed_s,
         first_target_s: summary.first_target_s,
+        worst_after_target: summary.worst_after_target,
         best_failure_rate: report.best_no_eas.failure_rate,
         best_return: report.best_no_eas.mean_return,
         best_eas_failure_rate: report.best_with_eas.failure_rate,
@@ -181,11 +183,11 @@ fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
     }
     let col = |f: fn(&SeedResult) -> f64| median_range(&results.iter().map(f).collect::<Vec<_>>());
     let mut md = String::from(
-        "| seed | best: failure % | best: return | best + EAS: failure % | last: failure % | last: return | first at target (s) | updates | env steps |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| seed | best: failure % | best: return | best + EAS: failure % | last: failure % | last: return | first at target (s) | worst validation after it % | updates | env steps |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in &results {
         md.push_str(&format!(
-            "| {} | {:.0} | {:+.1} | {:.0} | {:.0} | {:+.1} | {} | {} | {} |\n",
+            "| {} | {:.0} | {:+.1} | {:.0} | {:.0} | {:+.1} | {} | {} | {} | {} |\n",
             r.seed,
             100.0 * r.best_failure_rate,
             r.best_return,
@@ -194,6 +196,8 @@ fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
             r.last_return,
             r.first_target_s
                 .map_or("-".to_owned(), |t| format!("{t:.0}")),
+            r.worst_after_target
+                .map_or("-".to_owned(), |w| format!("{:.0}", 100.0 * w)),
             r.updates,
             r.env_steps
         ));
@@ -215,7 +219,7 @@ fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
         .filter(|r| r.first_target_s.is_some())
         .count();
     md.push_str(&format!(
-        "| median [min, max] | {} | {} | {} | {} | {} | {} of {} reached; {} | | |\n",
+        "| median [min, max] | {} | {} | {} | {} | {} | {} of {} reached; {} | {} | | |\n",
         cell(col(|r| r.best_failure_rate), true),
         cell(col(|r| r.best_return), false),
         cell(col(|r| r.best_eas_failure_rate), true),
@@ -224,6 +228,7 @@ fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
         reached,
         results.len(),
         cell(median_range(&first), false),
+        cell(col(|r| r.worst_after_target.unwrap_or(f64::NAN)), true),
     ));
     fs::write(base.join("summary.md"), &md)?;
     maca_learner::driver::write_json_atomically(&base.join("summary.json"), &results)?;
@@ -343,6 +348,12 @@ fn print_report(
     if let Some(t) = summary.first_target_s {
         println!("  periodic eval first reached the target failure rate after {t:.1} s");
     }
+    if let Some(w) = summary.worst_after_target {
+        println!(
+            "  worst periodic eval after that: {:.0} % failures",
+            100.0 * w
+        );
+    }
     println!(
         "  test (seeds 0..99), best validated policy: failure {:.1} % without EAS, {:.1} % with EAS; mean return {:.2}",
         100.0 * no_eas.failure_rate,
@@ -421,6 +432,8 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
         batch: None,
         lr_actor: None,
         lr_critic: None,
+        n_step: None,
+        replay_capacity: None,
         eval_every: args.eval_every,
         checkpoint_every: Duration::from_secs(600),
         quiet: true,

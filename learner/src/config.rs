@@ -105,8 +105,12 @@ pub struct TrainConfig {
     pub lr_actor: f64,
     /// Transitions per update.
     pub batch: usize,
-    /// Replay capacity in transitions.
+    /// Replay capacity in transitions (at most 50 million; memory is about 1 KB per
+    /// transition of 3 UAVs).
     pub replay_capacity: usize,
+    /// Steps of the return in the TD target: `sum_{k<n} g^k r_{t+k} + g^n Q'(s_{t+n})`, cut at
+    /// the end of an episode (1 = TD(0), the paper's and TD3's target).
+    pub n_step: usize,
     /// Rate limiter.
     pub limiter: LimiterConfig,
     /// Standard deviation of the Gaussian policy (`pg`).
@@ -162,6 +166,7 @@ impl Default for TrainConfig {
             lr_actor: 1e-4,
             batch: 64,
             replay_capacity: 100_000,
+            n_step: 1,
             limiter: LimiterConfig {
                 samples_per_insert: 8.0,
                 min_size: 2_000,
@@ -242,11 +247,19 @@ impl TrainConfig {
         if self.batch == 0 || self.batch > 65_536 {
             return bad("batch", format!("must be in 1..=65536, got {}", self.batch));
         }
-        if self.replay_capacity < self.batch {
+        if self.replay_capacity < self.batch || self.replay_capacity > crate::replay::MAX_CAPACITY {
             return bad(
                 "replay_capacity",
-                format!("must be at least the batch ({})", self.batch),
+                format!(
+                    "must be between the batch ({}) and {}, got {}",
+                    self.batch,
+                    crate::replay::MAX_CAPACITY,
+                    self.replay_capacity
+                ),
             );
+        }
+        if !(1..=20).contains(&self.n_step) {
+            return bad("n_step", format!("must be in 1..=20, got {}", self.n_step));
         }
         let l = &self.limiter;
         if !(l.samples_per_insert.is_finite() && l.samples_per_insert > 0.0) {

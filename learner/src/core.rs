@@ -78,7 +78,7 @@ impl LearnerCore {
     pub fn new(cfg: TrainConfig, n: usize, dim: usize) -> Result<Self, LearnerError> {
         let trainer = Trainer::new(&cfg, n, dim, Device::Cpu)?;
         Ok(Self {
-            replay: Replay::new(cfg.replay_capacity, n, dim),
+            replay: Replay::new(cfg.replay_capacity, n, dim).with_n_step(cfg.n_step, cfg.gamma),
             limiter: RateLimiter::new(cfg.limiter),
             rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 23])),
             trainer,

@@ -314,6 +314,9 @@ pub struct Summary {
     pub reason: &'static str,
     /// Run wall time when validation first met the target (default 5 %).
     pub first_target_s: Option<f64>,
+    /// Highest validation failure rate after the first evaluation at or under the target (the
+    /// stability of the curve: a policy that relapses shows here); `None` before the target.
+    pub worst_after_target: Option<f64>,
 }
 
 /// Test-seed evaluations written at the end of a run.
@@ -503,6 +506,7 @@ impl Driver {
         let mut window = (Instant::now(), self.core.counters());
         let (mut updates_per_s, mut transitions_per_s) = (0.0, 0.0);
         let mut first_target_s = None;
+        let mut worst_after_target: Option<f64> = None;
         let mut latest_eval: Option<EvalPoint> = None;
         // A resumed run keeps its best policy unless a better one comes.
         let mut best_so_far: Option<(f64, f64)> = self.resume_best;
@@ -652,10 +656,12 @@ impl Driver {
                         "eval"
                     );
                 }
-                if first_target_s.is_none()
-                    && r.failure_rate <= self.opts.stop_at_failure.unwrap_or(0.05)
-                {
+                if first_target_s.is_some() {
+                    worst_after_target =
+                        Some(worst_after_target.map_or(r.failure_rate, |w| w.max(r.failure_rate)));
+                } else if r.failure_rate <= self.opts.stop_at_failure.unwrap_or(0.05) {
                     first_target_s = Some(wall);
+                    worst_after_target = Some(r.failure_rate);
                 }
                 let hit = self
                     .opts
@@ -741,6 +747,7 @@ impl Driver {
             elapsed_s: start.elapsed().as_secs_f64(),
             reason,
             first_target_s,
+            worst_after_target,
         })
     }
 

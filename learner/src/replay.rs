@@ -3,6 +3,15 @@
 //! A transition is one swarm step of one environment: joint observation `[N, D]`, joint action
 //! `[N]` (as executed, after EAS), global reward, next joint observation and the terminated
 //! flag (a truncated episode still bootstraps, so truncation is not stored as terminal).
+//!
+//! n-step returns: every stored transition remembers its successor in the same environment
+//! (the next transition of stream `(worker, env)`), so a sample can follow up to `n - 1` links
+//! and return `r_t + g r_{t+1} + ... + g^(m-1) r_{t+m-1}` with the observation `m` steps later
+//! and the bootstrap weight `g^m (1 - terminated)`. The walk stops at the end of an episode
+//! (terminated: no bootstrap; truncated: bootstrap from the cut) and where the successor is not
+//! (yet) in the ring. With `n = 1` this is the one-step transition.
+
+use std::collections::HashMap;
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -34,6 +43,12 @@ pub struct TransitionChunk {
     pub terminated: Vec<bool>,
     /// `[t]`: cut at `max_steps` (bootstraps).
     pub truncated: Vec<bool>,
+    /// Environments the chunk interleaves: row `r` belongs to environment `r % envs` of its
+    /// worker, and the rows of one environment follow each other in time (a pool step is one
+    /// row per environment). 0 = unknown: no row is linked to another (n-step returns fall
+    /// back to one step for this chunk).
+    #[serde(default)]
+    pub envs: usize,
 }
 
 impl TransitionChunk {
@@ -61,6 +76,7 @@ impl TransitionChunk {
             next_obs: step.next_obs.to_vec(),
             terminated: step.terminated.to_vec(),
             truncated: step.truncated.to_vec(),
+            envs: step.rewards.len(),
         }
     }
 
@@ -102,6 +118,12 @@ impl TransitionChunk {
                     "{name} has {got} values, expected {want} for {t} transitions"
                 ));
             }
+        }
+        if self.envs > 0 && !t.is_multiple_of(self.envs) {
+            return bad(format!(
+                "{t} transitions are not a whole number of steps of {} environments",
+                self.envs
+            ));
         }
         for (name, v) in [
             ("obs", &self.obs),
@@ -165,9 +187,19 @@ pub struct Batch {
     pub next_obs: Vec<f32>,
     /// `[b]`, 1.0 where terminated.
     pub terminated: Vec<f32>,
+    /// `[b]`, the weight of the bootstrap value in the TD target: `g^m (1 - terminated)` for
+    /// an `m`-step return. Empty = one step, `gamma (1 - terminated)` (hand-built batches).
+    pub discount: Vec<f32>,
 }
 
-/// FIFO ring of transitions with uniform sampling.
+/// No successor (yet).
+const NONE: u32 = u32::MAX;
+
+/// Most transitions a ring may hold (slot indices are `u32`; the memory is the real bound:
+/// about 1 KB per 3-UAV transition).
+pub const MAX_CAPACITY: usize = 50_000_000;
+
+/// FIFO ring of transitions with uniform sampling and n-step returns.
 #[derive(Debug, Clone)]
 pub struct Replay {
     cap: usize,
@@ -180,12 +212,25 @@ pub struct Replay {
     rewards: Vec<f32>,
     next_obs: Vec<f32>,
     terminated: Vec<f32>,
+    /// Per slot: the episode ended here (terminated or truncated): no walk past it.
+    ended: Vec<bool>,
+    /// Per slot: the slot of the same stream's next transition, or [`NONE`].
+    successor: Vec<u32>,
+    /// Per slot: insertion number of what it holds (tells a reused slot from the original).
+    seq: Vec<u64>,
+    inserted: u64,
+    /// Last transition of each stream `(worker, env)`: slot and insertion number.
+    last_of_stream: HashMap<(u64, usize), (u32, u64)>,
+    n_step: usize,
+    gamma: f32,
 }
 
 impl Replay {
-    /// An empty ring of `capacity` transitions of `n` UAVs with `dim` observation values.
+    /// An empty ring of `capacity` transitions of `n` UAVs with `dim` observation values
+    /// (one-step returns; see [`Replay::with_n_step`]). `capacity` is clamped to
+    /// [`MAX_CAPACITY`] (the configuration refuses more).
     pub fn new(capacity: usize, n: usize, dim: usize) -> Self {
-        let capacity = capacity.max(1);
+        let capacity = capacity.clamp(1, MAX_CAPACITY);
         Self {
             cap: capacity,
             n,
@@ -197,7 +242,22 @@ impl Replay {
             rewards: vec![0.0; capacity],
             next_obs: vec![0.0; capacity * n * dim],
             terminated: vec![0.0; capacity],
+            ended: vec![false; capacity],
+            successor: vec![NONE; capacity],
+            seq: vec![0; capacity],
+            inserted: 0,
+            last_of_stream: HashMap::new(),
+            n_step: 1,
+            gamma: 0.99,
         }
+    }
+
+    /// Samples return `n_step`-step returns discounted by `gamma` (`n_step >= 1`).
+    #[must_use]
+    pub fn with_n_step(mut self, n_step: usize, gamma: f64) -> Self {
+        self.n_step = n_step.max(1);
+        self.gamma = gamma as f32;
+        self
     }
 
     /// Transitions stored.
@@ -215,7 +275,8 @@ impl Replay {
         self.cap
     }
 
-    /// Appends a validated chunk, overwriting the oldest transitions when full.
+    /// Appends a validated chunk, overwriting the oldest transitions when full, and links
+    /// every row to its predecessor in the same stream.
     pub fn insert(&mut self, c: &TransitionChunk) {
         let (nd, n) = (self.n * self.dim, self.n);
         for k in 0..c.len() {
@@ -225,12 +286,42 @@ impl Replay {
             self.actions[h * n..(h + 1) * n].copy_from_slice(&c.actions[k * n..(k + 1) * n]);
             self.rewards[h] = c.rewards[k];
             self.terminated[h] = if c.terminated[k] { 1.0 } else { 0.0 };
+            self.ended[h] = c.terminated[k] || c.truncated[k];
+            self.successor[h] = NONE;
+            self.inserted += 1;
+            self.seq[h] = self.inserted;
+            if c.envs > 0 {
+                let slot = h as u32;
+                let prev = self
+                    .last_of_stream
+                    .insert((c.worker_id, k % c.envs), (slot, self.inserted));
+                // The predecessor may have left the ring (a stream silent for a whole ring).
+                if let Some((p, ps)) = prev
+                    && self.seq[p as usize] == ps
+                {
+                    self.successor[p as usize] = slot;
+                }
+            }
             self.head = (h + 1) % self.cap;
             self.len = (self.len + 1).min(self.cap);
         }
+        // Streams of workers that left stay behind; once there are many, forget those whose
+        // last transition has left the ring.
+        if self.last_of_stream.len() > 4096 {
+            let seq = &self.seq;
+            self.last_of_stream
+                .retain(|_, (slot, s)| seq[*slot as usize] == *s);
+        }
     }
 
-    /// Samples `b` transitions uniformly with replacement into `out`.
+    /// The same stream's next transition after `slot`, if it is in the ring.
+    fn next_of(&self, slot: usize) -> Option<usize> {
+        let nx = self.successor[slot];
+        (nx != NONE && self.seq[nx as usize] > self.seq[slot]).then_some(nx as usize)
+    }
+
+    /// Samples `b` transitions uniformly with replacement into `out`, each as an up to
+    /// `n_step`-step return (module docs).
     pub fn sample_into<R: Rng + ?Sized>(&self, b: usize, rng: &mut R, out: &mut Batch) {
         let (nd, n) = (self.n * self.dim, self.n);
         out.b = b;
@@ -239,6 +330,7 @@ impl Replay {
         out.actions.clear();
         out.rewards.clear();
         out.terminated.clear();
+        out.discount.clear();
         if self.len == 0 {
             out.b = 0;
             return;
@@ -246,12 +338,25 @@ impl Replay {
         for _ in 0..b {
             let i = rng.random_range(0..self.len);
             out.obs.extend_from_slice(&self.obs[i * nd..(i + 1) * nd]);
-            out.next_obs
-                .extend_from_slice(&self.next_obs[i * nd..(i + 1) * nd]);
             out.actions
                 .extend_from_slice(&self.actions[i * n..(i + 1) * n]);
-            out.rewards.push(self.rewards[i]);
-            out.terminated.push(self.terminated[i]);
+            let (mut j, mut ret, mut g) = (i, 0.0f32, 1.0f32);
+            for step in 0..self.n_step {
+                ret += g * self.rewards[j];
+                g *= self.gamma;
+                if self.ended[j] || step + 1 == self.n_step {
+                    break;
+                }
+                match self.next_of(j) {
+                    Some(nx) => j = nx,
+                    None => break,
+                }
+            }
+            out.next_obs
+                .extend_from_slice(&self.next_obs[j * nd..(j + 1) * nd]);
+            out.rewards.push(ret);
+            out.terminated.push(self.terminated[j]);
+            out.discount.push(g * (1.0 - self.terminated[j]));
         }
     }
 }
@@ -273,6 +378,7 @@ mod tests {
             next_obs: vec![0.25; t * n * dim],
             terminated: (0..t).map(|k| k % 2 == 0).collect(),
             truncated: vec![false; t],
+            envs: 0,
         }
     }
 
@@ -315,6 +421,167 @@ mod tests {
                 .iter()
                 .all(|x| [102.0, 103.0, 2.0, 100.0, 101.0].contains(x))
         );
+    }
+
+    /// `steps` pool steps of `envs` environments (1 UAV, 1 value): row `t * envs + e` has
+    /// observation `100 e + t`, next observation `100 e + t + 1` and reward `r(e, t)`.
+    fn stream_chunk(
+        worker: u64,
+        envs: usize,
+        t0: usize,
+        steps: usize,
+        r: impl Fn(usize, usize) -> f32,
+        end: impl Fn(usize, usize) -> (bool, bool),
+    ) -> TransitionChunk {
+        let mut c = TransitionChunk {
+            worker_id: worker,
+            n: 1,
+            dim: 1,
+            envs,
+            ..Default::default()
+        };
+        for t in t0..t0 + steps {
+            for e in 0..envs {
+                c.obs.push((100 * e + t) as f32);
+                c.next_obs.push((100 * e + t + 1) as f32);
+                c.actions.push(0.0);
+                c.eas.push(false);
+                c.rewards.push(r(e, t));
+                let (term, trunc) = end(e, t);
+                c.terminated.push(term);
+                c.truncated.push(trunc);
+            }
+        }
+        c
+    }
+
+    /// Every distinct sample, keyed by its observation: (reward, next obs, terminated,
+    /// discount).
+    fn samples(r: &Replay) -> std::collections::BTreeMap<i64, (f32, f32, f32, f32)> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+        let mut b = Batch::default();
+        r.sample_into(4096, &mut rng, &mut b);
+        let mut m = std::collections::BTreeMap::new();
+        for k in 0..b.b {
+            m.insert(
+                b.obs[k] as i64,
+                (b.rewards[k], b.next_obs[k], b.terminated[k], b.discount[k]),
+            );
+        }
+        m
+    }
+
+    #[test]
+    fn n_step_returns_follow_one_stream_and_stop_at_episode_ends() {
+        // One stream, rewards 1, 2, 3, 4; n = 3, gamma 0.5, in chunks of 2 steps (the links
+        // cross chunk boundaries).
+        let mut r = Replay::new(16, 1, 1).with_n_step(3, 0.5);
+        let none = |_, _| (false, false);
+        r.insert(&stream_chunk(7, 1, 0, 2, |_, t| (t + 1) as f32, none));
+        r.insert(&stream_chunk(7, 1, 2, 2, |_, t| (t + 1) as f32, none));
+        let m = samples(&r);
+        // 1 + 0.5 * 2 + 0.25 * 3, bootstrapped from obs 3 with 0.5^3.
+        assert_eq!(m[&0], (2.75, 3.0, 0.0, 0.125));
+        assert_eq!(m[&1], (2.0 + 1.5 + 1.0, 4.0, 0.0, 0.125));
+        // The successor of the last transitions has not arrived: shorter returns.
+        assert_eq!(m[&2], (3.0 + 2.0, 4.0, 0.0, 0.25));
+        assert_eq!(m[&3], (4.0, 4.0, 0.0, 0.5));
+
+        // Terminated at t = 1: no bootstrap, nothing of the next episode.
+        let mut r = Replay::new(16, 1, 1).with_n_step(3, 0.5);
+        r.insert(&stream_chunk(
+            7,
+            1,
+            0,
+            4,
+            |_, t| (t + 1) as f32,
+            |_, t| (t == 1, false),
+        ));
+        let m = samples(&r);
+        assert_eq!(m[&0], (1.0 + 1.0, 2.0, 1.0, 0.0));
+        assert_eq!(m[&1], (2.0, 2.0, 1.0, 0.0));
+        // Truncated at t = 1: the return stops there and bootstraps from the cut.
+        let mut r = Replay::new(16, 1, 1).with_n_step(3, 0.5);
+        r.insert(&stream_chunk(
+            7,
+            1,
+            0,
+            4,
+            |_, t| (t + 1) as f32,
+            |_, t| (false, t == 1),
+        ));
+        let m = samples(&r);
+        assert_eq!(m[&0], (2.0, 2.0, 0.0, 0.25));
+        assert_eq!(m[&2], (3.0 + 2.0, 4.0, 0.0, 0.25));
+    }
+
+    #[test]
+    fn n_step_streams_are_per_worker_and_environment() {
+        // Two workers with two environments each, interleaved; environment e of worker w has
+        // rewards 10 w + e at every step.
+        let mut r = Replay::new(64, 1, 1).with_n_step(2, 0.5);
+        let none = |_, _| (false, false);
+        for t0 in [0, 2] {
+            r.insert(&stream_chunk(1, 2, t0, 2, |e, _| (10 + e) as f32, none));
+            r.insert(&stream_chunk(2, 2, t0, 2, |e, _| (20 + e) as f32, none));
+        }
+        let mut rng = rand::rngs::StdRng::seed_from_u64(2);
+        let mut b = Batch::default();
+        r.sample_into(2048, &mut rng, &mut b);
+        for k in 0..b.b {
+            let (o, nx, rew) = (b.obs[k], b.next_obs[k], b.rewards[k]);
+            // Never a link into another stream: the next observation is 1 or 2 steps later in
+            // the same environment, and the reward is that stream's own.
+            let steps = (nx - o) as i32;
+            assert!(steps == 1 || steps == 2, "obs {o} -> {nx}");
+            let own = (rew / if steps == 2 { 1.5 } else { 1.0 }).round() as i32;
+            assert!([10, 11, 20, 21].contains(&own), "reward {rew} from {o}");
+            // Workers 1 and 2 have the same observations; their rewards tell them apart.
+            assert_eq!(b.discount[k], 0.5f32.powi(steps));
+        }
+    }
+
+    #[test]
+    fn a_predecessor_that_left_the_ring_is_not_linked() {
+        // Capacity 4: stream A writes one transition, stream B fills the ring past it, then A
+        // continues; the slot A's first transition had now holds B's, which must not gain a
+        // link to A's second.
+        let mut r = Replay::new(4, 1, 1).with_n_step(3, 0.5);
+        let none = |_, _| (false, false);
+        r.insert(&stream_chunk(1, 1, 0, 1, |_, _| 1.0, none));
+        r.insert(&stream_chunk(2, 1, 50, 4, |_, _| 2.0, none));
+        r.insert(&stream_chunk(1, 1, 1, 1, |_, _| 1.0, none));
+        let m = samples(&r);
+        // B's transitions at obs 51, 52, 53 (50 was overwritten by A's second): 53's chain
+        // ends at the ring's newest B transition.
+        assert_eq!(m[&53], (2.0, 54.0, 0.0, 0.5));
+        assert_eq!(m[&52], (2.0 + 1.0, 54.0, 0.0, 0.25));
+        assert_eq!(m[&1], (1.0, 2.0, 0.0, 0.5));
+        assert!(!m.contains_key(&0) && !m.contains_key(&50));
+    }
+
+    #[test]
+    fn one_step_is_the_plain_transition() {
+        let mut r = Replay::new(16, 1, 1);
+        r.insert(&stream_chunk(
+            1,
+            1,
+            0,
+            3,
+            |_, t| t as f32,
+            |_, t| (t == 2, false),
+        ));
+        let m = samples(&r);
+        assert_eq!(m[&0], (0.0, 1.0, 0.0, 0.99));
+        assert_eq!(m[&2], (2.0, 3.0, 1.0, 0.0));
+    }
+
+    #[test]
+    fn a_chunk_that_is_not_whole_steps_is_refused() {
+        let mut c = stream_chunk(1, 2, 0, 2, |_, _| 0.0, |_, _| (false, false));
+        assert!(c.validate(1, 1).is_ok());
+        c.envs = 3;
+        assert!(c.validate(1, 1).is_err());
     }
 
     use rand::SeedableRng;

@@ -133,6 +133,12 @@ pub struct TrainFlags {
     /// Critic learning rate.
     #[arg(long, env = "MACA_LR_CRITIC")]
     pub lr_critic: Option<f64>,
+    /// Steps of the return in the critic's TD target (1 = one-step TD; cut at episode ends).
+    #[arg(long, env = "MACA_N_STEP")]
+    pub n_step: Option<usize>,
+    /// Replay capacity in transitions (FIFO; about 1 KB per transition of 3 UAVs).
+    #[arg(long, env = "MACA_REPLAY_CAPACITY")]
+    pub replay_capacity: Option<usize>,
     /// Seconds between periodic evaluations (100 seeded episodes, greedy, no EAS).
     #[arg(long, default_value = "15s", value_parser = humantime::parse_duration,
           env = "MACA_EVAL_EVERY")]
@@ -234,6 +240,12 @@ pub fn build_config(
     }
     if let Some(v) = flags.lr_critic {
         cfg.lr_critic = v;
+    }
+    if let Some(v) = flags.n_step {
+        cfg.n_step = v;
+    }
+    if let Some(v) = flags.replay_capacity {
+        cfg.replay_capacity = v;
     }
     cfg.seed = flags.seed;
     cfg.validate()?;

@@ -2,7 +2,8 @@
 //! the critic(s) by TD(0) against the target critic(s) and target actor, the actor step, and
 //! soft target updates.
 //!
-//! - Critic: `y = s_r r + gamma (1 - terminated) min_k Q'_k(s', clip(mu'(o') + eps))` with
+//! - Critic: `y = s_r r + gamma (1 - terminated) min_k Q'_k(s', clip(mu'(o') + eps))` (with
+//!   `n_step > 1`, `r` is the m-step return from replay and `gamma` becomes `gamma^m`) with
 //!   `eps ~ N(0, target_noise^2)` clipped to `target_noise_clip` (TD3's target smoothing; the
 //!   min over two critics when `twin_critics`).
 //! - Actor, every `actor_every` critic steps, then the targets (TD3's delayed update):
@@ -258,7 +259,13 @@ impl Trainer {
         } else {
             rew.affine(self.cfg.reward_scale, 0.0)?
         };
-        let term = Tensor::from_slice(&batch.terminated, b, &dev)?;
+        // The bootstrap weight: g^m (1 - terminated) of an m-step return from replay, or
+        // gamma (1 - terminated) for a hand-built one-step batch.
+        let bootstrap = if batch.discount.len() == b {
+            Tensor::from_slice(&batch.discount, b, &dev)?
+        } else {
+            (1.0 - Tensor::from_slice(&batch.terminated, b, &dev)?)?.affine(self.cfg.gamma, 0.0)?
+        };
         let ones = Tensor::ones((b, n), DType::F32, &dev)?;
 
         // Critic: y = r + gamma (1 - terminated) min_k Q'_k(s', mu'(o') + clipped noise).
@@ -275,7 +282,7 @@ impl Trainer {
         if let Some(t2) = &self.target_critic2 {
             q_next = q_next.minimum(&t2.net.q(&next_obs, &ones, &next_a, &ones)?)?;
         }
-        let y = (rew + ((1.0 - term)? * q_next)?.affine(self.cfg.gamma, 0.0)?)?.detach();
+        let y = (rew + (bootstrap * q_next)?)?.detach();
         let q = self.critic.net.q(&obs, &ones, &act, &ones)?;
         let loss1 = mse(&q, &y)?;
         let critic_l: f32 = loss1.to_scalar()?;
@@ -431,6 +438,7 @@ mod tests {
             rewards: vec![reward; b],
             next_obs: vec![0.1; b * n * d],
             terminated: vec![terminated; b],
+            discount: Vec::new(),
         }
     }
 
@@ -455,11 +463,21 @@ mod tests {
             critic_hidden: 16,
             ..TrainConfig::default()
         };
-        for (term, want) in [(1.0, 1.0), (0.0, 2.0)] {
+        // The last case is an n-step batch from replay: its own bootstrap weight 0.25 (an
+        // m = 2 return with gamma 0.5) replaces gamma: fixed point 1 / (1 - 0.25).
+        for (term, discount, want) in [
+            (1.0, None, 1.0),
+            (0.0, None, 2.0),
+            (0.0, Some(0.25), 4.0 / 3.0),
+        ] {
             let mut t = Trainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
             let mut l = Losses::default();
+            let mut b = batch(8, 2, 4, term, 1.0);
+            if let Some(d) = discount {
+                b.discount = vec![d; 8];
+            }
             for _ in 0..1500 {
-                l = t.update(&batch(8, 2, 4, term, 1.0)).unwrap();
+                l = t.update(&b).unwrap();
             }
             assert!(
                 (l.q_mean - want).abs() < 0.1,

@@ -195,6 +195,7 @@ pub fn decode_chunk(
         next_obs,
         terminated: c.done.iter().map(|&d| d == TERMINATED).collect(),
         truncated: c.done.iter().map(|&d| d == TRUNCATED).collect(),
+        envs: k,
     };
     chunk.validate(n, dim)?;
     Ok(chunk)
