@@ -29,6 +29,12 @@ pub(crate) enum Command {
     ///
     /// Example: maca eval --policy straight --scenario 3u1o --episodes 100 --eas on
     Eval(EvalArgs),
+    /// Evaluate a conventional baseline planner over seeded episodes and print the same
+    /// Fig. 5 row as `maca eval`.
+    Baseline {
+        #[command(subcommand)]
+        what: BaselineCommand,
+    },
     /// Train a swarm policy: in this process (--workers 0), or as a learner service with N
     /// local rollout-worker processes (--workers N, over shm or gRPC).
     ///
@@ -73,6 +79,53 @@ pub(crate) enum PolicyKind {
     Straight,
     /// Uniform random actions in [-1, 1], seeded by the episode.
     Random,
+    /// The E2Coop planner (APF + PSO, the paper's conventional baseline), full preset; its
+    /// energy includes 2 W of communication.
+    E2coop,
+    /// The E2Coop planner with the light preset (population 10, 5 iterations).
+    E2coopLight,
+}
+
+/// A baseline planner.
+#[derive(Debug, Subcommand)]
+pub(crate) enum BaselineCommand {
+    /// E2Coop: an artificial potential field around the obstacles and the swarm, the contour
+    /// through each UAV, and a particle swarm optimisation of its next circular arc (see
+    /// docs/e2coop.md). Its energy includes 2 W of communication per UAV.
+    ///
+    /// Example: maca baseline e2coop --scenario 3u1o --episodes 10 --preset light
+    E2coop(BaselineE2coopArgs),
+}
+
+/// Settings of the E2Coop planner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum E2coopPreset {
+    /// The paper's PSO: population 200, 100 iterations, obstacle guard d_obs.
+    Full,
+    /// Population 10, 5 iterations, guard d_obs + 10 m (much faster, much weaker).
+    Light,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct BaselineE2coopArgs {
+    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
+    pub(crate) scenario: String,
+    /// Episodes, with seeds first-seed .. first-seed + episodes (the paper uses 100).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub(crate) episodes: u32,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) first_seed: u64,
+    /// Planner settings.
+    #[arg(long, value_enum, default_value_t = E2coopPreset::Full)]
+    pub(crate) preset: E2coopPreset,
+    /// Filter the planner's actions with the emergency avoidance scheme (EAS).
+    #[arg(long, value_enum, default_value_t = Toggle::Off)]
+    pub(crate) eas: Toggle,
+    /// Print the eval JSON on stdout instead of the table.
+    #[arg(long)]
+    pub(crate) json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -5,7 +5,7 @@ use maca_sim::rollout::{evaluate, outcome_counts};
 use maca_sim::{EpisodeMetrics, EvalReport, Scenario};
 
 use crate::args::EvalArgs;
-use crate::rollout::scripted;
+use crate::rollout::{scenario_for, scripted};
 
 pub(crate) fn run(args: &EvalArgs) -> Result<()> {
     let (scenario, mut policy): (Scenario, Box<dyn maca_sim::rollout::Policy>) =
@@ -28,10 +28,11 @@ pub(crate) fn run(args: &EvalArgs) -> Result<()> {
                 }
                 (scenario, Box::new(policy))
             }
-            None => (
-                Scenario::resolve(args.scenario.as_deref().unwrap_or("3u1o"))?,
-                scripted(args.policy.unwrap_or(crate::args::PolicyKind::Straight)),
-            ),
+            None => {
+                let kind = args.policy.unwrap_or(crate::args::PolicyKind::Straight);
+                let scenario = Scenario::resolve(args.scenario.as_deref().unwrap_or("3u1o"))?;
+                (scenario_for(kind, scenario), scripted(kind))
+            }
         };
     let (report, episodes) = evaluate(
         &scenario,
@@ -48,7 +49,8 @@ pub(crate) fn run(args: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-fn print_table(scenario: &Scenario, r: &EvalReport, episodes: &[EpisodeMetrics]) {
+/// Prints the Fig. 5 row `r` of `episodes` on `scenario` as a table.
+pub(crate) fn print_table(scenario: &Scenario, r: &EvalReport, episodes: &[EpisodeMetrics]) {
     let last = r.first_seed + r.episodes as u64 - 1;
     println!(
         "{} · {} · EAS {} · {} episodes (seeds {}..={last})",

@@ -3,6 +3,7 @@
 //! Subcommands (each takes `--json` for machine-readable output on stdout):
 //! - `rollout`: one seeded episode, optionally recorded as a trace JSON;
 //! - `eval`: the Fig. 5 row of a policy over seeded episodes;
+//! - `baseline e2coop`: the same row for the E2Coop planner;
 //! - `plot trajectory`: a Fig. 4-style PNG of a trace;
 //! - `train`: in-process, or the learner service with local worker processes;
 //! - `status`: a running learner's training status over gRPC;
@@ -13,6 +14,7 @@
 //! modules below.
 
 mod args;
+mod baseline;
 mod bench;
 mod certs;
 mod curves;
@@ -33,7 +35,7 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 use clap::Parser;
 
-use crate::args::{BenchCommand, Cli, Command, PlotCommand};
+use crate::args::{BaselineCommand, BenchCommand, Cli, Command, PlotCommand};
 
 fn main() -> ExitCode {
     limit_tensor_threads();
@@ -61,6 +63,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Rollout(a) => rollout::run(&a),
         Command::Eval(a) => eval::run(&a),
+        Command::Baseline {
+            what: BaselineCommand::E2coop(a),
+        } => baseline::e2coop(&a),
         Command::Train(a) => train::run(&a),
         Command::Status(a) => status::run(&a),
         Command::Certs(a) => certs::run(&a),

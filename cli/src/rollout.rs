@@ -1,6 +1,7 @@
 //! `maca rollout`: one seeded episode, optionally recorded as a trace.
 
 use anyhow::Result;
+use maca_sim::e2coop::{self, E2Coop, E2CoopConfig, Preset};
 use maca_sim::rollout::{Policy, RandomPolicy, Straight, run_episode};
 use maca_sim::{EpisodeMetrics, MacaEnv, Scenario};
 
@@ -11,11 +12,21 @@ pub(crate) fn scripted(kind: PolicyKind) -> Box<dyn Policy> {
     match kind {
         PolicyKind::Straight => Box::new(Straight),
         PolicyKind::Random => Box::new(RandomPolicy::default()),
+        PolicyKind::E2coop => Box::new(E2Coop::new(E2CoopConfig::preset(Preset::Full))),
+        PolicyKind::E2coopLight => Box::new(E2Coop::new(E2CoopConfig::preset(Preset::Light))),
+    }
+}
+
+/// The scenario to fly `kind` in: E2Coop's UAVs also pay for their radio (2 W each).
+pub(crate) fn scenario_for(kind: PolicyKind, scenario: Scenario) -> Scenario {
+    match kind {
+        PolicyKind::E2coop | PolicyKind::E2coopLight => e2coop::with_comm_power(&scenario),
+        PolicyKind::Straight | PolicyKind::Random => scenario,
     }
 }
 
 pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
-    let scenario = Scenario::resolve(&args.scenario)?;
+    let mut scenario = Scenario::resolve(&args.scenario)?;
     let mut policy: Box<dyn Policy> = match &args.checkpoint {
         Some(dir) => {
             let (trained_on, p) = maca_learner::driver::load_checkpoint_policy(dir)?;
@@ -30,7 +41,10 @@ pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
             }
             Box::new(p)
         }
-        None => scripted(args.policy),
+        None => {
+            scenario = scenario_for(args.policy, scenario);
+            scripted(args.policy)
+        }
     };
     let mut env = MacaEnv::new(scenario.clone())?;
     let run = run_episode(&mut env, policy.as_mut(), args.seed, args.eas.is_on(), true)?;

@@ -15,6 +15,7 @@
 //!   checking experience that comes from outside.
 //! - [`energy`], [`metrics`]: the energy model and the Fig. 5 row.
 //! - [`rollout`]: scripted policies, the episode runner, the evaluator; [`trace`]: traces.
+//! - [`e2coop`]: the E2Coop baseline planner (APF + contour + PSO over arcs), a policy.
 //!
 //! # Example
 //! ```
@@ -35,6 +36,7 @@
 //! ```
 
 pub mod bounds;
+pub mod e2coop;
 pub mod eas;
 pub mod energy;
 pub mod env;

@@ -42,6 +42,8 @@ pub(crate) mod purpose {
     pub(crate) const EAS: u64 = 2;
     /// The `random` scripted policy.
     pub(crate) const RANDOM_POLICY: u64 = 3;
+    /// The E2Coop planner's particle swarms.
+    pub(crate) const E2COOP: u64 = 4;
 }
 
 #[cfg(test)]
