@@ -53,8 +53,10 @@ spec:
             periodSeconds: 5
             timeoutSeconds: 5
           resources:
-            requests: {cpu: "1", memory: 512Mi}
-            limits: {memory: 2Gi}
+            # The replay ring (default 1M transitions) fills to ~0.95 GB for 3U1O and ~1.25 GB
+            # for 4U2O; the learner refuses a ring larger than 3/4 of this limit at start.
+            requests: {cpu: "1", memory: 1Gi}
+            limits: {memory: 4Gi}
           volumeMounts:
             - {name: runs, mountPath: /runs}
             - {name: secrets, mountPath: /run/secrets, readOnly: true}

@@ -165,7 +165,15 @@ impl Default for TrainConfig {
             lr_critic: 3e-4,
             lr_actor: 1e-4,
             batch: 64,
-            replay_capacity: 100_000,
+            // BENCHMARKS.md, "Replay size and n-step returns": with 100k transitions (two
+            // minutes of a 3U1O run) the critic forgot collisions once the policy stopped
+            // having them, and the validation curve relapsed to 19-21 % after first reaching
+            // 5 %; with 1M (nothing evicted in 10 minutes) the worst after it was 4-8 % over
+            // three seeds, at the same speed to the target and a higher return.
+            replay_capacity: 1_000_000,
+            // 3-step returns reached the target sooner (130-200k env steps) but relapsed
+            // (to 29 % once) and, with the large ring, settled on lower returns (+118-125):
+            // the exploration noise inside the window makes the targets pessimistic.
             n_step: 1,
             limiter: LimiterConfig {
                 samples_per_insert: 8.0,

@@ -252,6 +252,14 @@ impl Replay {
         }
     }
 
+    /// Bytes one stored transition of `n` UAVs with `dim` observation values takes (the ring
+    /// allocates `capacity` of them up front; the pages fill as transitions arrive).
+    pub fn bytes_per_transition(n: usize, dim: usize) -> usize {
+        // obs + next_obs + actions as f32, reward and terminated as f32, the end flag, the
+        // successor (u32) and the insertion number (u64).
+        (2 * n * dim + n) * 4 + 4 + 4 + 1 + 4 + 8
+    }
+
     /// Samples return `n_step`-step returns discounted by `gamma` (`n_step >= 1`).
     #[must_use]
     pub fn with_n_step(mut self, n_step: usize, gamma: f64) -> Self {

@@ -194,6 +194,48 @@ fn usage(m: impl Into<String>) -> LearnerError {
     LearnerError::Usage(m.into())
 }
 
+/// Refuses a replay ring that would not fit in the memory this machine has available (it
+/// would be killed by the OOM killer hours into the run, once the ring fills).
+fn check_replay_memory(cfg: &TrainConfig, n: usize, dim: usize) -> Result<(), LearnerError> {
+    let need =
+        crate::replay::Replay::bytes_per_transition(n, dim) as u64 * cfg.replay_capacity as u64;
+    let Some(avail) = mem_available_bytes() else {
+        return Ok(());
+    };
+    let gib = |b: u64| b as f64 / f64::from(1u32 << 30);
+    tracing::debug!(
+        "replay ring: {} transitions, {:.2} GiB when full",
+        cfg.replay_capacity,
+        gib(need)
+    );
+    if need > avail / 4 * 3 {
+        return Err(usage(format!(
+            "a replay ring of {} transitions needs {:.1} GiB when full, more than 3/4 of the {:.1} GiB              this machine has available: lower --replay-capacity (or replay_capacity in the config)",
+            cfg.replay_capacity,
+            gib(need),
+            gib(avail)
+        )));
+    }
+    Ok(())
+}
+
+/// The memory this process may still use: `MemAvailable` from /proc/meminfo, capped by the
+/// cgroup's limit (a container's `memory.max`; /proc/meminfo shows the host's), where known.
+fn mem_available_bytes() -> Option<u64> {
+    let host = fs::read_to_string("/proc/meminfo").ok().and_then(|text| {
+        let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+        let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+        kib.checked_mul(1024)
+    });
+    let cgroup = fs::read_to_string("/sys/fs/cgroup/memory.max")
+        .ok()
+        .and_then(|t| t.trim().parse::<u64>().ok());
+    match (host, cgroup) {
+        (Some(h), Some(c)) => Some(h.min(c)),
+        (h, c) => h.or(c),
+    }
+}
+
 /// The training configuration: `base` (a checkpoint's) or `--config` or the defaults, with
 /// the flags applied on top.
 pub fn build_config(
@@ -343,6 +385,7 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
     };
     let cfg = build_config(flags, resumed.as_ref().map(|l| l.meta.config.clone()))?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
+    check_replay_memory(&cfg, n, dim)?;
     let net = net_config(&cfg, &scenario);
     let io = |p: &std::path::Path| {
         let p = p.display().to_string();

@@ -246,6 +246,24 @@ fn bad_input_gets_a_clear_error() {
     assert_eq!(out.status.code(), Some(2));
     let out = maca(&["rollout", "--eas", "maybe"]);
     assert_eq!(out.status.code(), Some(2));
+    // Training flags out of range are refused before anything is written.
+    let out_dir = dir.path().join("run");
+    let out_s = out_dir.to_str().unwrap();
+    for (flags, needle) in [
+        (&["--n-step", "0"][..], "n_step"),
+        (&["--n-step", "50"][..], "n_step"),
+        (&["--replay-capacity", "10"][..], "replay_capacity"),
+        (&["--replay-capacity", "49000000"][..], "replay"),
+    ] {
+        let mut args = vec!["train", "--steps", "10", "--out", out_s];
+        args.extend_from_slice(flags);
+        let err = maca_err(&args);
+        assert!(err.contains(needle), "{flags:?}: {err}");
+        assert!(
+            !out_dir.join("config.toml").exists(),
+            "{flags:?} wrote a run"
+        );
+    }
 }
 
 #[test]
