@@ -47,6 +47,8 @@ pub mod pool;
 pub mod rng;
 pub mod rollout;
 pub mod scenario;
+#[cfg(test)]
+mod testkit;
 pub mod trace;
 
 pub use bounds::{OutOfBounds, ValueBounds};

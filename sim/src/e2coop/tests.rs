@@ -1,33 +1,9 @@
 //! Tests of the planner as a whole: presets, modes, the yaw bound, clearance and determinism.
 
-use nalgebra::Vector2;
-
 use super::*;
-use crate::env::{MacaEnv, ObstacleState, UavState};
+use crate::env::MacaEnv;
 use crate::rollout::{Policy, run_episode};
-
-fn uav(x: f64, y: f64, heading_deg: f64) -> UavState {
-    let h = heading_deg.to_radians();
-    let pos = Vector2::new(x, y);
-    UavState {
-        pos,
-        heading: h,
-        vel: Vector2::new(h.cos(), h.sin()) * 5.0,
-        start: pos,
-    }
-}
-
-fn obstacle(x: f64, y: f64, vx: f64, vy: f64) -> ObstacleState {
-    ObstacleState {
-        pos: Vector2::new(x, y),
-        vel: Vector2::new(vx, vy),
-        detected: false,
-    }
-}
-
-fn env(name: &str) -> MacaEnv {
-    MacaEnv::new(Scenario::named(name).unwrap()).unwrap()
-}
+use crate::testkit::{env, obstacle, uav};
 
 #[test]
 fn presets_carry_the_papers_numbers() {

@@ -3,28 +3,7 @@
 use super::*;
 use proptest::prelude::*;
 
-fn uav(x: f64, y: f64, heading_deg: f64) -> UavState {
-    let h = heading_deg.to_radians();
-    let pos = Vector2::new(x, y);
-    UavState {
-        pos,
-        heading: h,
-        vel: Vector2::new(h.cos(), h.sin()) * 5.0,
-        start: pos,
-    }
-}
-
-fn obstacle(x: f64, y: f64, vx: f64, vy: f64) -> ObstacleState {
-    ObstacleState {
-        pos: Vector2::new(x, y),
-        vel: Vector2::new(vx, vy),
-        detected: false,
-    }
-}
-
-fn env(name: &str) -> MacaEnv {
-    MacaEnv::new(Scenario::named(name).unwrap()).unwrap()
-}
+use crate::testkit::{env, obstacle, uav};
 
 #[test]
 fn one_step_of_kinematics() {
