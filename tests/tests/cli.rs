@@ -149,6 +149,48 @@ fn eval_prints_the_fig5_row() {
 }
 
 #[test]
+fn baseline_e2coop_prints_its_row_and_pays_for_its_radio() {
+    // The full preset on 3U1O, 5 episodes: no failures there (100 episodes: 0 %, BENCHMARKS.md),
+    // and the energy includes 2 W of radio that flying straight does not pay.
+    let args = ["--scenario", "3u1o", "--episodes", "5", "--json"];
+    let mut full = vec!["baseline", "e2coop"];
+    full.extend_from_slice(&args);
+    let r: Value = serde_json::from_str(&maca_ok(&full)).unwrap();
+    assert_eq!(r["method"], "e2coop");
+    assert_eq!(r["episodes"], 5);
+    assert_eq!(r["failure_rate"].as_f64().unwrap(), 0.0, "{r}");
+    let mut straight = vec!["eval", "--policy", "straight"];
+    straight.extend_from_slice(&args);
+    let s: Value = serde_json::from_str(&maca_ok(&straight)).unwrap();
+    assert!(s["failure_rate"].as_f64().unwrap() > 0.0, "{s}");
+    // 2 W over the ~40-60 s of an episode is ~0.1 kJ; E2Coop's detours cost more on top.
+    let (e, es) = (
+        r["energy_kj"]["mean"].as_f64().unwrap(),
+        s["energy_kj"]["mean"].as_f64().unwrap(),
+    );
+    assert!(e > es, "e2coop {e} kJ, straight {es} kJ");
+    // The same seeds give the same episodes.
+    let again: Value = serde_json::from_str(&maca_ok(&full)).unwrap();
+    assert_eq!(r["mean_return"], again["mean_return"]);
+    assert_eq!(r["min_dist_obstacle"], again["min_dist_obstacle"]);
+    // Bad input names the flag.
+    let err = maca_err(&["baseline", "e2coop", "--scenario", "3x1o"]);
+    assert!(err.contains("--scenario") && err.contains("3x1o"), "{err}");
+    assert_eq!(
+        maca(&["baseline", "e2coop", "--episodes", "0"])
+            .status
+            .code(),
+        Some(2)
+    );
+    assert_eq!(
+        maca(&["baseline", "e2coop", "--preset", "heavy"])
+            .status
+            .code(),
+        Some(2)
+    );
+}
+
+#[test]
 fn plot_trajectory_writes_a_png() {
     let dir = tempfile::tempdir().unwrap();
     let trace = dir.path().join("t.json");
