@@ -2,15 +2,15 @@
 //!
 //! The planner runs in the scenario with 2 W of communication power added to every UAV's
 //! energy (E2Coop shares detections and plans by radio; the learned policies do not). The
-//! response time is the whole planner per control step (plus EAS when it is on), timed by the
-//! episode runner exactly as `maca eval` times a learned policy, and the row is printed by the
-//! same code.
+//! response time is the whole planner per control step (plus EAS when it is on): the episodes
+//! run through the same evaluator as `maca eval` (with a progress bar), and the row is printed
+//! by the same code.
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use maca_sim::Scenario;
 use maca_sim::e2coop::{self, E2Coop, E2CoopConfig, Preset};
-use maca_sim::rollout::{Policy, run_episode};
-use maca_sim::{EvalReport, MacaEnv, Scenario};
+use maca_sim::rollout::{Policy, evaluate_with};
 
 use crate::args::{BaselineE2coopArgs, E2coopPreset};
 
@@ -27,44 +27,29 @@ pub(crate) fn e2coop(args: &BaselineE2coopArgs) -> Result<()> {
         .validate()
         .with_context(|| format!("--preset {preset}"))?;
     let mut planner = E2Coop::new(config);
-    let mut env = MacaEnv::new(scenario.clone())?;
-    let episodes = u64::from(args.episodes);
-    let progress = ProgressBar::new(episodes).with_style(
+    let progress = ProgressBar::new(u64::from(args.episodes)).with_style(
         ProgressStyle::with_template(
             "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} episodes, eta {eta} {msg}",
         )?
         .progress_chars("=> "),
     );
     progress.set_prefix(format!("{} {}", planner.name(), scenario.name));
-    let mut all = Vec::with_capacity(args.episodes as usize);
-    let (mut secs, mut steps) = (0.0, 0u64);
-    for k in 0..episodes {
-        let seed = args
-            .first_seed
-            .checked_add(k)
-            .context("--first-seed: the last episode's seed would overflow u64")?;
-        let run = run_episode(&mut env, &mut planner, seed, args.eas.is_on(), false)
-            .with_context(|| format!("episode with seed {seed}"))?;
-        secs += run.decide_secs;
-        steps += run.decide_steps;
-        all.push(run.metrics);
-        let failed = all.iter().filter(|m| m.failed()).count();
-        progress.set_message(format!(
-            "{failed} failed, {:.1} ms/step",
-            1e3 * secs / steps.max(1) as f64
-        ));
-        progress.inc(1);
-    }
-    progress.finish_and_clear();
-    let report = EvalReport::from_episodes(
-        &scenario.name,
-        planner.name(),
+    let (report, all) = evaluate_with(
+        &scenario,
+        &mut planner,
+        args.episodes as usize,
+        args.first_seed,
         args.eas.is_on(),
-        scenario.n_uavs,
-        &all,
-        secs,
-        steps,
-    );
+        &mut |p| {
+            let failed = p.episodes.iter().filter(|m| m.failed()).count();
+            progress.set_message(format!(
+                "{failed} failed, {:.1} ms/step",
+                1e3 * p.decide_secs / p.decide_steps.max(1) as f64
+            ));
+            progress.inc(1);
+        },
+    )?;
+    progress.finish_and_clear();
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

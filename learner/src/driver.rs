@@ -659,7 +659,7 @@ impl Driver {
                 if first_target_s.is_some() {
                     worst_after_target =
                         Some(worst_after_target.map_or(r.failure_rate, |w| w.max(r.failure_rate)));
-                } else if r.failure_rate <= self.opts.stop_at_failure.unwrap_or(0.05) {
+                } else if r.failure_rate <= target {
                     first_target_s = Some(wall);
                     worst_after_target = Some(r.failure_rate);
                 }

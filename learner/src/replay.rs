@@ -188,7 +188,7 @@ pub struct Batch {
     /// `[b]`, 1.0 where terminated.
     pub terminated: Vec<f32>,
     /// `[b]`, the weight of the bootstrap value in the TD target: `g^m (1 - terminated)` for
-    /// an `m`-step return. Empty = one step, `gamma (1 - terminated)` (hand-built batches).
+    /// an `m`-step return (`gamma (1 - terminated)` for one step).
     pub discount: Vec<f32>,
 }
 

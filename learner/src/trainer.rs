@@ -259,16 +259,11 @@ impl Trainer {
         } else {
             rew.affine(self.cfg.reward_scale, 0.0)?
         };
-        // The bootstrap weight: g^m (1 - terminated) of an m-step return from replay, or
-        // gamma (1 - terminated) for a hand-built one-step batch.
-        let bootstrap = if batch.discount.len() == b {
-            Tensor::from_slice(&batch.discount, b, &dev)?
-        } else {
-            (1.0 - Tensor::from_slice(&batch.terminated, b, &dev)?)?.affine(self.cfg.gamma, 0.0)?
-        };
+        // The bootstrap weight replay computed: gamma^m (1 - terminated) of an m-step return.
+        let bootstrap = Tensor::from_slice(&batch.discount, b, &dev)?;
         let ones = Tensor::ones((b, n), DType::F32, &dev)?;
 
-        // Critic: y = r + gamma (1 - terminated) min_k Q'_k(s', mu'(o') + clipped noise).
+        // Critic: y = r + gamma^m (1 - terminated) min_k Q'_k(s', mu'(o') + clipped noise).
         let mut next_a = self
             .target_actor
             .net
@@ -430,23 +425,26 @@ mod tests {
     use super::*;
     use maca_policy::Credit;
 
-    fn batch(b: usize, n: usize, d: usize, terminated: f32, reward: f32) -> Batch {
+    /// A batch of `b` copies of one transition whose bootstrap weight is `discount` (what
+    /// replay computes, `gamma^m (1 - terminated)`; 0 = terminal).
+    fn batch(b: usize, n: usize, d: usize, discount: f32, reward: f32) -> Batch {
         Batch {
             b,
             obs: vec![0.1; b * n * d],
             actions: vec![0.0; b * n],
             rewards: vec![reward; b],
             next_obs: vec![0.1; b * n * d],
-            terminated: vec![terminated; b],
-            discount: Vec::new(),
+            terminated: vec![if discount == 0.0 { 1.0 } else { 0.0 }; b],
+            discount: vec![discount; b],
         }
     }
 
     #[test]
-    fn td_target_masks_terminal_but_not_truncated_transitions() {
-        // On a constant state with reward 1 the critic converges to y = 1 + gamma Q' (a fixed
-        // point 1 / (1 - gamma) = 2 with gamma 0.5) when the transition bootstraps, and to
-        // y = 1 when it is terminal. Truncated transitions are stored as not terminal.
+    fn td_target_bootstraps_with_the_batch_discount() {
+        // On a constant state with reward 1 the critic converges to y = 1 + w Q', a fixed point
+        // 1 / (1 - w), where w is the batch's bootstrap weight: 0 for a terminal transition
+        // (y = 1), gamma = 0.5 for a one-step one that bootstraps (2; a truncated transition is
+        // one, replay's tests check that), 0.25 for a 2-step return (4 / 3).
         let cfg = TrainConfig {
             gamma: 0.5,
             tau: 1.0,
@@ -463,25 +461,16 @@ mod tests {
             critic_hidden: 16,
             ..TrainConfig::default()
         };
-        // The last case is an n-step batch from replay: its own bootstrap weight 0.25 (an
-        // m = 2 return with gamma 0.5) replaces gamma: fixed point 1 / (1 - 0.25).
-        for (term, discount, want) in [
-            (1.0, None, 1.0),
-            (0.0, None, 2.0),
-            (0.0, Some(0.25), 4.0 / 3.0),
-        ] {
+        for (discount, want) in [(0.0, 1.0), (0.5, 2.0), (0.25, 4.0 / 3.0)] {
             let mut t = Trainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
             let mut l = Losses::default();
-            let mut b = batch(8, 2, 4, term, 1.0);
-            if let Some(d) = discount {
-                b.discount = vec![d; 8];
-            }
+            let b = batch(8, 2, 4, discount, 1.0);
             for _ in 0..1500 {
                 l = t.update(&b).unwrap();
             }
             assert!(
                 (l.q_mean - want).abs() < 0.1,
-                "terminated {term}: Q = {}",
+                "bootstrap weight {discount}: Q = {}",
                 l.q_mean
             );
         }
@@ -498,7 +487,7 @@ mod tests {
         let mut t = Trainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
         let before = t.all_bytes().unwrap();
         // (Q - y)^2 with y ~ 3e38 overflows f32.
-        let err = t.update(&batch(4, 2, 4, 0.0, 3e38)).unwrap_err();
+        let err = t.update(&batch(4, 2, 4, 0.99, 3e38)).unwrap_err();
         assert!(
             matches!(
                 err,
@@ -643,7 +632,7 @@ mod tests {
             ..TrainConfig::default()
         };
         let mut a = Trainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
-        a.update(&batch(4, 3, 38, 0.0, 1.0)).unwrap();
+        a.update(&batch(4, 3, 38, 0.99, 1.0)).unwrap();
         let bytes = a.all_bytes().unwrap();
         let tensors = weights::from_bytes(&bytes, &Device::Cpu).unwrap();
         assert!(tensors.keys().any(|k| k.starts_with("critic2.")));
@@ -686,7 +675,7 @@ mod tests {
                     ..TrainConfig::default()
                 };
                 let mut t = Trainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
-                let l = t.update(&batch(4, 3, 38, 0.0, 1.0)).unwrap();
+                let l = t.update(&batch(4, 3, 38, 0.99, 1.0)).unwrap();
                 assert!(
                     l.critic.is_finite() && l.actor.is_finite(),
                     "{credit} {mode:?}"

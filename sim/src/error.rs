@@ -62,6 +62,16 @@ pub enum SimError {
     /// `step` after the episode ended.
     #[error("the episode has ended (terminated or truncated): call reset(seed) first")]
     EpisodeOver,
+    /// The seeds `first_seed .. first_seed + episodes` do not fit in a u64.
+    #[error(
+        "{episodes} episodes from seed {first_seed} run past the largest seed: lower the first seed or the episodes"
+    )]
+    SeedRange {
+        /// First seed asked for.
+        first_seed: u64,
+        /// Episodes asked for.
+        episodes: u64,
+    },
     /// A scenario error (building an environment from an invalid scenario).
     #[error(transparent)]
     Scenario(#[from] ScenarioError),

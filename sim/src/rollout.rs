@@ -147,14 +147,49 @@ pub fn evaluate(
     first_seed: u64,
     use_eas: bool,
 ) -> Result<(EvalReport, Vec<EpisodeMetrics>), SimError> {
+    evaluate_with(scenario, policy, episodes, first_seed, use_eas, &mut |_| {})
+}
+
+/// Where an evaluation stands after an episode: for progress reports.
+#[derive(Debug, Clone, Copy)]
+pub struct EvalProgress<'a> {
+    /// The episodes run so far.
+    pub episodes: &'a [EpisodeMetrics],
+    /// Seconds spent deciding (policy and EAS) so far.
+    pub decide_secs: f64,
+    /// Control steps decided so far.
+    pub decide_steps: u64,
+}
+
+/// [`evaluate`], calling `on_episode` after every episode.
+pub fn evaluate_with(
+    scenario: &Scenario,
+    policy: &mut dyn Policy,
+    episodes: usize,
+    first_seed: u64,
+    use_eas: bool,
+    on_episode: &mut dyn FnMut(&EvalProgress<'_>),
+) -> Result<(EvalReport, Vec<EpisodeMetrics>), SimError> {
+    let count = episodes as u64;
+    if first_seed.checked_add(count.saturating_sub(1)).is_none() {
+        return Err(SimError::SeedRange {
+            first_seed,
+            episodes: count,
+        });
+    }
     let mut env = MacaEnv::new(scenario.clone())?;
     let mut all = Vec::with_capacity(episodes);
     let (mut secs, mut steps) = (0.0, 0u64);
-    for k in 0..episodes as u64 {
+    for k in 0..count {
         let run = run_episode(&mut env, policy, first_seed + k, use_eas, false)?;
         secs += run.decide_secs;
         steps += run.decide_steps;
         all.push(run.metrics);
+        on_episode(&EvalProgress {
+            episodes: &all,
+            decide_secs: secs,
+            decide_steps: steps,
+        });
     }
     let report = EvalReport::from_episodes(
         &scenario.name,

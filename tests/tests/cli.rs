@@ -283,6 +283,13 @@ fn bad_input_gets_a_clear_error() {
     }
     let err = maca_err(&["rollout", "--scenario", "/nonexistent/s.toml"]);
     assert!(err.contains("cannot read scenario file"), "{err}");
+    // Seeds past u64::MAX are refused (by the evaluator both commands share), not wrapped.
+    for cmd in [&["eval"][..], &["baseline", "e2coop"][..]] {
+        let mut args = cmd.to_vec();
+        args.extend_from_slice(&["--first-seed", "18446744073709551615", "--episodes", "2"]);
+        let err = maca_err(&args);
+        assert!(err.contains("largest seed"), "{cmd:?}: {err}");
+    }
     // Clap refuses bad flags with its usage error (exit 2).
     let out = maca(&["eval", "--episodes", "0"]);
     assert_eq!(out.status.code(), Some(2));
