@@ -46,6 +46,17 @@ pub(crate) enum Command {
     /// Example: maca train --scenario 3u1o --workers 2 --transport shm --listen 127.0.0.1:50051
     /// --out runs/d
     Train(TrainArgs),
+    /// Reproduce the paper's comparison: train every learned method once per seed with the
+    /// same budget in every scenario, evaluate each (and E2Coop) on the test seeds with and
+    /// without EAS, and write OUT/report.md + report.json (the Fig. 5 table with the paper's
+    /// numbers beside ours, the Fig. 3 returns with bootstrap 95 % intervals and MACA's gain
+    /// over each method) and OUT/curves-SCENARIO.png. A rerun with the same flags resumes:
+    /// finished cells are kept.
+    ///
+    /// Example: maca reproduce --quick --scenarios 2u1o --out runs/repro-quick
+    ///
+    /// Example (the full run, about 4 h here): maca reproduce --out runs/repro
+    Reproduce(ReproduceArgs),
     /// Show a running learner's training status (over gRPC): progress, losses, rate limiter,
     /// connected workers and their lag.
     ///
@@ -182,6 +193,45 @@ pub(crate) struct TrainArgs {
         env = "MACA_SEEDS"
     )]
     pub(crate) seeds: Vec<u64>,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct ReproduceArgs {
+    /// Scenarios, comma-separated (names <N>u<M>o or TOML files).
+    #[arg(long, value_delimiter = ',', default_value = "2u1o,3u1o,4u2o")]
+    pub(crate) scenarios: Vec<String>,
+    /// Methods, comma-separated: maca, coma, shapley, none (trained with --actor-update), dpg
+    /// (MACA trained with the deterministic gradient, `maca train`'s default) and e2coop (the
+    /// planner, evaluated only).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_enum,
+        default_value = "maca,coma,shapley,none,dpg,e2coop"
+    )]
+    pub(crate) methods: Vec<crate::reproduce::Method>,
+    /// Training seeds per learned method (0, 1, ...) [default: 3; 1 with --quick].
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub(crate) seeds: Option<u32>,
+    /// Training wall time per cell, e.g. 5m [default: 5m; 60s with --quick].
+    #[arg(long, value_parser = humantime::parse_duration)]
+    pub(crate) budget: Option<std::time::Duration>,
+    /// Actor update of maca, coma, shapley and none: pg (the paper's score-function update,
+    /// where credit assignment matters) or dpg.
+    #[arg(long, value_enum, default_value_t = ActorMode::Pg)]
+    pub(crate) actor_update: ActorMode,
+    /// Test episodes per evaluation (seeds 0..episodes-1; the paper uses 100).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    pub(crate) episodes: u32,
+    /// A smoke test: one seed and 60 s per cell unless --seeds / --budget say otherwise.
+    #[arg(long)]
+    pub(crate) quick: bool,
+    /// Folder of the reproduction (created; a rerun with the same flags resumes it).
+    #[arg(long, default_value = "runs/repro")]
+    pub(crate) out: PathBuf,
+    /// Print the report as JSON on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
 }
 
 #[derive(Debug, Args)]

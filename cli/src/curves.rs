@@ -241,3 +241,203 @@ fn color_name(k: usize) -> &'static str {
         "blue", "red", "green", "purple", "orange", "brown", "pink", "cyan",
     ][k % 8]
 }
+
+/// Linear interpolation of the points `(xs, ys)` (xs increasing) at `x`; `None` outside.
+fn interpolate(xs: &[f64], ys: &[f64], x: f64) -> Option<f64> {
+    let pts: Vec<(f64, f64)> = xs
+        .iter()
+        .zip(ys)
+        .map(|(a, b)| (*a, *b))
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .collect();
+    let first = pts.first()?;
+    if x < first.0 {
+        return None;
+    }
+    for w in pts.windows(2) {
+        let ((x0, y0), (x1, y1)) = (w[0], w[1]);
+        if x >= x0 && x <= x1 {
+            let t = if x1 > x0 { (x - x0) / (x1 - x0) } else { 0.0 };
+            return Some(y0 + t * (y1 - y0));
+        }
+    }
+    let last = pts.last()?;
+    (x == last.0).then_some(last.1)
+}
+
+/// Mean of `xs` and a percentile-bootstrap 95 % interval of it (seeded).
+fn mean_band(xs: &[f64], rng: &mut rand::rngs::StdRng) -> (f64, f64, f64) {
+    use rand::Rng;
+    let n = xs.len();
+    let mean = xs.iter().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (mean, mean, mean);
+    }
+    let mut m: Vec<f64> = (0..1000)
+        .map(|_| (0..n).map(|_| xs[rng.random_range(0..n)]).sum::<f64>() / n as f64)
+        .collect();
+    m.sort_by(f64::total_cmp);
+    (mean, m[25], m[974])
+}
+
+/// One method's curve on a common grid: (x, mean, lo, hi) where every seed has data.
+fn banded(runs: &[Curves], x_col: &str, y_col: &str, scale: f64) -> Vec<(f64, f64, f64, f64)> {
+    use rand::SeedableRng;
+    let end = runs
+        .iter()
+        .map(|r| {
+            r.col(x_col)
+                .iter()
+                .copied()
+                .filter(|x| x.is_finite())
+                .fold(0.0, f64::max)
+        })
+        .fold(f64::INFINITY, f64::min);
+    if !end.is_finite() || end <= 0.0 {
+        return Vec::new();
+    }
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+    (0..=80)
+        .filter_map(|k| {
+            let x = end * f64::from(k) / 80.0;
+            let ys: Option<Vec<f64>> = runs
+                .iter()
+                .map(|r| interpolate(r.col(x_col), r.col(y_col), x).map(|y| y * scale))
+                .collect();
+            let ys = ys?;
+            let (m, lo, hi) = mean_band(&ys, &mut rng);
+            Some((x, m, lo, hi))
+        })
+        .collect()
+}
+
+/// The learning curves of several methods (Fig. 3 style): validation return and failure
+/// against environment steps and wall time, one line per method (the mean over its seeds'
+/// runs) with a shaded bootstrap 95 % band of that mean. `groups` are (method, run
+/// directories).
+pub(crate) fn draw_bands(groups: &[(String, Vec<PathBuf>)], title: &str, out: &Path) -> Result<()> {
+    let loaded: Vec<(String, Vec<Curves>)> = groups
+        .iter()
+        .map(|(name, dirs)| {
+            let runs = dirs
+                .iter()
+                .filter_map(|d| Curves::load(d).ok())
+                .filter(|c| c.len() > 0)
+                .collect();
+            (name.clone(), runs)
+        })
+        .filter(|(_, runs): &(String, Vec<Curves>)| !runs.is_empty())
+        .collect();
+    if loaded.is_empty() {
+        bail!("no evaluation rows in any run's metrics.csv");
+    }
+    register_font()?;
+    let root = BitMapBackend::new(out, (1400, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (top, body) = root.split_vertically(40);
+    top.draw_text(
+        &format!(
+            "{title}: validation (no EAS) per method, mean over seeds with a bootstrap 95 % band; {}",
+            loaded
+                .iter()
+                .enumerate()
+                .map(|(k, (n, r))| format!("{n} ({}, {} seeds)", color_name(k), r.len()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        &(FONT, 16).into_font().color(&BLACK),
+        (15, 12),
+    )?;
+    let areas = body.split_evenly((2, 2));
+    let panels = [
+        ("return against env steps", "env_steps", "eval_return", 1.0),
+        (
+            "failure % against env steps",
+            "env_steps",
+            "eval_failure_rate",
+            100.0,
+        ),
+        ("return against wall time (s)", "wall_s", "eval_return", 1.0),
+        (
+            "failure % against wall time (s)",
+            "wall_s",
+            "eval_failure_rate",
+            100.0,
+        ),
+    ];
+    for ((caption, x_col, y_col, scale), area) in panels.iter().zip(areas.iter()) {
+        let lines: Vec<Vec<(f64, f64, f64, f64)>> = loaded
+            .iter()
+            .map(|(_, runs)| banded(runs, x_col, y_col, *scale))
+            .collect();
+        let x_max = lines.iter().flatten().map(|p| p.0).fold(1.0f64, f64::max);
+        let (mut lo, mut hi) = lines
+            .iter()
+            .flatten()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p.2), hi.max(p.3))
+            });
+        if !lo.is_finite() {
+            (lo, hi) = (0.0, 1.0);
+        }
+        if hi - lo < 1e-9 {
+            (lo, hi) = (lo - 0.5, hi + 0.5);
+        }
+        let pad = 0.05 * (hi - lo);
+        let mut chart = ChartBuilder::on(area)
+            .caption(*caption, (FONT, 16))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))?;
+        let steps = *x_col == "env_steps";
+        chart
+            .configure_mesh()
+            .x_labels(6)
+            .y_labels(6)
+            .x_label_formatter(&|x| {
+                if steps {
+                    format!("{:.0}k", x / 1000.0)
+                } else {
+                    format!("{x:.0}")
+                }
+            })
+            .label_style((FONT, 12))
+            .draw()?;
+        for (k, pts) in lines.iter().enumerate() {
+            let color = palette(k);
+            if pts.len() >= 2 {
+                let band: Vec<(f64, f64)> = pts
+                    .iter()
+                    .map(|p| (p.0, p.3))
+                    .chain(pts.iter().rev().map(|p| (p.0, p.2)))
+                    .collect();
+                chart.draw_series(std::iter::once(Polygon::new(
+                    band,
+                    color.mix(0.18).filled(),
+                )))?;
+            }
+            chart.draw_series(LineSeries::new(
+                pts.iter().map(|p| (p.0, p.1)),
+                color.stroke_width(2),
+            ))?;
+        }
+    }
+    root.present()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::interpolate;
+
+    #[test]
+    fn interpolation_is_linear_inside_and_undefined_outside() {
+        let (xs, ys) = ([0.0, 10.0, 20.0], [0.0, 100.0, 50.0]);
+        assert_eq!(interpolate(&xs, &ys, 5.0), Some(50.0));
+        assert_eq!(interpolate(&xs, &ys, 15.0), Some(75.0));
+        assert_eq!(interpolate(&xs, &ys, 20.0), Some(50.0));
+        assert_eq!(interpolate(&xs, &ys, 21.0), None);
+        assert_eq!(interpolate(&[5.0, 10.0], &[1.0, 2.0], 1.0), None);
+    }
+}

@@ -5,6 +5,7 @@
 //! - `eval`: the Fig. 5 row of a policy over seeded episodes;
 //! - `baseline e2coop`: the same row for the E2Coop planner;
 //! - `plot trajectory`: a Fig. 4-style PNG of a trace;
+//! - `reproduce`: the paper's comparison over scenarios, methods and seeds;
 //! - `train`: in-process, or the learner service with local worker processes;
 //! - `status`: a running learner's training status over gRPC;
 //! - `certs`: a CA, certificates and a token for a learner with TLS and a token;
@@ -21,6 +22,7 @@ mod curves;
 mod distributed;
 mod eval;
 mod plot;
+mod reproduce;
 mod rollout;
 mod status;
 mod train;
@@ -47,6 +49,7 @@ fn main() -> ExitCode {
     let networked = matches!(
         cli.command,
         Command::Train(_)
+            | Command::Reproduce(_)
             | Command::Status(_)
             | Command::Bench {
                 what: BenchCommand::Transport(_) | BenchCommand::E2e(_)
@@ -67,6 +70,7 @@ fn main() -> ExitCode {
             what: BaselineCommand::E2coop(a),
         } => baseline::e2coop(&a),
         Command::Train(a) => train::run(&a),
+        Command::Reproduce(a) => reproduce::run(&a),
         Command::Status(a) => status::run(&a),
         Command::Certs(a) => certs::run(&a),
         Command::Plot {

@@ -88,12 +88,12 @@ fn acting_loop(a: ActingThread) -> Result<()> {
 
 /// One finished run, as `--seeds` summarises it.
 #[derive(Debug, Serialize)]
-struct SeedResult {
+pub(crate) struct SeedResult {
     seed: u64,
     out: String,
-    reason: &'static str,
-    updates: u64,
-    env_steps: u64,
+    pub(crate) reason: &'static str,
+    pub(crate) updates: u64,
+    pub(crate) env_steps: u64,
     wall_s: f64,
     first_target_s: Option<f64>,
     worst_after_target: Option<f64>,
@@ -110,10 +110,16 @@ pub(crate) fn run(args: &TrainArgs) -> Result<()> {
     if !args.seeds.is_empty() {
         return run_seeds(args, &stop);
     }
-    run_one(args, &args.flags, &stop).map(|_| ())
+    run_one(args, &args.flags, &stop, true).map(|_| ())
 }
 
-fn run_one(args: &TrainArgs, flags: &TrainFlags, stop: &Arc<AtomicBool>) -> Result<SeedResult> {
+/// One training run; `print` writes its report (run, best, last, flying straight) on stdout.
+pub(crate) fn run_one(
+    args: &TrainArgs,
+    flags: &TrainFlags,
+    stop: &Arc<AtomicBool>,
+    print: bool,
+) -> Result<SeedResult> {
     let prepared = prepare(flags)?;
     let out = prepared.opts.out.clone();
     if !flags.json {
@@ -125,7 +131,9 @@ fn run_one(args: &TrainArgs, flags: &TrainFlags, stop: &Arc<AtomicBool>) -> Resu
     } else {
         crate::distributed::run(args, prepared, stop)?
     };
-    print_report(flags, &out, &scenario, &driver, &summary, &report)?;
+    if print {
+        print_report(flags, &out, &scenario, &driver, &summary, &report)?;
+    }
     Ok(SeedResult {
         seed: flags.seed,
         out: out.display().to_string(),
@@ -171,7 +179,7 @@ fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
         let mut flags = args.flags.clone();
         flags.seed = seed;
         flags.out = Some(base.join(format!("seed-{seed}")));
-        let r = run_one(args, &flags, stop)?;
+        let r = run_one(args, &flags, stop, true)?;
         let interrupted = r.reason == "interrupted";
         results.push(r);
         if interrupted {
@@ -335,8 +343,9 @@ fn print_report(
         return Ok(());
     }
     // Flying straight on the same test seeds: the bar a learned policy must clear.
+    let n = args.test_episodes.max(1) as usize;
     let straight =
-        maca_sim::rollout::evaluate(scenario, &mut maca_sim::rollout::Straight, 100, 0, false)?.0;
+        maca_sim::rollout::evaluate(scenario, &mut maca_sim::rollout::Straight, n, 0, false)?.0;
     println!(
         "{}: {} updates, {} env steps in {:.0} s ({})",
         out.display(),
@@ -355,7 +364,8 @@ fn print_report(
         );
     }
     println!(
-        "  test (seeds 0..99), best validated policy: failure {:.1} % without EAS, {:.1} % with EAS; mean return {:.2}",
+        "  test (seeds 0..{}), best validated policy: failure {:.1} % without EAS, {:.1} % with EAS; mean return {:.2}",
+        n - 1,
         100.0 * no_eas.failure_rate,
         100.0 * with_eas.failure_rate,
         no_eas.mean_return
@@ -436,6 +446,7 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
         replay_capacity: None,
         eval_every: args.eval_every,
         checkpoint_every: Duration::from_secs(600),
+        test_episodes: 100,
         quiet: true,
         json: false,
     };

@@ -163,18 +163,18 @@ pub fn better_policy(new: (f64, f64), best: Option<(f64, f64)>, target: f64) -> 
     }
 }
 
-/// Evaluates actor weights greedily on 100 seeded episodes from `first_seed`.
+/// Evaluates actor weights greedily on `episodes` seeded episodes from `first_seed`.
 pub fn greedy_eval(
     scenario: &Scenario,
     net: &NetConfig,
     actor_bytes: &[u8],
     name: &str,
     eas: bool,
-    first_seed: u64,
+    (first_seed, episodes): (u64, usize),
 ) -> Result<EvalReport, LearnerError> {
     let actor = weights::plain_actor_from_bytes(net, actor_bytes)?;
     let mut policy = ActorPolicy::new(actor, name);
-    Ok(evaluate(scenario, &mut policy, 100, first_seed, eas)?.0)
+    Ok(evaluate(scenario, &mut policy, episodes, first_seed, eas)?.0)
 }
 
 /// Loads the greedy policy of a checkpoint: `(scenario it was trained on, policy)`.
@@ -249,6 +249,8 @@ pub struct DriverOptions {
     pub stop_when_disconnected: bool,
     /// The lock on the run folder, held while the driver lives.
     pub run_lock: Option<Arc<fs::File>>,
+    /// Episodes of the final test (seeds `0..test_episodes`; 100 as the paper).
+    pub test_episodes: usize,
 }
 
 /// The latest validation evaluation.
@@ -759,7 +761,15 @@ impl Driver {
         self.save_checkpoint(&out.join("checkpoint"), wall)?;
         let name = self.core.config().credit.name();
         let last_actor = self.core.trainer().actor_bytes()?;
-        let last = greedy_eval(&self.scenario, &self.net, &last_actor, name, false, 0)?;
+        let episodes = self.opts.test_episodes.max(1);
+        let last = greedy_eval(
+            &self.scenario,
+            &self.net,
+            &last_actor,
+            name,
+            false,
+            (0, episodes),
+        )?;
         write_json_atomically(&out.join("eval_last.json"), &last)?;
         let mut best = match load_checkpoint_policy(&out.join("best")) {
             Ok((_, p)) => p,
@@ -768,8 +778,8 @@ impl Driver {
                 name,
             ),
         };
-        let best_no_eas = evaluate(&self.scenario, &mut best, 100, 0, false)?.0;
-        let best_with_eas = evaluate(&self.scenario, &mut best, 100, 0, true)?.0;
+        let best_no_eas = evaluate(&self.scenario, &mut best, episodes, 0, false)?.0;
+        let best_with_eas = evaluate(&self.scenario, &mut best, episodes, 0, true)?.0;
         // eval.json is the eval JSON of the best policy, with the last policy's beside it: a
         // run is judged by both.
         #[derive(Serialize)]

@@ -147,6 +147,11 @@ pub struct TrainFlags {
     #[arg(long, default_value = "60s", value_parser = humantime::parse_duration,
           env = "MACA_CHECKPOINT_EVERY")]
     pub checkpoint_every: Duration,
+    /// Episodes of the final test of the best and the last policy (seeds 0..N-1, never
+    /// trained or validated on; the paper's tables use 100).
+    #[arg(long, default_value_t = 100, env = "MACA_TEST_EPISODES",
+          value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub test_episodes: u32,
     /// No progress bar (log lines instead).
     #[arg(long, env = "MACA_QUIET")]
     pub quiet: bool,
@@ -452,6 +457,7 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
         progress: !flags.quiet,
         stop_when_disconnected: false,
         run_lock: Some(std::sync::Arc::new(lock)),
+        test_episodes: flags.test_episodes as usize,
     };
     Ok(Prepared {
         core,

@@ -331,3 +331,86 @@ fn several_seeds_write_a_summary() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("--out"), "{err}");
 }
+
+/// `maca reproduce --quick` end to end on one scenario: real training cells (pg with MACA's
+/// credit, and dpg), E2Coop, the report with the paper's numbers, the curves, and a rerun that
+/// resumes (nothing retrained) while other settings in the same folder are refused.
+#[test]
+fn reproduce_quick_writes_the_report_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("repro");
+    let o = out.to_str().unwrap();
+    let args = [
+        "reproduce",
+        "--quick",
+        "--scenarios",
+        "2u1o",
+        "--methods",
+        "maca,dpg,e2coop",
+        "--budget",
+        "12s",
+        "--episodes",
+        "8",
+        "--out",
+        o,
+    ];
+    let md = maca_ok(&args);
+    for needle in [
+        "## Failure rate %",
+        "| E2Coop | 0 (0?) |",
+        "MACA (no EAS)",
+        "MACA (EAS)",
+        "dpg (no EAS)",
+        "MACA's gain over it",
+        "| 2u1o | dpg |",
+    ] {
+        assert!(md.contains(needle), "missing {needle:?} in\n{md}");
+    }
+    let report = json_of(&std::fs::read_to_string(out.join("report.json")).unwrap());
+    let cells = report["cells"].as_array().unwrap();
+    assert_eq!(cells.len(), 3, "{report}");
+    for c in cells {
+        assert_eq!(c["no_eas"]["episodes"], 8, "{c}");
+        if c["method"] != "e2coop" {
+            assert!(c["updates"].as_u64().unwrap() > 0, "{c}");
+            assert!(c["last"]["episodes"] == 8, "{c}");
+        }
+    }
+    assert!(out.join("curves-2u1o.png").is_file());
+    assert!(out.join("2u1o/maca/seed-0/metrics.csv").is_file());
+    // A rerun with the same flags keeps every finished cell (the same report, at once).
+    let before = std::fs::metadata(out.join("2u1o/maca/seed-0/cell.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let again = maca_ok(&args);
+    assert_eq!(
+        std::fs::metadata(out.join("2u1o/maca/seed-0/cell.json"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        before
+    );
+    assert!(again.contains("| 2u1o | dpg |"), "{again}");
+    // Other settings in the same folder, and bad lists, are refused before anything runs.
+    let err = maca_err(&[
+        "reproduce",
+        "--quick",
+        "--scenarios",
+        "2u1o",
+        "--budget",
+        "30s",
+        "--out",
+        o,
+    ]);
+    assert!(
+        err.contains("--out") && err.contains("other settings"),
+        "{err}"
+    );
+    let err = maca_err(&["reproduce", "--scenarios", "2u1o,9x9", "--out", o]);
+    assert!(err.contains("--scenarios") && err.contains("9x9"), "{err}");
+    let err = maca_err(&["reproduce", "--budget", "0s", "--out", o]);
+    assert!(err.contains("--budget"), "{err}");
+    let o2 = maca_tests::maca(&["reproduce", "--methods", "maca,mappo"]);
+    assert_eq!(o2.status.code(), Some(2));
+}
