@@ -382,6 +382,10 @@ pub(crate) struct BenchLearnerArgs {
     /// Actor update mode.
     #[arg(long, value_enum, default_value_t = ActorMode::Dpg)]
     pub(crate) actor_update: ActorMode,
+    /// Implementation of the updates: auto (fused where it supports the configuration, candle
+    /// otherwise), fused or candle.
+    #[arg(long, value_enum, default_value_t = maca_learner::Backend::Auto)]
+    pub(crate) backend: maca_learner::Backend,
     /// Timed updates (after 5 warm-up ones).
     #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub(crate) updates: u32,

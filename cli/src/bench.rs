@@ -199,6 +199,7 @@ struct LearnerReport {
     batch: u32,
     algo: &'static str,
     actor_update: &'static str,
+    backend: &'static str,
     tensor_threads: String,
     profile: &'static str,
     update_ms: Spread,
@@ -226,6 +227,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
             min_size: args.batch.into(),
             error_buffer: f64::from(args.batch),
         },
+        backend: args.backend,
         ..TrainConfig::default()
     };
     let mut trainer = Trainer::new(&cfg, n, dim, candle_core::Device::Cpu)?;
@@ -263,6 +265,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
             crate::args::ActorMode::Pg => "pg",
             crate::args::ActorMode::Dpg => "dpg",
         },
+        backend: trainer.backend().name(),
         tensor_threads: std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
         profile: if cfg!(debug_assertions) {
             "debug"
@@ -276,11 +279,12 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{} batch {} {} {}: update {:.3} ms median (min {:.3}, max {:.3}), {:.0} updates/s, {} tensor thread(s)",
+            "{} batch {} {} {} {}: update {:.3} ms median (min {:.3}, max {:.3}), {:.0} updates/s, {} tensor thread(s)",
             report.scenario,
             report.batch,
             report.algo,
             report.actor_update,
+            report.backend,
             update_ms.median,
             update_ms.min,
             update_ms.max,

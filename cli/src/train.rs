@@ -434,6 +434,7 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
         lr_critic: None,
         n_step: None,
         replay_capacity: None,
+        backend: None,
         eval_every: args.eval_every,
         checkpoint_every: Duration::from_secs(600),
         quiet: true,

@@ -31,6 +31,31 @@ pub enum DpgOthers {
     Policy,
 }
 
+/// Which implementation computes the updates (the same maths; see `learner/src/trainer`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// `fused` when it supports the configuration (`critic_arch = "mlp"`, `actor_update =
+    /// "dpg"`) and the device is the CPU, `candle` otherwise.
+    #[default]
+    Auto,
+    /// Flat buffers with hand-written backward passes on one CPU thread.
+    Fused,
+    /// candle's autograd (every configuration).
+    Candle,
+}
+
+impl Backend {
+    /// The name in configs, flags and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Auto => "auto",
+            Backend::Fused => "fused",
+            Backend::Candle => "candle",
+        }
+    }
+}
+
 /// How the acting side explores.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -149,6 +174,9 @@ pub struct TrainConfig {
     pub pg_samples: usize,
     /// `pg`: normalise the advantages of a batch to zero mean and unit variance.
     pub pg_normalize: bool,
+    /// The implementation of the updates: `auto` (fused where supported), `fused` or
+    /// `candle`.
+    pub backend: Backend,
 }
 
 impl Default for TrainConfig {
@@ -199,6 +227,7 @@ impl Default for TrainConfig {
             reward_scale: 1.0,
             pg_samples: 4,
             pg_normalize: true,
+            backend: Backend::Auto,
         }
     }
 }
@@ -217,6 +246,19 @@ impl TrainConfig {
             ActorUpdate::Pg => self.pg_sigma,
             ActorUpdate::Dpg => self.explore.sigma * self.explore.epsilon(env_steps).sqrt(),
         }
+    }
+
+    /// What of this configuration the fused backend does not support (`None`: it supports
+    /// all of it).
+    pub fn fused_unsupported(&self) -> Option<String> {
+        let mut what = Vec::new();
+        if self.actor_update != ActorUpdate::Dpg {
+            what.push("actor_update = \"pg\"");
+        }
+        if self.critic_arch != CriticArch::Mlp {
+            what.push("critic_arch = \"paper\"");
+        }
+        (!what.is_empty()).then(|| what.join(" and "))
     }
 
     /// Checks every field.
@@ -339,6 +381,17 @@ impl TrainConfig {
             return bad(
                 "target_noise",
                 format!("must be in [0, 1], got {}", self.target_noise),
+            );
+        }
+        if self.backend == Backend::Fused
+            && let Some(what) = self.fused_unsupported()
+        {
+            return bad(
+                "backend",
+                format!(
+                    "the fused backend does not support {what}; use backend = \"candle\" (or \
+                     \"auto\")"
+                ),
             );
         }
         if self.publish_every == 0 {

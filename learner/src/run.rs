@@ -15,7 +15,7 @@ use maca_sim::Scenario;
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint;
-use crate::config::{ActorUpdate, TrainConfig};
+use crate::config::{ActorUpdate, Backend, TrainConfig};
 use crate::core::LearnerCore;
 use crate::driver::{DriverOptions, FIRST_TRAINING_SEED, Resume, net_config};
 use crate::error::LearnerError;
@@ -139,6 +139,11 @@ pub struct TrainFlags {
     /// Replay capacity in transitions (FIFO; about 1 KB per transition of 3 UAVs).
     #[arg(long, env = "MACA_REPLAY_CAPACITY")]
     pub replay_capacity: Option<usize>,
+    /// Implementation of the updates: auto (fused where it supports the configuration:
+    /// critic_arch mlp and actor_update dpg; candle otherwise), fused or candle (the same
+    /// maths) [default: auto; with --resume, the checkpoint's].
+    #[arg(long, value_enum, env = "MACA_BACKEND")]
+    pub backend: Option<Backend>,
     /// Seconds between periodic evaluations (100 seeded episodes, greedy, no EAS).
     #[arg(long, default_value = "15s", value_parser = humantime::parse_duration,
           env = "MACA_EVAL_EVERY")]
@@ -288,6 +293,9 @@ pub fn build_config(
     }
     if let Some(v) = flags.replay_capacity {
         cfg.replay_capacity = v;
+    }
+    if let Some(v) = flags.backend {
+        cfg.backend = v;
     }
     cfg.seed = flags.seed;
     cfg.validate()?;

@@ -1,22 +1,5 @@
-//! One full update (SPEC A3, with the TD3 machinery of BENCHMARKS.md "Training quality"):
-//! the critic(s) by TD(0) against the target critic(s) and target actor, the actor step, and
-//! soft target updates.
-//!
-//! - Critic: `y = s_r r + gamma (1 - terminated) min_k Q'_k(s', clip(mu'(o') + eps))` (with
-//!   `n_step > 1`, `r` is the m-step return from replay and `gamma` becomes `gamma^m`) with
-//!   `eps ~ N(0, target_noise^2)` clipped to `target_noise_clip` (TD3's target smoothing; the
-//!   min over two critics when `twin_critics`).
-//! - Actor, every `actor_every` critic steps, then the targets (TD3's delayed update):
-//!   - `dpg`: agent i's term moves only through its own action a_i = mu(o_i); the other
-//!     agents' actions are the replayed ones (`dpg_others = replay`, MADDPG) or the current
-//!     policy's held constant (`policy`). A baseline that does not depend on a_i adds nothing
-//!     to that gradient, so in `dpg` the loss is `-sum_i Q(s, a^(i))` for every credit method
-//!     (the test `dpg_gradient_is_the_same_for_every_credit` checks this against the explicit
-//!     advantages): the counterfactual rows, whose inputs (presence flags 0) never occur in
-//!     replay, are not evaluated at all.
-//!   - `pg` (paper Eq. 3): `pg_samples` fresh joint actions per replayed state from
-//!     `N(mu(o), pg_sigma^2)`, the credit method's advantages at each, optionally normalised
-//!     over the batch, loss `-mean(sum_i log pi(a_i|o_i) stopgrad(A_i))`.
+//! The candle backend of [`super::Trainer`]: the reference implementation, through candle's
+//! autograd, of every configuration.
 
 use candle_core::{DType, Device, Tensor};
 use maca_policy::credit::{advantages, gaussian_log_prob, mean_agent_sum, repeat_rows};
@@ -25,34 +8,16 @@ use maca_policy::optim::{Adam, soft_update_fused};
 use maca_policy::{NetConfig, weights};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
-use serde::{Deserialize, Serialize};
 
 use crate::config::{ActorUpdate, DpgOthers, TrainConfig};
 use crate::error::LearnerError;
 use crate::replay::Batch;
 
-/// What one update measured.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct Losses {
-    /// Critic MSE against the TD target (the first critic).
-    pub critic: f32,
-    /// Actor loss (of the last actor step).
-    pub actor: f32,
-    /// Mean Q(s, a) over the batch.
-    pub q_mean: f32,
-    /// Mean |Q(s, a) - y| over the batch (first critic).
-    pub td_abs: f32,
-    /// Critic gradient norm before clipping.
-    pub critic_grad_norm: f32,
-    /// Actor gradient norm before clipping (of the last actor step).
-    pub actor_grad_norm: f32,
-    /// Fraction of the batch's greedy actions with |mu| > 0.95 (of the last actor step).
-    pub saturated: f32,
-}
+use super::{ADAM_ACTOR, ADAM_CRITIC, Losses, noise};
 
-/// The networks, their targets and optimisers.
-pub struct Trainer {
+/// The candle backend: the networks, their targets and optimisers as candle variables, the
+/// update through candle's autograd. Supports every configuration.
+pub struct CandleTrainer {
     cfg: TrainConfig,
     net: NetConfig,
     n: usize,
@@ -70,9 +35,9 @@ pub struct Trainer {
     last_actor: (f32, f32, f32),
 }
 
-impl std::fmt::Debug for Trainer {
+impl std::fmt::Debug for CandleTrainer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Trainer")
+        f.debug_struct("CandleTrainer")
             .field("net", &self.net)
             .field("updates", &self.updates)
             .finish()
@@ -83,9 +48,6 @@ fn mse(q: &Tensor, y: &Tensor) -> candle_core::Result<Tensor> {
     (q - y)?.sqr()?.mean_all()
 }
 
-/// Prefixes of the optimisers' state in a checkpoint buffer.
-const ADAM_ACTOR: &str = "adam_actor.";
-const ADAM_CRITIC: &str = "adam_critic.";
 
 /// The variables of `vars` named `prefix + name`, sorted by name (a `VarMap` iterates in hash
 /// order, which differs between processes).
@@ -105,7 +67,7 @@ fn named_vars(
     Ok(v)
 }
 
-impl Trainer {
+impl CandleTrainer {
     /// Fresh networks for `n` UAVs with `obs_dim` observation values, initialised from
     /// `cfg.seed`; targets start as copies.
     pub fn new(
@@ -238,11 +200,9 @@ impl Trainer {
     }
 
     fn noise(&mut self, len: usize, sigma: f64, clip: f64) -> Vec<f32> {
-        (0..len)
-            .map(|_| {
-                (sigma * maca_sim::rng::standard_normal(&mut self.rng)).clamp(-clip, clip) as f32
-            })
-            .collect()
+        let mut out = vec![0.0; len];
+        noise(&mut self.rng, sigma, clip, &mut out);
+        out
     }
 
     /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
@@ -462,7 +422,7 @@ mod tests {
             ..TrainConfig::default()
         };
         for (discount, want) in [(0.0, 1.0), (0.5, 2.0), (0.25, 4.0 / 3.0)] {
-            let mut t = Trainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
+            let mut t = CandleTrainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
             let mut l = Losses::default();
             let b = batch(8, 2, 4, discount, 1.0);
             for _ in 0..1500 {
@@ -484,7 +444,7 @@ mod tests {
             batch: 4,
             ..TrainConfig::default()
         };
-        let mut t = Trainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
+        let mut t = CandleTrainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
         let before = t.all_bytes().unwrap();
         // (Q - y)^2 with y ~ 3e38 overflows f32.
         let err = t.update(&batch(4, 2, 4, 0.99, 3e38)).unwrap_err();
@@ -510,9 +470,9 @@ mod tests {
             critic_hidden: 16,
             ..TrainConfig::default()
         };
-        let a = Trainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
+        let a = CandleTrainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
         let bytes = a.all_bytes().unwrap();
-        let mut b = Trainer::new(
+        let mut b = CandleTrainer::new(
             &TrainConfig {
                 seed: 9,
                 ..cfg.clone()
@@ -525,7 +485,7 @@ mod tests {
         assert_ne!(b.all_bytes().unwrap(), bytes);
         b.load_all_bytes(&bytes).unwrap();
         assert_eq!(b.all_bytes().unwrap(), bytes);
-        let mut other = Trainer::new(&cfg, 4, 38, Device::Cpu).unwrap();
+        let mut other = CandleTrainer::new(&cfg, 4, 38, Device::Cpu).unwrap();
         let before = other.all_bytes().unwrap();
         let err = other.load_all_bytes(&bytes).unwrap_err();
         assert!(err.to_string().contains("another scenario"), "{err}");
@@ -535,7 +495,7 @@ mod tests {
 
     /// The actor gradient of `sum_i A_i(s, a^(i))` computed from the credit method's explicit
     /// advantages, agent i's term moving only through a_i (the others replayed).
-    fn explicit_dpg_gradient(t: &Trainer, credit: &Credit, obs: &Tensor, act: &Tensor) -> Vec<f32> {
+    fn explicit_dpg_gradient(t: &CandleTrainer, credit: &Credit, obs: &Tensor, act: &Tensor) -> Vec<f32> {
         let (b, n, d) = obs.dims3().unwrap();
         let critic = t.critic.net.detached();
         let mu = t
@@ -564,7 +524,7 @@ mod tests {
         flat_grads(t, &loss)
     }
 
-    fn flat_grads(t: &Trainer, loss: &Tensor) -> Vec<f32> {
+    fn flat_grads(t: &CandleTrainer, loss: &Tensor) -> Vec<f32> {
         let g = loss.backward().unwrap();
         let mut out = Vec::new();
         let data = t.actor.vars.data().lock().unwrap();
@@ -589,7 +549,7 @@ mod tests {
             batch: 4,
             ..TrainConfig::default()
         };
-        let t = Trainer::new(&cfg, 3, 6, Device::Cpu).unwrap();
+        let t = CandleTrainer::new(&cfg, 3, 6, Device::Cpu).unwrap();
         let mut rng = StdRng::seed_from_u64(3);
         let obs_v: Vec<f32> = (0..4 * 3 * 6)
             .map(|_| maca_sim::rng::standard_normal(&mut rng) as f32)
@@ -631,12 +591,12 @@ mod tests {
             batch: 4,
             ..TrainConfig::default()
         };
-        let mut a = Trainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
+        let mut a = CandleTrainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
         a.update(&batch(4, 3, 38, 0.99, 1.0)).unwrap();
         let bytes = a.all_bytes().unwrap();
         let tensors = weights::from_bytes(&bytes, &Device::Cpu).unwrap();
         assert!(tensors.keys().any(|k| k.starts_with("critic2.")));
-        let mut b = Trainer::new(
+        let mut b = CandleTrainer::new(
             &TrainConfig {
                 seed: 4,
                 ..cfg.clone()
@@ -649,7 +609,7 @@ mod tests {
         b.load_all_bytes(&bytes).unwrap();
         assert_eq!(b.all_bytes().unwrap(), bytes);
         // A single-critic checkpoint lacks critic2 and is refused by a twin trainer.
-        let single = Trainer::new(
+        let single = CandleTrainer::new(
             &TrainConfig {
                 twin_critics: false,
                 ..cfg
@@ -674,7 +634,7 @@ mod tests {
                     critic_hidden: 8,
                     ..TrainConfig::default()
                 };
-                let mut t = Trainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
+                let mut t = CandleTrainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
                 let l = t.update(&batch(4, 3, 38, 0.99, 1.0)).unwrap();
                 assert!(
                     l.critic.is_finite() && l.actor.is_finite(),

@@ -1,0 +1,170 @@
+//! One full update (SPEC A3, with the TD3 machinery of BENCHMARKS.md "Training quality"):
+//! the critic(s) by TD(0) against the target critic(s) and target actor, the actor step, and
+//! soft target updates.
+//!
+//! - Critic: `y = s_r r + gamma (1 - terminated) min_k Q'_k(s', clip(mu'(o') + eps))` (with
+//!   `n_step > 1`, `r` is the m-step return from replay and `gamma` becomes `gamma^m`) with
+//!   `eps ~ N(0, target_noise^2)` clipped to `target_noise_clip` (TD3's target smoothing; the
+//!   min over two critics when `twin_critics`).
+//! - Actor, every `actor_every` critic steps, then the targets (TD3's delayed update):
+//!   - `dpg`: agent i's term moves only through its own action a_i = mu(o_i); the other
+//!     agents' actions are the replayed ones (`dpg_others = replay`, MADDPG) or the current
+//!     policy's held constant (`policy`). A baseline that does not depend on a_i adds nothing
+//!     to that gradient, so in `dpg` the loss is `-sum_i Q(s, a^(i))` for every credit method
+//!     (the test `dpg_gradient_is_the_same_for_every_credit` checks this against the explicit
+//!     advantages): the counterfactual rows, whose inputs (presence flags 0) never occur in
+//!     replay, are not evaluated at all.
+//!   - `pg` (paper Eq. 3): `pg_samples` fresh joint actions per replayed state from
+//!     `N(mu(o), pg_sigma^2)`, the credit method's advantages at each, optionally normalised
+//!     over the batch, loss `-mean(sum_i log pi(a_i|o_i) stopgrad(A_i))`.
+
+//!
+//! Two backends compute it ([`Backend`]): [`FusedTrainer`] (flat buffers, hand-written
+//! backward passes, one thread: the default where it applies) and [`CandleTrainer`] (candle's
+//! autograd: every configuration, and the reference the fused one is tested against).
+//! [`Trainer`] is the one the rest of the learner holds.
+
+mod candle;
+mod fused;
+
+pub use candle::{CandleTrainer, dpg_loss};
+pub use fused::FusedTrainer;
+
+use candle_core::Device;
+use maca_policy::NetConfig;
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Backend, TrainConfig};
+use crate::error::LearnerError;
+use crate::replay::Batch;
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Losses {
+    /// Critic MSE against the TD target (the first critic).
+    pub critic: f32,
+    /// Actor loss (of the last actor step).
+    pub actor: f32,
+    /// Mean Q(s, a) over the batch.
+    pub q_mean: f32,
+    /// Mean |Q(s, a) - y| over the batch (first critic).
+    pub td_abs: f32,
+    /// Critic gradient norm before clipping.
+    pub critic_grad_norm: f32,
+    /// Actor gradient norm before clipping (of the last actor step).
+    pub actor_grad_norm: f32,
+    /// Fraction of the batch's greedy actions with |mu| > 0.95 (of the last actor step).
+    pub saturated: f32,
+}
+
+/// Prefixes of the optimisers' state in a checkpoint buffer.
+pub(crate) const ADAM_ACTOR: &str = "adam_actor.";
+pub(crate) const ADAM_CRITIC: &str = "adam_critic.";
+
+/// `out[k] = clamp(sigma z_k, -clip, clip)` with `z_k` standard normal draws from `rng`, in
+/// order (both backends draw the target smoothing noise this way, so they see the same noise).
+pub(crate) fn noise(rng: &mut StdRng, sigma: f64, clip: f64, out: &mut [f32]) {
+    for o in out {
+        *o = (sigma * maca_sim::rng::standard_normal(rng)).clamp(-clip, clip) as f32;
+    }
+}
+
+/// The networks, their targets and optimisers, on the backend `TrainConfig::backend` chose.
+#[derive(Debug)]
+pub enum Trainer {
+    /// candle's autograd.
+    Candle(CandleTrainer),
+    /// The fused CPU backend.
+    Fused(FusedTrainer),
+}
+
+macro_rules! dispatch {
+    ($self:ident, $t:ident => $e:expr) => {
+        match $self {
+            Trainer::Candle($t) => $e,
+            Trainer::Fused($t) => $e,
+        }
+    };
+}
+
+impl Trainer {
+    /// Fresh networks for `n` UAVs with `obs_dim` observation values, initialised from
+    /// `cfg.seed` (the same weights on both backends); targets start as copies. `backend =
+    /// auto` takes the fused backend when it supports `cfg` and `device` is the CPU, candle
+    /// otherwise; `fused` with a configuration it does not support is a config error.
+    pub fn new(
+        cfg: &TrainConfig,
+        n: usize,
+        obs_dim: usize,
+        device: Device,
+    ) -> Result<Self, LearnerError> {
+        cfg.validate()?;
+        let cpu = matches!(device, Device::Cpu);
+        match cfg.backend {
+            Backend::Candle => Ok(Self::Candle(CandleTrainer::new(cfg, n, obs_dim, device)?)),
+            Backend::Fused if !cpu => Err(LearnerError::Config {
+                field: "backend".to_owned(),
+                reason: "the fused backend runs on the CPU only; use backend = \"candle\" for \
+                         another device"
+                    .to_owned(),
+            }),
+            Backend::Auto if !cpu || cfg.fused_unsupported().is_some() => {
+                Ok(Self::Candle(CandleTrainer::new(cfg, n, obs_dim, device)?))
+            }
+            Backend::Fused | Backend::Auto => Ok(Self::Fused(FusedTrainer::new(cfg, n, obs_dim)?)),
+        }
+    }
+
+    /// The backend in use (`fused` or `candle`).
+    pub fn backend(&self) -> Backend {
+        match self {
+            Trainer::Candle(_) => Backend::Candle,
+            Trainer::Fused(_) => Backend::Fused,
+        }
+    }
+
+    /// Network sizes.
+    pub fn net_config(&self) -> NetConfig {
+        dispatch!(self, t => t.net_config())
+    }
+
+    /// Updates done.
+    pub fn updates(&self) -> u64 {
+        dispatch!(self, t => t.updates())
+    }
+
+    /// Sets the update counter (when resuming).
+    pub fn set_updates(&mut self, updates: u64) {
+        dispatch!(self, t => t.set_updates(updates))
+    }
+
+    /// The actor's weights as safetensors bytes (what workers receive).
+    pub fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        dispatch!(self, t => t.actor_bytes())
+    }
+
+    /// Every network and both optimisers' moments as one safetensors buffer (the same names
+    /// and shapes on both backends).
+    pub fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        dispatch!(self, t => t.all_bytes())
+    }
+
+    /// Loads every network from a checkpoint buffer (written by either backend); checked
+    /// before anything changes. `Ok(false)` when it holds no optimiser state.
+    pub fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<bool, LearnerError> {
+        dispatch!(self, t => t.load_all_bytes(bytes))
+    }
+
+    /// `Q_1(s, mu(o)) / reward_scale` for joint observations `[rows, n, dim]`.
+    pub fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError> {
+        dispatch!(self, t => t.q_greedy(obs, rows))
+    }
+
+    /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
+    /// the targets.
+    pub fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
+        dispatch!(self, t => t.update(batch))
+    }
+}
