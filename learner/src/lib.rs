@@ -26,9 +26,7 @@ pub mod shm;
 pub mod trainer;
 pub mod wire;
 
-pub use crate::config::{
-    ActorUpdate, Backend, DpgOthers, ExploreConfig, ExploreKind, TrainConfig,
-};
+pub use crate::config::{ActorUpdate, Backend, DpgOthers, ExploreConfig, ExploreKind, TrainConfig};
 pub use crate::core::{CoreCounters, Ingest, LearnerCore, PolicySnapshot};
 pub use crate::error::LearnerError;
 pub use crate::replay::TransitionChunk;

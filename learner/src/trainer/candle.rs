@@ -48,7 +48,6 @@ fn mse(q: &Tensor, y: &Tensor) -> candle_core::Result<Tensor> {
     (q - y)?.sqr()?.mean_all()
 }
 
-
 /// The variables of `vars` named `prefix + name`, sorted by name (a `VarMap` iterates in hash
 /// order, which differs between processes).
 fn named_vars(
@@ -495,7 +494,12 @@ mod tests {
 
     /// The actor gradient of `sum_i A_i(s, a^(i))` computed from the credit method's explicit
     /// advantages, agent i's term moving only through a_i (the others replayed).
-    fn explicit_dpg_gradient(t: &CandleTrainer, credit: &Credit, obs: &Tensor, act: &Tensor) -> Vec<f32> {
+    fn explicit_dpg_gradient(
+        t: &CandleTrainer,
+        credit: &Credit,
+        obs: &Tensor,
+        act: &Tensor,
+    ) -> Vec<f32> {
         let (b, n, d) = obs.dims3().unwrap();
         let critic = t.critic.net.detached();
         let mu = t

@@ -20,8 +20,8 @@ use maca_policy::fused::adam::StagedAdam;
 use maca_policy::fused::io::{self, StateTensor};
 use maca_policy::fused::mlp::dot;
 use maca_policy::fused::{
-    Activations, Deltas, FlatAdam, Mlp3, action_column, encode_joint, soft_update,
-    tanh_backward, tanh_in_place,
+    Activations, Deltas, FlatAdam, Mlp3, action_column, encode_joint, soft_update, tanh_backward,
+    tanh_in_place,
 };
 use maca_policy::nets::{new_actor, new_critic};
 use rand::SeedableRng;
@@ -141,7 +141,8 @@ impl FusedTrainer {
         let (actor_net, critic_net) = (Mlp3::actor(&net), Mlp3::critic(&net));
         // The candle trainer's initial weights (seeded per variable), copied.
         let dev = Device::Cpu;
-        let actor = actor_net.from_varmap(&new_actor(&net, &dev, cfg.seed.wrapping_add(1))?.vars)?;
+        let actor =
+            actor_net.from_varmap(&new_actor(&net, &dev, cfg.seed.wrapping_add(1))?.vars)?;
         let critic =
             critic_net.from_varmap(&new_critic(&net, &dev, cfg.seed.wrapping_add(2))?.vars)?;
         let twin = if cfg.twin_critics {
@@ -275,7 +276,8 @@ impl FusedTrainer {
             )));
         }
         let mut acts = Activations::default();
-        self.actor_net.forward(&self.actor, obs, rows * n, &mut acts);
+        self.actor_net
+            .forward(&self.actor, obs, rows * n, &mut acts);
         let mut mu = acts.out()[..rows * n].to_vec();
         tanh_in_place(&mut mu);
         let mut x = Vec::new();
@@ -443,11 +445,9 @@ impl FusedTrainer {
     fn actor_step(&mut self, batch: &Batch) -> Result<(), LearnerError> {
         let (actor_l, saturated) = self.actor_gradient(batch)?;
         let (len, clip) = (self.actor_net.len(), self.grad_clip());
-        let norm = self.opt_actor.step(
-            &mut [&mut self.actor],
-            &[&self.ws.g_actor[..len]],
-            clip,
-        ) as f32;
+        let norm =
+            self.opt_actor
+                .step(&mut [&mut self.actor], &[&self.ws.g_actor[..len]], clip) as f32;
         self.last_actor = (actor_l, norm, saturated);
         Ok(())
     }
@@ -568,9 +568,9 @@ impl FusedTrainer {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Backend;
     use crate::config::ActorUpdate;
     use crate::trainer::{CandleTrainer, Trainer, dpg_loss};
-    use crate::Backend;
     use candle_core::Tensor;
     use candle_nn::VarMap;
     use maca_policy::nets::{Actor, Critic, Owned};
@@ -710,8 +710,14 @@ mod tests {
     fn dpg_actor_gradients_match_candle() {
         for others in [DpgOthers::Replay, DpgOthers::Policy] {
             let (ours, theirs, l1, l2) = dpg_gradients(others);
-            assert!((l1 - l2).abs() <= 1e-4 * l2.abs().max(1e-2), "{others:?}: {l1} vs {l2}");
-            assert!(theirs.iter().any(|g| g.abs() > 1e-3), "{others:?}: a gradient");
+            assert!(
+                (l1 - l2).abs() <= 1e-4 * l2.abs().max(1e-2),
+                "{others:?}: {l1} vs {l2}"
+            );
+            assert!(
+                theirs.iter().any(|g| g.abs() > 1e-3),
+                "{others:?}: a gradient"
+            );
             close(&format!("{others:?}"), &ours, &theirs, 1e-4, 1e-5);
         }
     }
@@ -727,7 +733,10 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(5);
         for k in 0..20 {
             let batch = random_batch(&mut rng, cfg.batch);
-            let (a, b) = (fused.update(&batch).unwrap(), candle.update(&batch).unwrap());
+            let (a, b) = (
+                fused.update(&batch).unwrap(),
+                candle.update(&batch).unwrap(),
+            );
             let fields = |l: &Losses| {
                 [
                     l.critic,
@@ -739,9 +748,19 @@ mod tests {
                     l.saturated,
                 ]
             };
-            close(&format!("losses of update {k}"), &fields(&a), &fields(&b), 1e-3, 1e-6);
+            close(
+                &format!("losses of update {k}"),
+                &fields(&a),
+                &fields(&b),
+                1e-3,
+                1e-6,
+            );
         }
-        same_tensors(&fused.all_bytes().unwrap(), &candle.all_bytes().unwrap(), 1e-3);
+        same_tensors(
+            &fused.all_bytes().unwrap(),
+            &candle.all_bytes().unwrap(),
+            1e-3,
+        );
         assert_eq!(fused.updates(), 20);
     }
 
@@ -811,7 +830,9 @@ mod tests {
         .unwrap();
         let mut scratch = maca_policy::plain::Scratch::default();
         let mut acts = Activations::default();
-        other.actor_net.forward(&other.actor, &obs, 16 * N, &mut acts);
+        other
+            .actor_net
+            .forward(&other.actor, &obs, 16 * N, &mut acts);
         for (row, u) in obs.chunks(D).zip(acts.out()) {
             assert!((plain.forward(row, &mut scratch) - u.tanh()).abs() < 1e-5);
         }
@@ -823,7 +844,10 @@ mod tests {
         let mut t = FusedTrainer::new(&cfg, N, D).unwrap();
         let before = t.all_bytes().unwrap();
         // Another scenario's checkpoint, a truncated one, a single-critic one.
-        let other = FusedTrainer::new(&cfg, N + 1, D).unwrap().all_bytes().unwrap();
+        let other = FusedTrainer::new(&cfg, N + 1, D)
+            .unwrap()
+            .all_bytes()
+            .unwrap();
         let err = t.load_all_bytes(&other).unwrap_err();
         assert!(err.to_string().contains("another scenario"), "{err}");
         assert!(t.load_all_bytes(&before[..100]).is_err());
@@ -831,7 +855,10 @@ mod tests {
             twin_critics: false,
             ..cfg.clone()
         };
-        let single = FusedTrainer::new(&single, N, D).unwrap().all_bytes().unwrap();
+        let single = FusedTrainer::new(&single, N, D)
+            .unwrap()
+            .all_bytes()
+            .unwrap();
         assert!(t.load_all_bytes(&single).is_err());
         // A checkpoint whose optimiser state is misshapen.
         let mut tensors = candle_core::safetensors::load_buffer(&before, &Device::Cpu).unwrap();
@@ -854,7 +881,13 @@ mod tests {
         huge.rewards = vec![3e38; 4];
         let err = t.update(&huge).unwrap_err();
         assert!(
-            matches!(err, LearnerError::NonFinite { what: "critic loss", .. }),
+            matches!(
+                err,
+                LearnerError::NonFinite {
+                    what: "critic loss",
+                    ..
+                }
+            ),
             "{err}"
         );
         assert!(t.q_greedy(&[0.0; 5], 1).is_err());

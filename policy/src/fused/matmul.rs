@@ -40,13 +40,11 @@ impl<'a> Mat<'a> {
         if self.rows == 0 || self.cols == 0 {
             return true;
         }
-        let last = (self.rows - 1)
-            .checked_mul(self.row_stride)
-            .and_then(|r| {
-                (self.cols - 1)
-                    .checked_mul(self.col_stride)
-                    .and_then(|c| r.checked_add(c))
-            });
+        let last = (self.rows - 1).checked_mul(self.row_stride).and_then(|r| {
+            (self.cols - 1)
+                .checked_mul(self.col_stride)
+                .and_then(|c| r.checked_add(c))
+        });
         matches!(last, Some(last) if last < self.data.len())
             && isize::try_from(self.row_stride).is_ok()
             && isize::try_from(self.col_stride).is_ok()
@@ -142,7 +140,12 @@ mod tests {
         assert_eq!(c, twice);
         // (b^T a^T) = (a b)^T.
         let mut ct = vec![0.0; 8];
-        matmul(&mut ct, Mat::new(&b, 3, 4).t(), Mat::new(&a, 2, 3).t(), false);
+        matmul(
+            &mut ct,
+            Mat::new(&b, 3, 4).t(),
+            Mat::new(&a, 2, 3).t(),
+            false,
+        );
         let ab = naive(&a, &b, 2, 3, 4);
         for i in 0..2 {
             for j in 0..4 {

@@ -201,10 +201,7 @@ impl Mlp3 {
         dense(p, l2, &a.h1, rows, &mut a.h2, false);
         bias_relu(&mut a.h2[..rows * l2.output], l2.bias(p));
         let (w3, b3) = (l3.weight(p), l3.bias(p)[0]);
-        for (o, h) in a.out[..rows]
-            .iter_mut()
-            .zip(a.h2.chunks_exact(l2.output))
-        {
+        for (o, h) in a.out[..rows].iter_mut().zip(a.h2.chunks_exact(l2.output)) {
             *o = dot(h, w3) + b3;
         }
     }
@@ -265,7 +262,12 @@ impl Mlp3 {
         d.ensure(self, rows);
         let (l1, l2, l3) = (self.layer(0), self.layer(1), self.layer(2));
         let h2 = &a.h2[..rows * l2.output];
-        head_delta(&dout[..rows], l3.weight(p), h2, &mut d.d2[..rows * l2.output]);
+        head_delta(
+            &dout[..rows],
+            l3.weight(p),
+            h2,
+            &mut d.d2[..rows * l2.output],
+        );
         matmul(
             &mut d.d1,
             Mat::new(&d.d2[..rows * l2.output], rows, l2.output),
@@ -497,7 +499,11 @@ mod tests {
             let up = loss(&q);
             q[k] -= 2e-2;
             let fd = (up - loss(&q)) / 2e-2;
-            assert!((fd - f64::from(g[k])).abs() < 1e-3, "param {k}: {fd} vs {}", g[k]);
+            assert!(
+                (fd - f64::from(g[k])).abs() < 1e-3,
+                "param {k}: {fd} vs {}",
+                g[k]
+            );
         }
         // The pass to the first layer only gives the same d1.
         let mut d_only = Deltas::default();
