@@ -391,7 +391,6 @@ impl FusedTrainer {
         self.critic_net.backward(
             &self.critic,
             &ws.x,
-            b,
             &ws.critic,
             &ws.dq,
             &mut ws.g_critic[..len],
@@ -403,7 +402,6 @@ impl FusedTrainer {
             self.critic_net.backward(
                 c2,
                 &ws.x,
-                b,
                 &ws.critic2,
                 &ws.dq,
                 &mut ws.g_critic2[..len],
@@ -530,7 +528,7 @@ impl FusedTrainer {
         // dL/dQ = -1/b for every row; back to the first layer, then to each mu.
         grow(&mut ws.dq, rows);
         ws.dq[..rows].fill(-1.0 / b as f32);
-        cn.backward_to_hidden1(&self.critic, rows, &ws.critic, &ws.dq, &mut ws.deltas);
+        cn.backward_to_hidden1(&self.critic, &ws.critic, &ws.dq, &mut ws.deltas);
         let d1 = &ws.deltas.d1()[..rows * h];
         grow(&mut ws.dmu, b * n);
         let dmu = &mut ws.dmu[..b * n];
@@ -555,7 +553,6 @@ impl FusedTrainer {
         an.backward(
             &self.actor,
             &batch.obs,
-            b * n,
             &ws.actor,
             dmu,
             &mut ws.g_actor[..len],

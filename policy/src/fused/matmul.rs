@@ -66,7 +66,7 @@ pub(crate) fn matmul(dst: &mut [f32], lhs: Mat<'_>, rhs: Mat<'_>, accumulate: bo
         lhs.in_bounds() && rhs.in_bounds(),
         "matmul: an operand reaches past its slice"
     );
-    let len = m.checked_mul(n).unwrap_or(usize::MAX);
+    let len = m.saturating_mul(n);
     assert!(
         dst.len() >= len && isize::try_from(n).is_ok(),
         "matmul: destination too small"

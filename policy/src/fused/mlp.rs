@@ -197,6 +197,7 @@ impl Mlp3 {
     /// The rest of the forward pass when `a.h1` already holds the first hidden layer's
     /// (post-ReLU) values of `rows` rows (see [`Activations::h1_mut`]).
     pub fn forward_from_h1(&self, p: &[f32], rows: usize, a: &mut Activations) {
+        a.ensure(self, rows);
         let (l2, l3) = (self.layer(1), self.layer(2));
         dense(p, l2, &a.h1, rows, &mut a.h2, false);
         bias_relu(&mut a.h2[..rows * l2.output], l2.bias(p));
@@ -207,20 +208,20 @@ impl Mlp3 {
     }
 
     /// Backward pass from `dout [rows]` (the loss gradient at the outputs of the last
-    /// [`Mlp3::forward`] of `x`, whose activations `a` holds): every parameter's gradient
+    /// [`Mlp3::forward`] of `rows` inputs `x`, whose activations `a` holds): every parameter's gradient
     /// into `grads` (overwritten, same layout as `p`), and the first layer's
     /// pre-activation gradient into `d.d1 [rows, hidden1]`.
     pub fn backward(
         &self,
         p: &[f32],
         x: &[f32],
-        rows: usize,
         a: &Activations,
         dout: &[f32],
         grads: &mut [f32],
         d: &mut Deltas,
     ) {
         assert_eq!(grads.len(), self.len(), "gradient buffer of another layout");
+        let rows = a.rows;
         d.ensure(self, rows);
         let (l1, l2, l3) = (self.layer(0), self.layer(1), self.layer(2));
         let h2 = &a.h2[..rows * l2.output];
@@ -251,14 +252,8 @@ impl Mlp3 {
 
     /// Backward pass from `dout [rows]` to the first layer's pre-activation gradient `d.d1`
     /// only (no weight gradients: the actor update's pass through the critic).
-    pub fn backward_to_hidden1(
-        &self,
-        p: &[f32],
-        rows: usize,
-        a: &Activations,
-        dout: &[f32],
-        d: &mut Deltas,
-    ) {
+    pub fn backward_to_hidden1(&self, p: &[f32], a: &Activations, dout: &[f32], d: &mut Deltas) {
+        let rows = a.rows;
         d.ensure(self, rows);
         let (l1, l2, l3) = (self.layer(0), self.layer(1), self.layer(2));
         let h2 = &a.h2[..rows * l2.output];
@@ -281,6 +276,8 @@ impl Mlp3 {
 /// Activations of a forward pass; reused across passes (grown, never shrunk).
 #[derive(Debug, Clone, Default)]
 pub struct Activations {
+    /// Rows of the last pass.
+    rows: usize,
     h1: Vec<f32>,
     h2: Vec<f32>,
     out: Vec<f32>,
@@ -288,6 +285,7 @@ pub struct Activations {
 
 impl Activations {
     fn ensure(&mut self, net: &Mlp3, rows: usize) {
+        self.rows = rows;
         grow(&mut self.h1, rows * net.hidden1());
         grow(&mut self.h2, rows * net.hidden2());
         grow(&mut self.out, rows);
@@ -480,7 +478,7 @@ mod tests {
         let mut g = vec![0.0; net.len()];
         let mut d = Deltas::default();
         // Loss = out_0 + 2 out_1.
-        net.backward(&p, &x, 2, &a, &[1.0, 2.0], &mut g, &mut d);
+        net.backward(&p, &x, &a, &[1.0, 2.0], &mut g, &mut d);
         // out.weight grad = h2_0 + 2 h2_1 = (3.5 + 4, 0 + 7); out.bias = 3.
         assert_eq!(&g[net.tensors[4].range.clone()], &[7.5, 7.0]);
         assert_eq!(g[net.tensors[5].range.start], 3.0);
@@ -507,7 +505,7 @@ mod tests {
         }
         // The pass to the first layer only gives the same d1.
         let mut d_only = Deltas::default();
-        net.backward_to_hidden1(&p, 2, &a, &[1.0, 2.0], &mut d_only);
+        net.backward_to_hidden1(&p, &a, &[1.0, 2.0], &mut d_only);
         assert_eq!(&d_only.d1[..6], &d.d1[..6]);
     }
 

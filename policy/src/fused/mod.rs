@@ -179,7 +179,7 @@ mod tests {
         net.forward(&p, &x, rows, &mut a);
         close("Q", &a.out()[..rows], &qv);
         let mut g = vec![0.0; net.len()];
-        net.backward(&p, &x, rows, &a, &w, &mut g, &mut Deltas::default());
+        net.backward(&p, &x, &a, &w, &mut g, &mut Deltas::default());
         for t in net.tensors() {
             let (_, want) = theirs.iter().find(|(k, _)| *k == t.name).unwrap();
             close(&t.name, &g[t.range.clone()], want);
@@ -222,7 +222,7 @@ mod tests {
         let mut a = Activations::default();
         net.forward(&p, &x, rows, &mut a);
         let mut dl = Deltas::default();
-        net.backward_to_hidden1(&p, rows, &a, &vec![1.0; rows], &mut dl);
+        net.backward_to_hidden1(&p, &a, &vec![1.0; rows], &mut dl);
         let h = net.hidden1();
         let mut col = vec![0.0; h];
         let mut ours = vec![0.0; rows * n];
@@ -266,7 +266,7 @@ mod tests {
         let mut du = w.clone();
         tanh_backward(&mut du, &ours_mu);
         let mut g = vec![0.0; net.len()];
-        net.backward(&p, &obs, rows, &a, &du, &mut g, &mut Deltas::default());
+        net.backward(&p, &obs, &a, &du, &mut g, &mut Deltas::default());
         for t in net.tensors() {
             let (_, want) = theirs.iter().find(|(k, _)| *k == t.name).unwrap();
             close(&t.name, &g[t.range.clone()], want);
