@@ -355,6 +355,7 @@ fn train_cell(
         lr_critic: None,
         n_step: None,
         replay_capacity: None,
+        backend: None,
         // At least 5 validation points in a short (--quick) budget.
         eval_every: (budget / 5).clamp(Duration::from_secs(1), Duration::from_secs(15)),
         checkpoint_every: Duration::from_secs(60),
