@@ -675,6 +675,14 @@ type RowSpec = (
     fn(&Cell) -> Option<&EvalReport>,
 );
 
+/// A Fig. 5 table: title, our value, the paper's value, digits.
+type TableSpec = (
+    &'static str,
+    fn(&EvalReport) -> f64,
+    fn(&PaperCell) -> f64,
+    usize,
+);
+
 fn row_specs(update: &str) -> Vec<RowSpec> {
     let _ = update;
     vec![
@@ -757,7 +765,7 @@ fn report_md(s: &Settings, cells: &[Cell]) -> Result<String> {
          2 W of radio per UAV.\n\n",
     );
     let specs = row_specs(&s.actor_update);
-    let tables: [(&str, fn(&EvalReport) -> f64, fn(&PaperCell) -> f64, usize); 5] = [
+    let tables: [TableSpec; 5] = [
         (
             "Failure rate %",
             |r| 100.0 * r.failure_rate,
