@@ -336,32 +336,12 @@ fn train_cell(
         fs::create_dir_all(parent)?;
     }
     let flags = TrainFlags {
-        scenario: Some(scenario.to_owned()),
-        algo: Some(algo),
         actor_update: Some(update),
         time_limit: Some(budget),
-        steps: None,
-        stop_at_failure: None,
-        out: Some(dir.to_path_buf()),
-        resume: false,
-        resume_if_any: false,
-        seed,
-        envs: 16,
-        eas: None,
-        config: None,
-        samples_per_insert: None,
-        batch: None,
-        lr_actor: None,
-        lr_critic: None,
-        n_step: None,
-        replay_capacity: None,
-        backend: None,
         // At least 5 validation points in a short (--quick) budget.
         eval_every: (budget / 5).clamp(Duration::from_secs(1), Duration::from_secs(15)),
-        checkpoint_every: Duration::from_secs(60),
         test_episodes: episodes,
-        quiet: true,
-        json: false,
+        ..crate::train::quiet_flags(scenario, algo, seed, dir)
     };
     let args = TrainArgs {
         flags: flags.clone(),

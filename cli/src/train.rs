@@ -19,7 +19,7 @@ use maca_sim::Scenario;
 use maca_worker::acting::Acting;
 use serde::Serialize;
 
-use crate::args::{TrainArgs, TrainFlags, Transport};
+use crate::args::{Algo, TrainArgs, TrainFlags, Transport};
 
 /// The newest actor, shared with the acting thread.
 #[derive(Debug)]
@@ -413,6 +413,39 @@ struct E2eReport {
     curve: Vec<CurvePoint>,
 }
 
+/// The flags of a quiet in-process run with `maca train`'s defaults (no time or step limit,
+/// no config file, 100 test episodes), for the commands that train themselves (`maca bench
+/// e2e`, `maca reproduce`); `MACA_*` variables do not apply.
+pub(crate) fn quiet_flags(scenario: &str, algo: Algo, seed: u64, out: &Path) -> TrainFlags {
+    TrainFlags {
+        scenario: Some(scenario.to_owned()),
+        algo: Some(algo),
+        actor_update: None,
+        time_limit: None,
+        steps: None,
+        stop_at_failure: None,
+        out: Some(out.to_path_buf()),
+        resume: false,
+        resume_if_any: false,
+        seed,
+        envs: 16,
+        eas: None,
+        config: None,
+        samples_per_insert: None,
+        batch: None,
+        lr_actor: None,
+        lr_critic: None,
+        n_step: None,
+        replay_capacity: None,
+        backend: None,
+        eval_every: Duration::from_secs(15),
+        checkpoint_every: Duration::from_secs(60),
+        test_episodes: 100,
+        quiet: true,
+        json: false,
+    }
+}
+
 /// `maca bench e2e`: a `maca train` run with its defaults that stops at the target.
 pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
     let tmp;
@@ -425,31 +458,11 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
         }
     };
     let flags = TrainFlags {
-        scenario: Some(args.scenario.clone()),
-        algo: Some(args.algo),
-        actor_update: None,
         time_limit: Some(args.time_limit),
-        steps: None,
         stop_at_failure: Some(args.target),
-        out: Some(out.clone()),
-        resume: false,
-        resume_if_any: false,
-        seed: args.seed,
-        envs: 16,
-        eas: None,
-        config: None,
-        samples_per_insert: None,
-        batch: None,
-        lr_actor: None,
-        lr_critic: None,
-        n_step: None,
-        replay_capacity: None,
-        backend: None,
         eval_every: args.eval_every,
         checkpoint_every: Duration::from_secs(600),
-        test_episodes: 100,
-        quiet: true,
-        json: false,
+        ..quiet_flags(&args.scenario, args.algo, args.seed, &out)
     };
     run(&TrainArgs {
         flags,

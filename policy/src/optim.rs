@@ -11,6 +11,52 @@ use candle_core::backprop::GradStore;
 use candle_core::{Result, Tensor, Var};
 use candle_nn::VarMap;
 
+/// One Adam step's constants: the clipping factor of the gradients, the betas, the
+/// bias-corrected step size and eps (shared by [`Adam`] and the fused backend's
+/// [`crate::fused::adam::FlatAdam`], which must compute the same update).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct AdamStep {
+    scale: f32,
+    b1: f32,
+    b2: f32,
+    step: f32,
+    eps: f32,
+}
+
+impl AdamStep {
+    /// The constants of step number `t` (1-based) for gradients of global norm `norm`,
+    /// rescaled to at most `max_norm` (`None` or non-positive: no clipping).
+    pub(crate) fn new(
+        (lr, beta1, beta2, eps): (f64, f64, f64, f64),
+        t: u64,
+        norm: f64,
+        max_norm: Option<f64>,
+    ) -> Self {
+        let scale = match max_norm {
+            Some(m) if m > 0.0 && norm > m => (m / norm) as f32,
+            _ => 1.0,
+        };
+        let t = i32::try_from(t).unwrap_or(i32::MAX);
+        Self {
+            scale,
+            b1: beta1 as f32,
+            b2: beta2 as f32,
+            step: (lr * (1.0 - beta2.powi(t)).sqrt() / (1.0 - beta1.powi(t))) as f32,
+            eps: eps as f32,
+        }
+    }
+
+    /// Updates the moments `m`, `v` and the parameters `w` in place with the gradients `g`.
+    pub(crate) fn apply(&self, w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        for (((w, g), m), v) in w.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            let g = g * self.scale;
+            *m = self.b1 * *m + (1.0 - self.b1) * g;
+            *v = self.b2 * *v + (1.0 - self.b2) * g * g;
+            *w -= self.step * *m / (v.sqrt() + self.eps);
+        }
+    }
+}
+
 /// Adam (no weight decay), moments kept as plain vectors.
 #[derive(Debug)]
 pub struct Adam {
@@ -171,25 +217,17 @@ impl Adam {
             flat.push(g);
         }
         let norm = sq.sqrt();
-        let scale = match max_norm {
-            Some(m) if m > 0.0 && norm > m => (m / norm) as f32,
-            _ => 1.0,
-        };
         self.t += 1;
-        let t = self.t as i32;
-        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
-        let step =
-            (self.lr * (1.0 - self.beta2.powi(t)).sqrt() / (1.0 - self.beta1.powi(t))) as f32;
-        let eps = self.eps as f32;
+        let k = AdamStep::new(
+            (self.lr, self.beta1, self.beta2, self.eps),
+            self.t,
+            norm,
+            max_norm,
+        );
         for (((var, m), v), g) in self.vars.iter().zip(&mut self.m).zip(&mut self.v).zip(flat) {
             let Some(g) = g else { continue };
             let mut w: Vec<f32> = var.as_tensor().flatten_all()?.to_vec1()?;
-            for (((w, g), m), v) in w.iter_mut().zip(&g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                let g = g * scale;
-                *m = b1 * *m + (1.0 - b1) * g;
-                *v = b2 * *v + (1.0 - b2) * g * g;
-                *w -= step * *m / (v.sqrt() + eps);
-            }
+            k.apply(&mut w, &g, m, v);
             var.set(&Tensor::from_vec(w, var.shape(), var.device())?)?;
         }
         Ok(norm)

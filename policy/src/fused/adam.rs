@@ -7,6 +7,7 @@ use std::collections::HashMap;
 use super::io::{StateTensor, TensorIn};
 use super::mlp::Mlp3;
 use crate::PolicyError;
+use crate::optim::AdamStep;
 
 /// One parameter buffer under Adam: its layout, its name prefix and its moments.
 #[derive(Debug, Clone)]
@@ -85,32 +86,19 @@ impl FlatAdam {
             "one parameter and one gradient buffer per group"
         );
         let norm = global_norm(grads);
-        let scale = match max_norm {
-            Some(m) if m > 0.0 && norm > m => (m / norm) as f32,
-            _ => 1.0,
-        };
         self.t += 1;
-        let t = i32::try_from(self.t).unwrap_or(i32::MAX);
-        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
-        let step =
-            (self.lr * (1.0 - self.beta2.powi(t)).sqrt() / (1.0 - self.beta1.powi(t))) as f32;
-        let eps = self.eps as f32;
+        let k = AdamStep::new(
+            (self.lr, self.beta1, self.beta2, self.eps),
+            self.t,
+            norm,
+            max_norm,
+        );
         for ((group, w), g) in self.groups.iter_mut().zip(params.iter_mut()).zip(grads) {
             assert!(
                 w.len() == group.m.len() && g.len() == group.m.len(),
                 "buffer of another layout"
             );
-            for (((w, g), m), v) in w
-                .iter_mut()
-                .zip(g.iter())
-                .zip(group.m.iter_mut())
-                .zip(group.v.iter_mut())
-            {
-                let g = g * scale;
-                *m = b1 * *m + (1.0 - b1) * g;
-                *v = b2 * *v + (1.0 - b2) * g * g;
-                *w -= step * *m / (v.sqrt() + eps);
-            }
+            k.apply(w, g, &mut group.m, &mut group.v);
         }
         norm
     }
