@@ -17,7 +17,7 @@ version: "3.7"
 
 services:
   learner:
-    image: maca-swarm:local
+    image: ${MACA_IMAGE:-maca-swarm:local}
     command: ["learner"]
     environment:
       # 0.0.0.0 inside the container: the workers reach it over the stack's network.
@@ -63,7 +63,7 @@ services:
         condition: on-failure
 
   rollout-worker:
-    image: maca-swarm:local
+    image: ${MACA_IMAGE:-maca-swarm:local}
     command: ["rollout-worker"]
     environment:
       MACA_LEARNER: "https://learner:50051"

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Builds the image maca-swarm:local from this workspace's binaries, with no base image.
+# Builds the image maca-swarm:local (or $MACA_IMAGE) from this workspace's binaries, with no base
+# image.
 #
 #   docker/build-image.sh [debug|release]     (default: release)
 #
@@ -14,6 +15,7 @@ case "$profile" in
   debug) cargo build --locked --bins; dir=target/debug ;;
   *) echo "usage: $0 [debug|release]" >&2; exit 2 ;;
 esac
+image="${MACA_IMAGE:-maca-swarm:local}"
 ctx=docker/context
 rm -rf "$ctx"
 mkdir -p "$ctx/rootfs/usr/local/bin" "$ctx/rootfs/tmp" "$ctx/rootfs/runs" "$ctx/rootfs/etc"
@@ -29,5 +31,5 @@ for b in learner rollout-worker maca; do
 done
 echo "root:x:0:0:root:/:/usr/local/bin/maca" > "$ctx/rootfs/etc/passwd"
 cp docker/Dockerfile "$ctx/Dockerfile"
-docker build -q -t maca-swarm:local "$ctx"
-echo "built maca-swarm:local from $dir"
+docker build -q -t "$image" "$ctx"
+echo "built $image from $dir"

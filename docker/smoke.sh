@@ -6,6 +6,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 profile="${1:-debug}"
+# Its own image tag: the user's maca-swarm:local (often a release build) stays as it is.
+export MACA_IMAGE="maca-swarm:test-$profile"
 docker/build-image.sh "$profile"
 maca="target/$profile/maca"
 secrets=$(mktemp -d)

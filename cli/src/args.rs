@@ -178,10 +178,12 @@ pub(crate) struct TrainArgs {
     /// (iceoryx2 shared memory, same host) or grpc. Status is always over gRPC.
     #[arg(long, value_enum, default_value_t = Transport::Shm, env = "MACA_TRANSPORT")]
     pub(crate) transport: Transport,
-    /// Address the learner's gRPC service listens on with --workers >= 1 (port 0 picks a free
-    /// port; it is printed and written to runs/NAME/learner.addr).
-    #[arg(long, default_value = "127.0.0.1:0", env = "MACA_LISTEN")]
-    pub(crate) listen: std::net::SocketAddr,
+    /// Address the learner's gRPC service (workers, `maca status`) listens on (port 0 picks a
+    /// free port; it is printed and written to runs/NAME/learner.addr). With --workers 0 the
+    /// run serves only when this is given [default: 127.0.0.1:0 with --workers >= 1; no
+    /// server with --workers 0].
+    #[arg(long, env = "MACA_LISTEN")]
+    pub(crate) listen: Option<std::net::SocketAddr>,
     /// Train once per seed, one run after another, into --out/seed-S, then write
     /// --out/summary.md and summary.json: best and last policy per seed (failure and return on
     /// the test seeds 0..99), median and range over seeds (e.g. --seeds 0,1,2).
@@ -291,7 +293,7 @@ pub(crate) struct EvalArgs {
     /// Filter the policy's actions with the emergency avoidance scheme (EAS).
     #[arg(long, value_enum, default_value_t = Toggle::Off)]
     pub(crate) eas: Toggle,
-    /// Print the eval JSON (DESIGN.md) on stdout instead of the table.
+    /// Print the eval JSON (docs/model.md) on stdout instead of the table.
     #[arg(long)]
     pub(crate) json: bool,
 }

@@ -124,7 +124,8 @@ const PANELS: [Panel; 8] = [
     },
 ];
 
-fn palette(k: usize) -> RGBColor {
+/// The plots' colours, one per run (or per UAV in `maca plot trajectory`).
+pub(crate) fn palette(k: usize) -> RGBColor {
     const C: [RGBColor; 8] = [
         RGBColor(31, 119, 180),
         RGBColor(214, 39, 40),
@@ -157,7 +158,8 @@ pub(crate) fn curves(args: &PlotCurvesArgs) -> Result<()> {
     Ok(())
 }
 
-fn draw(runs: &[Curves], out: &Path) -> Result<()> {
+/// The diagnostics panels of `runs` as one PNG at `out`.
+pub(crate) fn draw(runs: &[Curves], out: &Path) -> Result<()> {
     register_font()?;
     let root = BitMapBackend::new(out, (1400, 1500)).into_drawing_area();
     root.fill(&WHITE)?;

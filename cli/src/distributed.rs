@@ -96,13 +96,14 @@ fn supervise(workers: &Mutex<Workers>, spawn: &Spawn, done: &AtomicBool) {
     }
 }
 
-impl Drop for Workers {
-    fn drop(&mut self) {
+impl Workers {
+    /// SIGTERM to every worker, SIGKILL to those still running after 3 s.
+    fn stop_all(&mut self) {
         for c in &mut self.0 {
             terminate(c);
         }
         let deadline = Instant::now() + Duration::from_secs(3);
-        for c in &mut self.0 {
+        for mut c in self.0.drain(..) {
             while Instant::now() < deadline {
                 if matches!(c.try_wait(), Ok(Some(_))) {
                     break;
@@ -112,6 +113,12 @@ impl Drop for Workers {
             let _ = c.kill();
             let _ = c.wait();
         }
+    }
+}
+
+impl Drop for Workers {
+    fn drop(&mut self) {
+        self.stop_all();
     }
 }
 
@@ -154,7 +161,9 @@ pub(crate) fn run(
     let out = prepared.opts.out.clone();
     let run_id = maca_learner::run::default_run_id(&out);
     let opts = ServiceOptions {
-        listen: args.listen,
+        listen: args
+            .listen
+            .unwrap_or_else(|| std::net::SocketAddr::from(([127, 0, 0, 1], 0))),
         run_id: run_id.clone(),
         shm: args.transport == Transport::Shm,
         addr_file: Some(out.join("learner.addr")),
@@ -170,7 +179,7 @@ pub(crate) fn run(
     let quiet = args.flags.quiet;
     let n = args.workers;
     let mut supervisor = None;
-    let result = serve(prepared, &opts, stop, |addr| {
+    let start_workers = |addr: std::net::SocketAddr, _local| {
         let spawn = Spawn {
             bin: bin.clone(),
             url: format!("http://{addr}"),
@@ -201,7 +210,16 @@ pub(crate) fn run(
             supervise(&workers, &spawn, &done);
         }));
         Ok(())
-    });
+    };
+    // Training is over: the workers stop before the learner's final test and shutdown, so
+    // they exit on SIGTERM instead of warning that they lost the learner.
+    let stop_workers = || {
+        done.store(true, Ordering::SeqCst);
+        if let Ok(mut w) = workers.lock() {
+            w.stop_all();
+        }
+    };
+    let result = serve(prepared, &opts, stop, start_workers, stop_workers);
     done.store(true, Ordering::SeqCst);
     if let Some(t) = supervisor {
         let _ = t.join();

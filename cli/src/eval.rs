@@ -76,7 +76,7 @@ pub(crate) fn print_table(scenario: &Scenario, r: &EvalReport, episodes: &[Episo
         None => println!("  min dist UAV           n/a (one UAV)"),
     }
     println!(
-        "  energy per UAV         {:.4} ± {:.4} kJ (our model, SPEC A5)",
+        "  energy per UAV         {:.4} ± {:.4} kJ (our model, docs/model.md, Energy model)",
         r.energy_kj.mean, r.energy_kj.std
     );
     println!(

@@ -105,7 +105,7 @@ fn main() -> ExitCode {
 }
 
 /// candle's CPU matmul splits work over `RAYON_NUM_THREADS` threads (default: every core). On
-/// small networks that costs far more than it gains (DESIGN.md: a 256-wide critic step ran
+/// small networks that costs far more than it gains (BENCHMARKS.md: a 256-wide critic step ran
 /// 38 ms with 2 threads and 5 ms with 1 on 2 cores), and `maca train` already keeps one core
 /// busy with the simulator, so each process uses one tensor thread unless the user says
 /// otherwise.
@@ -121,12 +121,7 @@ fn limit_tensor_threads() {
 }
 
 /// Logs go to stderr, filtered by `RUST_LOG` (default `warn`), so stdout stays clean for
-/// `--json`.
+/// `--json`; colours only on a terminal.
 fn set_up_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
+    maca_learner::process::init_logging("warn");
 }

@@ -1,9 +1,10 @@
 //! `maca plot trajectory`: a Fig. 4-style PNG of one episode.
 //!
-//! UAV paths red with red squares (start, every 10 steps, end), obstacles blue dots, planned
-//! paths dashed, and at the step of closest UAV-obstacle approach the safeguard circles: d_obs
-//! around each obstacle (blue) and d_v2v around each UAV (red). A collision is marked with a
-//! black cross.
+//! One colour per UAV (legend "UAV k"): its planned lane dashed, its flown path solid with a dot
+//! every 10 steps, a square at the start and a filled circle at the end. Obstacles are grey
+//! dots along their paths. At the step of closest UAV-obstacle approach the safeguard circles:
+//! d_obs around each obstacle (grey) and d_v2v around each UAV (its colour). A collision is a
+//! black cross on each UAV involved.
 
 use std::path::{Path, PathBuf};
 
@@ -114,7 +115,31 @@ fn circle(c: (f64, f64), r: f64) -> Vec<(f64, f64)> {
         .collect()
 }
 
-fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
+/// UAV `i`'s colour (the curves' palette without its first colour, blue, which reads as
+/// an obstacle in the paper's figures).
+fn uav_color(i: usize) -> RGBColor {
+    crate::curves::palette(i + 1)
+}
+
+/// The UAVs within a safeguard distance of an obstacle or of another UAV at `step` (on a
+/// collision step, the ones that collided).
+fn colliding_uavs(step: &maca_sim::trace::TraceStep, d_obs: f64, d_v2v: f64) -> Vec<usize> {
+    let u = &step.uavs;
+    (0..u.len())
+        .filter(|&i| {
+            let near_obstacle = step
+                .obstacles
+                .iter()
+                .any(|o| (u[i].x - o.x).hypot(u[i].y - o.y) <= d_obs);
+            let near_uav =
+                (0..u.len()).any(|j| j != i && (u[i].x - u[j].x).hypot(u[i].y - u[j].y) <= d_v2v);
+            near_obstacle || near_uav
+        })
+        .collect()
+}
+
+/// Draws `trace` as a `size` x `size` PNG at `out`.
+pub(crate) fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
     let sc = &trace.scenario;
     let n = sc.n_uavs;
     // A square view over the arena and everything that flew outside it.
@@ -186,44 +211,54 @@ fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
         BLACK.mix(0.4).stroke_width(1),
     )))?;
 
-    let faded_red = RGBColor(220, 120, 120);
     for i in 0..n {
+        let color = uav_color(i);
         let first = &trace.steps[0].uavs[i];
         let end = &trace.steps[trace.steps.len() - 1].uavs[i];
-        let planned = chart.draw_series(DashedLineSeries::new(
+        chart.draw_series(DashedLineSeries::new(
             vec![
                 (first.plan_x, first.plan_y),
                 (end.plan_x.max(first.plan_x + 1.0), end.plan_y),
             ],
             8,
             6,
-            faded_red.stroke_width(1),
+            color.mix(0.5).stroke_width(1),
         ))?;
-        if i == 0 {
-            planned.label("planned paths").legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], faded_red.stroke_width(1))
-            });
-        }
         let path: Vec<(f64, f64)> = trace
             .steps
             .iter()
             .map(|s| (s.uavs[i].x, s.uavs[i].y))
             .collect();
-        let flown = chart.draw_series(LineSeries::new(path, RED.stroke_width(2)))?;
-        if i == 0 {
-            flown
-                .label("UAV paths")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
-        }
+        chart
+            .draw_series(LineSeries::new(path, color.stroke_width(2)))?
+            .label(format!("UAV {i}"))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
         let marks = trace
             .steps
             .iter()
-            .filter(|s| s.t % 10 == 0 || s.t == last)
+            .filter(|s| s.t % 10 == 0 && s.t != 0 && s.t != last)
             .map(|s| (s.uavs[i].x, s.uavs[i].y));
-        chart.draw_series(
-            marks.map(|p| EmptyElement::at(p) + Rectangle::new([(-4, -4), (4, 4)], RED.filled())),
-        )?;
+        chart.draw_series(marks.map(|p| Circle::new(p, 2, color.filled())))?;
+        chart.draw_series(std::iter::once(
+            EmptyElement::at((first.x, first.y))
+                + Rectangle::new([(-5, -5), (5, 5)], color.filled()),
+        ))?;
+        chart.draw_series(std::iter::once(Circle::new(
+            (end.x, end.y),
+            6,
+            color.filled(),
+        )))?;
     }
+    // Legend entries for the marks shared by every UAV.
+    let grey = RGBColor(90, 90, 90);
+    chart
+        .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
+        .label("dashed: planned lane; square: start, disc: end")
+        .legend(move |(x, y)| {
+            EmptyElement::at((x + 10, y)) + Rectangle::new([(-4, -4), (4, 4)], grey.filled())
+        });
     let m = trace.steps[0].obstacles.len();
     for k in 0..m {
         let pts: Vec<(f64, f64)> = trace
@@ -231,35 +266,38 @@ fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
             .iter()
             .filter_map(|s| s.obstacles.get(k).map(|o| (o.x, o.y)))
             .collect();
-        let dots = chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, BLUE.filled())))?;
+        let dots = chart.draw_series(pts.iter().map(|&p| Circle::new(p, 2, grey.filled())))?;
         if k == 0 {
             dots.label("obstacles")
-                .legend(|(x, y)| Circle::new((x + 10, y), 4, BLUE.filled()));
+                .legend(move |(x, y)| Circle::new((x + 10, y), 4, grey.filled()));
         }
     }
     if let Some((s, _)) = closest {
         let guard = chart.draw_series(s.obstacles.iter().map(|o| {
             PathElement::new(
                 circle((o.x, o.y), sc.safety.d_obs),
-                BLUE.mix(0.8).stroke_width(1),
+                grey.mix(0.8).stroke_width(1),
             )
         }))?;
         guard
             .label(format!("safeguards at t = {} (d_obs, d_v2v)", s.t))
-            .legend(|(x, y)| Circle::new((x + 10, y), 6, BLUE.mix(0.8).stroke_width(1)));
-        chart.draw_series(s.uavs.iter().map(|u| {
+            .legend(move |(x, y)| Circle::new((x + 10, y), 6, grey.mix(0.8).stroke_width(1)));
+        chart.draw_series(s.uavs.iter().enumerate().map(|(i, u)| {
             PathElement::new(
                 circle((u.x, u.y), sc.safety.d_v2v),
-                RED.mix(0.8).stroke_width(1),
+                uav_color(i).mix(0.8).stroke_width(1),
             )
         }))?;
     }
     if let Some(end) = trace.steps.last().filter(|s| s.collision) {
-        chart.draw_series(
-            end.uavs
-                .iter()
-                .map(|u| Cross::new((u.x, u.y), 7, BLACK.stroke_width(2))),
-        )?;
+        let hit = colliding_uavs(end, sc.safety.d_obs, sc.safety.d_v2v);
+        chart
+            .draw_series(
+                hit.iter()
+                    .map(|&i| Cross::new((end.uavs[i].x, end.uavs[i].y), 8, BLACK.stroke_width(3))),
+            )?
+            .label("collision")
+            .legend(|(x, y)| Cross::new((x + 10, y), 6, BLACK.stroke_width(2)));
     }
     chart
         .configure_series_labels()

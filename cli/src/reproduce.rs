@@ -7,7 +7,7 @@
 //! results go to `OUT/report.md` and `OUT/report.json`:
 //!
 //! - the Fig. 5 table (failure rate, safety distances, energy, response time) with the
-//!   paper's number beside each of our cells (SPEC B9; the cells the paper prints
+//!   paper's number beside each of our cells (docs/model.md, The paper's numbers; the cells the paper prints
 //!   inconsistently are flagged);
 //! - the Fig. 3 comparison: each method's mean episodic return over the last 10 % of its
 //!   training, and the greedy last policy's test return, with bootstrap 95 % confidence
@@ -120,7 +120,7 @@ struct Cell {
     last: Option<EvalReport>,
 }
 
-/// The paper's Fig. 5 cell (SPEC B9): d_obs, d_v2v, failure %, energy (kJ), response time (s).
+/// The paper's Fig. 5 cell (docs/model.md, The paper's numbers): d_obs, d_v2v, failure %, energy (kJ), response time (s).
 #[derive(Debug, Clone, Copy, Serialize)]
 struct PaperCell {
     d_obs: f64,
@@ -293,7 +293,7 @@ fn claim_out(out: &Path, s: &Settings) -> Result<()> {
     Ok(())
 }
 
-/// Mean training-episode return over the last 10 % of the run's env steps (SPEC B10.18's
+/// Mean training-episode return over the last 10 % of the run's env steps (the paper's
 /// Fig. 3 measure), from `metrics.csv`.
 fn train_return_last10(run: &Path) -> Option<f64> {
     let c = crate::curves::Curves::load(run).ok()?;
@@ -347,7 +347,7 @@ fn train_cell(
         flags: flags.clone(),
         workers: 0,
         transport: Transport::Shm,
-        listen: std::net::SocketAddr::from(([127, 0, 0, 1], 0)),
+        listen: None,
         seeds: Vec::new(),
     };
     let start = Instant::now();
@@ -740,8 +740,8 @@ fn report_md(s: &Settings, cells: &[Cell]) -> Result<String> {
     )?;
     md.push_str(
         "Learned methods: the kept best policy of each run (chosen on validation seeds), median \
-         [min, max] over seeds. Paper values (SPEC B9) in parentheses; `?` marks cells the paper \
-         prints inconsistently. Energy is our model (SPEC A5), not the paper's; E2Coop's includes \
+         [min, max] over seeds. Paper values (docs/model.md, The paper's numbers) in parentheses; `?` marks cells the paper \
+         prints inconsistently. Energy is our model (docs/model.md, Energy model), not the paper's; E2Coop's includes \
          2 W of radio per UAV.\n\n",
     );
     let specs = row_specs(&s.actor_update);
@@ -816,7 +816,7 @@ fn report_md(s: &Settings, cells: &[Cell]) -> Result<String> {
         "## Fig. 3: returns, and MACA's gain over the other methods\n\nMean over seeds with a \
          percentile-bootstrap 95 % interval (10,000 resamples; with 3 seeds the interval is \
          crude). *Training return*: mean episodic return of the training episodes over the last \
-         10 % of each run (SPEC B10.18, with exploration noise). *Test return*: the last policy, \
+         10 % of each run (as the paper's Fig. 3, with exploration noise). *Test return*: the last policy, \
          greedy, on the test seeds without EAS.\n\n",
     );
     for (what, get) in [
@@ -906,7 +906,7 @@ fn report_md(s: &Settings, cells: &[Cell]) -> Result<String> {
         )?;
     }
     md.push_str(
-        "\nNotes on the paper's cells (SPEC B9): COMA 3U1O repeats COMA 2U1O (its d_v2v exceeds \
+        "\nNotes on the paper's cells (docs/model.md, The paper's numbers): COMA 3U1O repeats COMA 2U1O (its d_v2v exceeds \
          the largest possible spacing of 3 UAVs); two 2U1O failure rates are blank in one copy of \
          the table; MACA's response time is printed lower with EAS than without.\n",
     );

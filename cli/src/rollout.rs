@@ -85,7 +85,7 @@ fn print_summary(scenario: &Scenario, policy: &str, eas: bool, m: &EpisodeMetric
         );
     }
     println!(
-        "  energy per UAV       {:.4} kJ (our model, SPEC A5)",
+        "  energy per UAV       {:.4} kJ (our model, docs/model.md, Energy model)",
         m.energy_kj
     );
     println!("  EAS interventions    {}", m.eas_interventions);

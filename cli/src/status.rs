@@ -160,8 +160,14 @@ pub(crate) fn run(args: &StatusArgs) -> Result<()> {
                 interval_ms: u32::try_from(args.interval.as_millis()).unwrap_or(u32::MAX),
             };
             let mut s = client.watch_status(req).await?.into_inner();
+            // On a terminal the table is redrawn in place; into a pipe or a file each update
+            // follows the previous one after a blank line.
+            let redraw = !args.json && std::io::IsTerminal::is_terminal(&std::io::stdout());
             while let Some(st) = s.message().await? {
-                if !args.json {
+                if redraw {
+                    // Cursor home, clear the screen.
+                    print!("\x1b[H\x1b[2J");
+                } else if !args.json {
                     println!();
                 }
                 show(args, &st);

@@ -120,22 +120,42 @@ pub(crate) fn run_one(
     stop: &Arc<AtomicBool>,
     print: bool,
 ) -> Result<SeedResult> {
-    let prepared = prepare(flags)?;
+    let mut prepared = prepare(flags)?;
+    if !print {
+        // Embedded in a command with its own progress (reproduce): only log events.
+        prepared.opts.progress = maca_learner::driver::Progress::Log;
+    }
     let out = prepared.opts.out.clone();
-    if !flags.json {
-        eprintln!("training into {}", out.display());
+    if !flags.json && print {
+        eprintln!(
+            "training into {} ({}; validation every {} s)",
+            out.display(),
+            match (flags.time_limit, flags.steps) {
+                (Some(t), _) => format!("for {}", humantime::format_duration(t)),
+                (None, Some(s)) => format!("for {s} env steps"),
+                (None, None) => "until Ctrl-C: no --time-limit or --steps".to_owned(),
+            },
+            flags.eval_every.as_secs()
+        );
     }
     let scenario = prepared.scenario.clone();
+    let seed = prepared.cfg.seed;
     let (driver, summary, report) = if args.workers == 0 {
-        in_process(flags, prepared, stop)?
+        match args.listen {
+            Some(addr) => served_in_process(flags, prepared, stop, addr)?,
+            None => in_process(flags, prepared, stop)?,
+        }
     } else {
         crate::distributed::run(args, prepared, stop)?
     };
     if print {
         print_report(flags, &out, &scenario, &driver, &summary, &report)?;
+        if !flags.json {
+            draw_run_pictures(&out, &scenario);
+        }
     }
     Ok(SeedResult {
-        seed: flags.seed,
+        seed,
         out: out.display().to_string(),
         reason: summary.reason,
         updates: driver.core().counters().updates,
@@ -149,6 +169,57 @@ pub(crate) fn run_one(
         last_failure_rate: report.last.failure_rate,
         last_return: report.last.mean_return,
     })
+}
+
+/// After a run: its learning curves (`curves.png`) and one test episode of the best policy
+/// (seed 0, no EAS: `trajectory-seed0.json` and `.png`), then where everything is. A picture
+/// that cannot be drawn (no font) is a warning: the run itself is complete.
+fn draw_run_pictures(out: &Path, scenario: &Scenario) {
+    let curves = out.join("curves.png");
+    let drawn = crate::curves::Curves::load(out).and_then(|c| {
+        if c.len() == 0 {
+            anyhow::bail!("no evaluation rows in metrics.csv yet");
+        }
+        crate::curves::draw(&[c], &curves)
+    });
+    if let Err(e) = &drawn {
+        eprintln!("warning: no learning-curve plot: {e:#}");
+    }
+    let (trace_json, trace_png) = (
+        out.join("trajectory-seed0.json"),
+        out.join("trajectory-seed0.png"),
+    );
+    let traced = (|| -> Result<()> {
+        let (_, mut policy) = maca_learner::driver::load_checkpoint_policy(&out.join("best"))?;
+        let mut env = maca_sim::MacaEnv::new(scenario.clone())?;
+        let run = maca_sim::rollout::run_episode(&mut env, &mut policy, 0, false, true)?;
+        let trace = run
+            .trace
+            .ok_or_else(|| anyhow!("the episode recorded no trace"))?;
+        maca_learner::driver::write_json_atomically(&trace_json, &trace)?;
+        crate::plot::register_font()?;
+        crate::plot::draw(&trace, &trace_png, 900)
+    })();
+    if let Err(e) = &traced {
+        eprintln!("warning: no trajectory plot: {e:#}");
+    }
+    println!("  files in {}:", out.display());
+    println!(
+        "    eval.json (best and last policy), eval_eas.json, metrics.csv (one row per validation)"
+    );
+    if drawn.is_ok() {
+        println!("    curves.png (validation failure and return, critic diagnostics)");
+    }
+    if traced.is_ok() {
+        println!(
+            "    trajectory-seed0.png (best policy, test seed 0, no EAS; trace in trajectory-seed0.json)"
+        );
+    }
+    println!(
+        "    best/ and checkpoint/ (maca eval --checkpoint {}/best; maca train --resume --out {})",
+        out.display(),
+        out.display()
+    );
 }
 
 /// Median, minimum and maximum.
@@ -177,7 +248,7 @@ fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
     let mut results = Vec::new();
     for &seed in &args.seeds {
         let mut flags = args.flags.clone();
-        flags.seed = seed;
+        flags.seed = Some(seed);
         flags.out = Some(base.join(format!("seed-{seed}")));
         let r = run_one(args, &flags, stop, true)?;
         let interrupted = r.reason == "interrupted";
@@ -329,6 +400,111 @@ fn in_process(
     Ok((driver, summary, report))
 }
 
+/// `--workers 0 --listen ADDR`: the acting thread of [`in_process`], with the learner's gRPC
+/// service around the driver, so `maca status` can watch the run (and remote workers may join).
+/// The acting thread draws its episode seeds as a worker does and follows the published weights.
+fn served_in_process(
+    flags: &TrainFlags,
+    p: Prepared,
+    stop: &Arc<AtomicBool>,
+    listen: std::net::SocketAddr,
+) -> Result<(Driver, Summary, FinalReport)> {
+    use maca_learner::LearnerError;
+    use maca_learner::service::{LocalPorts, SEED_BLOCK, ServiceOptions, serve};
+    let out = p.opts.out.clone();
+    let (scenario, cfg, net) = (p.scenario.clone(), p.cfg.clone(), p.net);
+    let (envs, first_steps) = (flags.envs as usize, p.resume.env_steps);
+    let opts = ServiceOptions {
+        listen,
+        run_id: maca_learner::run::default_run_id(&out),
+        shm: false,
+        addr_file: Some(out.join("learner.addr")),
+        max_workers: 64,
+        limits: maca_learner::guard::ConnectionLimits::default(),
+        token: None,
+        tls: maca_learner::auth::ServerTls::default(),
+        metrics_listen: None,
+        metrics_addr_file: None,
+    };
+    let local_stop = Arc::new(AtomicBool::new(false));
+    let mut threads = None;
+    let start = |addr: std::net::SocketAddr, ports: LocalPorts| -> Result<(), LearnerError> {
+        if !flags.json {
+            eprintln!("status: maca status --learner http://{addr} --follow");
+        }
+        let bad = |e: String| LearnerError::Usage(format!("the published actor: {e}"));
+        let first = Arc::clone(&*ports.policy.borrow());
+        let shared = Arc::new(SharedPolicy {
+            version: AtomicU64::new(first.version),
+            actor: Mutex::new(Arc::new(
+                weights::plain_actor_from_bytes(&net, &first.actor_safetensors)
+                    .map_err(|e| bad(e.to_string()))?,
+            )),
+        });
+        let follower = {
+            let (shared, stop, mut rx) = (
+                Arc::clone(&shared),
+                Arc::clone(&local_stop),
+                ports.policy.clone(),
+            );
+            std::thread::Builder::new()
+                .name("weights".into())
+                .spawn(move || {
+                    while !stop.load(Ordering::Relaxed) {
+                        if rx.has_changed().unwrap_or(false) {
+                            let u = Arc::clone(&*rx.borrow_and_update());
+                            match weights::plain_actor_from_bytes(&net, &u.actor_safetensors) {
+                                Ok(a) => {
+                                    if let Ok(mut g) = shared.actor.lock() {
+                                        *g = Arc::new(a);
+                                    }
+                                    shared.version.store(u.version, Ordering::Release);
+                                }
+                                Err(e) => {
+                                    tracing::error!("could not load the published actor: {e}")
+                                }
+                            }
+                        }
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                })
+                .map_err(|e| bad(e.to_string()))?
+        };
+        let first_seed = ports.seeds.fetch_add(SEED_BLOCK, Ordering::SeqCst);
+        let acting = {
+            let stop = Arc::clone(&local_stop);
+            std::thread::Builder::new()
+                .name("acting".into())
+                .spawn(move || {
+                    acting_loop(ActingThread {
+                        scenario,
+                        cfg,
+                        envs,
+                        first_seed,
+                        first_steps,
+                        policy: shared,
+                        next_seed: Arc::new(AtomicU64::new(first_seed)),
+                        stop,
+                        tx: ports.experience,
+                    })
+                })
+                .map_err(|e| bad(e.to_string()))?
+        };
+        threads = Some((follower, acting));
+        Ok(())
+    };
+    let stop_acting = || local_stop.store(true, Ordering::SeqCst);
+    let result = serve(p, &opts, stop, start, stop_acting);
+    local_stop.store(true, Ordering::SeqCst);
+    if let Some((follower, acting)) = threads {
+        let _ = follower.join();
+        acting
+            .join()
+            .map_err(|_| anyhow!("the acting thread panicked"))??;
+    }
+    Ok(result?)
+}
+
 fn print_report(
     args: &TrainFlags,
     out: &Path,
@@ -427,7 +603,7 @@ pub(crate) fn quiet_flags(scenario: &str, algo: Algo, seed: u64, out: &Path) -> 
         out: Some(out.to_path_buf()),
         resume: false,
         resume_if_any: false,
-        seed,
+        seed: Some(seed),
         envs: 16,
         eas: None,
         config: None,
@@ -468,7 +644,7 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
         flags,
         workers: 0,
         transport: Transport::Grpc,
-        listen: std::net::SocketAddr::from(([127, 0, 0, 1], 0)),
+        listen: None,
         seeds: Vec::new(),
     })?;
     let csv = fs::read_to_string(out.join("metrics.csv"))?;

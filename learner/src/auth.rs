@@ -39,7 +39,9 @@ pub fn error_chain(e: &(dyn std::error::Error + 'static)) -> String {
     let mut cur = e.source();
     while let Some(c) = cur {
         let t = c.to_string();
-        if !s.ends_with(&t) {
+        // tonic and hyper repeat a cause at several levels ("tcp connect error: tcp connect
+        // error: ..."): each text once.
+        if !s.contains(&t) {
             s.push_str(": ");
             s.push_str(&t);
         }
@@ -274,6 +276,12 @@ pub async fn connect(
     tls: &ClientTls,
     credentials: Credentials,
 ) -> Result<Client, LearnerError> {
+    if !url.contains("://") {
+        return Err(LearnerError::Usage(format!(
+            "the learner URL '{url}' has no scheme: write http://{url} (or https://{url} when \
+             the learner serves TLS)"
+        )));
+    }
     let mut ep = crate::service::endpoint(url)
         .map_err(|e| LearnerError::Usage(format!("bad learner URL '{url}': {e}")))?;
     if let Some(tls) = tls.config()? {
@@ -282,7 +290,16 @@ pub async fn connect(
             .map_err(|e| LearnerError::Usage(format!("TLS: {e}")))?;
     }
     let ch = ep.connect().await.map_err(|e| {
-        LearnerError::Usage(format!("no learner answers at {url}: {}", error_chain(&e)))
+        let why = error_chain(&e);
+        let hint = if why.contains("refused") {
+            "; is it running? start one with `learner --listen ADDR ...` or `maca train \
+             --workers N --listen ADDR`, or check the address and port"
+        } else if why.contains("certificate") || why.contains("tls") || why.contains("TLS") {
+            "; check --tls-ca (the CA that signed the learner's certificate) and --tls-domain"
+        } else {
+            ""
+        };
+        LearnerError::Usage(format!("no learner answers at {url}: {why}{hint}"))
     })?;
     Ok(maca_proto::v1::learner_client::LearnerClient::with_interceptor(ch, credentials))
 }
@@ -334,6 +351,50 @@ impl ClientTls {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An error with an optional cause, as hyper and tonic nest them.
+    #[derive(Debug)]
+    struct Nested(&'static str, Option<Box<Nested>>);
+
+    impl std::fmt::Display for Nested {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str(self.0)
+        }
+    }
+
+    impl std::error::Error for Nested {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            self.1.as_deref().map(|e| e as _)
+        }
+    }
+
+    #[test]
+    fn an_error_chain_names_each_cause_once() {
+        let refused = Nested("Connection refused (os error 111)", None);
+        let inner = Nested("tcp connect error", Some(Box::new(refused)));
+        let e = Nested(
+            "transport error",
+            Some(Box::new(Nested("tcp connect error", Some(Box::new(inner))))),
+        );
+        assert_eq!(
+            error_chain(&e),
+            "transport error: tcp connect error: Connection refused (os error 111)"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_url_without_scheme_says_how_to_write_it() {
+        let err = connect(
+            "127.0.0.1:1",
+            &ClientTls::default(),
+            Credentials::new(None).unwrap(),
+        )
+        .await
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+        assert!(err.contains("write http://127.0.0.1:1"), "{err}");
+    }
 
     #[test]
     fn constant_time_equality_is_equality() {

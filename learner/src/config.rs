@@ -1,4 +1,4 @@
-//! Training configuration: every hyper-parameter of SPEC A3 with its default, validated.
+//! Training configuration: every hyper-parameter (docs/training.md, docs/model.md) with its default, validated.
 
 use maca_policy::{Credit, CriticArch};
 use serde::{Deserialize, Serialize};
@@ -158,7 +158,7 @@ pub struct TrainConfig {
     pub actor_hidden: usize,
     /// Width of the critic's hidden layers.
     pub critic_hidden: usize,
-    /// The critic's first layer: `mlp` (textbook MATD3) or `paper` (SPEC A2's 32-unit branches).
+    /// The critic's first layer: `mlp` (textbook MATD3) or `paper` (the paper's 32-unit branches).
     pub critic_arch: CriticArch,
     /// Two critics, the TD target from the smaller of their targets (TD3's clipped double Q).
     pub twin_critics: bool,

@@ -228,6 +228,55 @@ pub fn write_json_atomically<T: Serialize>(path: &Path, value: &T) -> Result<(),
     })
 }
 
+/// How a run shows its progress on stderr.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Progress {
+    /// A bar redrawn in place, with the ETA (`maca train` on a terminal); a line per
+    /// evaluation instead when stderr is not a terminal.
+    Bar,
+    /// A line per evaluation: elapsed, ETA, steps, updates, validation failure and return
+    /// (`maca train --quiet`, or output into a pipe or a file).
+    Lines,
+    /// Only `tracing` events (info level): services, and commands that draw their own
+    /// progress around embedded runs.
+    Log,
+}
+
+/// `elapsed / limit, ETA left` for a run that stops at `time_limit` or at `steps` env steps
+/// (the ETA of a step budget from the rate since this start: `done` steps of which `at_start`
+/// were there before it); only the elapsed time when neither limit is set.
+pub fn progress_clock(
+    elapsed: Duration,
+    time_limit: Option<Duration>,
+    steps: Option<u64>,
+    (done, at_start): (u64, u64),
+) -> String {
+    let hms = |s: f64| {
+        let s = s.max(0.0).round() as u64;
+        if s >= 3600 {
+            format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+        } else {
+            format!("{}:{:02}", s / 60, s % 60)
+        }
+    };
+    let e = elapsed.as_secs_f64();
+    let by_time = time_limit.map(|t| t.as_secs_f64() - e);
+    let rate = done.saturating_sub(at_start) as f64 / e.max(1e-9);
+    let by_steps = steps
+        .filter(|_| rate > 0.0)
+        .map(|s| s.saturating_sub(done) as f64 / rate);
+    let left = match (by_time, by_steps) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    };
+    match (time_limit, left) {
+        (Some(t), Some(l)) => format!("{} / {}, ETA {}", hms(e), hms(t.as_secs_f64()), hms(l)),
+        (None, Some(l)) => format!("{}, ETA {}", hms(e), hms(l)),
+        (None, None) if steps.is_some() => format!("{}, ETA -", hms(e)),
+        _ => format!("{} (no limit: Ctrl-C stops)", hms(e)),
+    }
+}
+
 /// When to stop and how often to evaluate and checkpoint.
 #[derive(Debug, Clone)]
 pub struct DriverOptions {
@@ -243,8 +292,8 @@ pub struct DriverOptions {
     pub steps: Option<u64>,
     /// Stop once validation failure is at most this.
     pub stop_at_failure: Option<f64>,
-    /// Show a progress bar on stderr (otherwise log each evaluation).
-    pub progress: bool,
+    /// How progress is shown.
+    pub progress: Progress,
     /// Stop when the experience channel closes (in-process acting) instead of waiting.
     pub stop_when_disconnected: bool,
     /// The lock on the run folder, held while the driver lives.
@@ -484,13 +533,31 @@ impl Driver {
         if fresh {
             writeln!(metrics, "{}", METRICS_HEADER).map_err(io(&metrics_path))?;
         }
-        let bar = if self.opts.progress {
-            let b = match self.opts.time_limit {
-                Some(t) => indicatif::ProgressBar::new(t.as_secs().max(1)),
-                None => indicatif::ProgressBar::new_spinner(),
+        let progress = match self.opts.progress {
+            Progress::Bar if !std::io::IsTerminal::is_terminal(&std::io::stderr()) => {
+                Progress::Lines
+            }
+            p => p,
+        };
+        // The bar counts seconds towards a time limit, else env steps towards a step limit.
+        let steps_at_start = self.env_steps;
+        let bar = if progress == Progress::Bar {
+            let (b, template) = match (self.opts.time_limit, self.opts.steps) {
+                (Some(t), _) => (
+                    indicatif::ProgressBar::new(t.as_secs().max(1)),
+                    "{elapsed_precise} [{bar:30}] ETA {eta_precise} {msg}",
+                ),
+                (None, Some(s)) => (
+                    indicatif::ProgressBar::new(s.max(1)),
+                    "{elapsed_precise} [{bar:30}] ETA {eta_precise} {msg}",
+                ),
+                (None, None) => (
+                    indicatif::ProgressBar::new_spinner(),
+                    "{elapsed_precise} {spinner} (no limit: Ctrl-C stops) {msg}",
+                ),
             };
             b.set_style(
-                indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}")
+                indicatif::ProgressStyle::with_template(template)
                     .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
             );
             b
@@ -648,7 +715,25 @@ impl Driver {
                 if let Err(e) = written {
                     note_trouble(&mut write_trouble, "metrics.csv not written", &e);
                 }
-                if !self.opts.progress {
+                if progress == Progress::Lines {
+                    let best = best_so_far.map_or("-".to_owned(), |(f, r)| {
+                        format!("{:.0} % / {r:+.1}", 100.0 * f)
+                    });
+                    eprintln!(
+                        "[{}] env steps {}, updates {} ({updates_per_s:.0}/s); validation: \
+                         failure {:.0} %, return {:+.1}; best {best}",
+                        progress_clock(
+                            start.elapsed(),
+                            self.opts.time_limit,
+                            self.opts.steps,
+                            (self.env_steps, steps_at_start)
+                        ),
+                        self.env_steps,
+                        c.updates,
+                        100.0 * r.failure_rate,
+                        r.mean_return,
+                    );
+                } else if progress == Progress::Log {
                     tracing::info!(
                         wall,
                         updates = c.updates,
@@ -732,7 +817,10 @@ impl Driver {
                 let ev = latest_eval.as_ref().map_or("-".to_owned(), |r| {
                     format!("{:.0}%", 100.0 * r.failure_rate)
                 });
-                bar.set_position(start.elapsed().as_secs());
+                bar.set_position(match (self.opts.time_limit, self.opts.steps) {
+                    (None, Some(_)) => self.env_steps,
+                    _ => start.elapsed().as_secs(),
+                });
                 bar.set_message(format!(
                     "steps {} upd {} ({updates_per_s:.0}/s) return {ret:.1} fail {:.0}% eval fail {ev}",
                     self.env_steps,
@@ -825,6 +913,37 @@ fn return_and_failure_rate(episodes: &[EpisodeSummary]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_progress_clock_counts_down_the_nearer_limit() {
+        let s = Duration::from_secs;
+        // 75 s of a 5-minute budget.
+        assert_eq!(
+            progress_clock(s(75), Some(s(300)), None, (0, 0)),
+            "1:15 / 5:00, ETA 3:45"
+        );
+        // 100k of 300k steps in 50 s (resumed at 0): 200k more at 2k/s.
+        assert_eq!(
+            progress_clock(s(50), None, Some(300_000), (100_000, 0)),
+            "0:50, ETA 1:40"
+        );
+        // Resumed at 100k: 50k in 50 s is 1k/s, 150k left.
+        assert_eq!(
+            progress_clock(s(50), None, Some(300_000), (150_000, 100_000)),
+            "0:50, ETA 2:30"
+        );
+        // Both limits: the step budget ends first.
+        assert_eq!(
+            progress_clock(s(50), Some(s(3600)), Some(300_000), (100_000, 0)),
+            "0:50 / 1:00:00, ETA 1:40"
+        );
+        assert_eq!(
+            progress_clock(s(3725), None, None, (5, 0)),
+            "1:02:05 (no limit: Ctrl-C stops)"
+        );
+        // No steps yet: no rate, no ETA from the step budget.
+        assert_eq!(progress_clock(s(5), None, Some(10), (0, 0)), "0:05, ETA -");
+    }
 
     #[test]
     fn the_best_policy_is_chosen_by_return_under_the_failure_target() {

@@ -1,4 +1,4 @@
-//! `maca-learner`: the central learner (DESIGN.md).
+//! `maca-learner`: the central learner (docs/architecture.md).
 //!
 //! The core is sans-IO, like raft-rs `RawNode`: [`LearnerCore::ingest`] takes validated
 //! transition chunks into the FIFO [`replay::Replay`] under a Reverb-style

@@ -22,6 +22,7 @@ use serde::{Deserialize, Serialize};
 
 /// Limiter settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LimiterConfig {
     /// Transitions sampled per transition inserted (the replay ratio).
     pub samples_per_insert: f64,

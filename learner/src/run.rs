@@ -6,7 +6,7 @@
 //! the newest valid checkpoint when resuming.
 
 use std::fs;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use clap::{Args, ValueEnum};
@@ -80,19 +80,25 @@ pub struct TrainFlags {
     /// Credit assignment [default: maca; with --resume, the checkpoint's].
     #[arg(long, value_enum, env = "MACA_ALGO")]
     pub algo: Option<Algo>,
-    /// Actor update (default chosen by measurement, see BENCHMARKS.md).
+    /// Actor update: dpg (deterministic gradient through the critic, TD3/MADDPG) or pg (the
+    /// paper's score-function update, where the credit method matters) [default: dpg, chosen
+    /// by measurement (BENCHMARKS.md); with --resume, the checkpoint's].
     #[arg(long, value_enum, env = "MACA_ACTOR_UPDATE")]
     pub actor_update: Option<ActorMode>,
-    /// Stop after this much wall time (e.g. 90s, 5m, 1h).
+    /// Stop after this much wall time (e.g. 90s, 5m, 1h). Without --time-limit, --steps or
+    /// --stop-at-failure, training runs until Ctrl-C (which still writes the final checkpoint
+    /// and test).
     #[arg(long, value_parser = humantime::parse_duration, env = "MACA_TIME_LIMIT")]
     pub time_limit: Option<Duration>,
     /// Stop after this many environment (swarm) steps.
     #[arg(long, env = "MACA_STEPS")]
     pub steps: Option<u64>,
-    /// Stop as soon as the periodic evaluation's failure rate is at most this (e.g. 0.05).
+    /// Stop as soon as the periodic validation's failure rate (the share of its 100 episodes
+    /// that end in a collision) is at most this, e.g. 0.05. Also the "target failure rate" of
+    /// the report [default target: 0.05; no early stop].
     #[arg(long, env = "MACA_STOP_AT_FAILURE")]
     pub stop_at_failure: Option<f64>,
-    /// Run directory.
+    /// Run directory [default: runs/SCENARIO-ALGO-UNIXTIME].
     #[arg(long, env = "MACA_OUT")]
     pub out: Option<PathBuf>,
     /// Continue from the newest checkpoint in --out (scenario, algorithm and hyper-parameters
@@ -108,35 +114,41 @@ pub struct TrainFlags {
         env = "MACA_RESUME_IF_ANY"
     )]
     pub resume_if_any: bool,
-    /// Master seed (networks, sampling, environment seeds); recorded in config.toml.
-    #[arg(long, default_value_t = 0, env = "MACA_SEED")]
-    pub seed: u64,
+    /// Master seed (networks, sampling, environment seeds); recorded in config.toml
+    /// [default: the --config file's or the checkpoint's seed, else 0].
+    #[arg(long, env = "MACA_SEED")]
+    pub seed: Option<u64>,
     /// Environments stepped together by each acting loop (in-process, or per local worker).
     #[arg(long, default_value_t = 16, env = "MACA_ENVS",
           value_parser = clap::value_parser!(u32).range(1..=4096))]
     pub envs: u32,
-    /// Filter actions with EAS during training (default chosen by measurement).
+    /// Filter actions with EAS during training [default: off, chosen by measurement; the final
+    /// test runs with and without EAS either way].
     #[arg(long, value_enum, env = "MACA_EAS")]
     pub eas: Option<Toggle>,
-    /// TOML file with training hyper-parameters (fields of TrainConfig; flags override it).
+    /// TOML file with training hyper-parameters: the fields of examples/train.toml, or a run's
+    /// own runs/NAME/config.toml (its scenario too, unless --scenario is given). Flags override
+    /// the file.
     #[arg(long, env = "MACA_CONFIG")]
     pub config: Option<PathBuf>,
-    /// Transitions sampled per transition inserted (replay ratio).
+    /// Transitions sampled per transition inserted (replay ratio) [default: 8].
     #[arg(long, env = "MACA_SAMPLES_PER_INSERT")]
     pub samples_per_insert: Option<f64>,
-    /// Transitions per update.
+    /// Transitions per update [default: 64].
     #[arg(long, env = "MACA_BATCH")]
     pub batch: Option<usize>,
-    /// Actor learning rate.
+    /// Actor learning rate (Adam) [default: 1e-4].
     #[arg(long, env = "MACA_LR_ACTOR")]
     pub lr_actor: Option<f64>,
-    /// Critic learning rate.
+    /// Critic learning rate (Adam) [default: 3e-4].
     #[arg(long, env = "MACA_LR_CRITIC")]
     pub lr_critic: Option<f64>,
-    /// Steps of the return in the critic's TD target (1 = one-step TD; cut at episode ends).
+    /// Steps of the return in the critic's TD target (1 = one-step TD; cut at episode ends)
+    /// [default: 1].
     #[arg(long, env = "MACA_N_STEP")]
     pub n_step: Option<usize>,
-    /// Replay capacity in transitions (FIFO; about 1 KB per transition of 3 UAVs).
+    /// Replay capacity in transitions (FIFO; about 1 KB per transition of 3 UAVs) [default:
+    /// 1000000].
     #[arg(long, env = "MACA_REPLAY_CAPACITY")]
     pub replay_capacity: Option<usize>,
     /// Implementation of the updates: auto (fused where it supports the configuration:
@@ -157,7 +169,8 @@ pub struct TrainFlags {
     #[arg(long, default_value_t = 100, env = "MACA_TEST_EPISODES",
           value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub test_episodes: u32,
-    /// No progress bar (log lines instead).
+    /// No progress bar: one line per evaluation instead (elapsed, ETA, steps, updates,
+    /// validation failure and return), as when stderr is not a terminal.
     #[arg(long, env = "MACA_QUIET")]
     pub quiet: bool,
     /// Print the final eval JSON on stdout.
@@ -167,6 +180,7 @@ pub struct TrainFlags {
 
 /// What `config.toml` of a run holds.
 #[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RunConfig {
     /// The scenario.
     pub scenario: Scenario,
@@ -220,7 +234,8 @@ fn check_replay_memory(cfg: &TrainConfig, n: usize, dim: usize) -> Result<(), Le
     );
     if need > avail / 4 * 3 {
         return Err(usage(format!(
-            "a replay ring of {} transitions needs {:.1} GiB when full, more than 3/4 of the {:.1} GiB              this machine has available: lower --replay-capacity (or replay_capacity in the config)",
+            "a replay ring of {} transitions needs {:.1} GiB when full, more than 3/4 of the {:.1} GiB \
+             this machine has available: lower --replay-capacity (or replay_capacity in the config)",
             cfg.replay_capacity,
             gib(need),
             gib(avail)
@@ -246,6 +261,32 @@ fn mem_available_bytes() -> Option<u64> {
     }
 }
 
+/// A `--config` file: the training table alone (examples/train.toml), or a run's
+/// `config.toml` (`[train]`, `[scenario]`, `envs`), which also gives the scenario.
+pub fn read_config_file(path: &Path) -> Result<(TrainConfig, Option<Scenario>), LearnerError> {
+    let text = fs::read_to_string(path).map_err(|e| LearnerError::Io {
+        path: path.display().to_string(),
+        source: e,
+    })?;
+    let malformed = |e: toml::de::Error| {
+        usage(format!(
+            "{}: malformed training config: {e}\n(the fields are those of examples/train.toml, \
+             or a run's config.toml as maca train writes it)",
+            path.display()
+        ))
+    };
+    let table: toml::Table = toml::from_str(&text).map_err(malformed)?;
+    if table.contains_key("train") {
+        let run: RunConfig = toml::from_str(&text).map_err(malformed)?;
+        run.scenario
+            .validate()
+            .map_err(|e| usage(format!("{}: [scenario]: {e}", path.display())))?;
+        Ok((run.train, Some(run.scenario)))
+    } else {
+        Ok((toml::from_str(&text).map_err(malformed)?, None))
+    }
+}
+
 /// The training configuration: `base` (a checkpoint's) or `--config` or the defaults, with
 /// the flags applied on top.
 pub fn build_config(
@@ -254,18 +295,7 @@ pub fn build_config(
 ) -> Result<TrainConfig, LearnerError> {
     let mut cfg = match (&flags.config, base) {
         (_, Some(b)) => b,
-        (Some(path), None) => {
-            let text = fs::read_to_string(path).map_err(|e| LearnerError::Io {
-                path: path.display().to_string(),
-                source: e,
-            })?;
-            toml::from_str(&text).map_err(|e| {
-                usage(format!(
-                    "{}: malformed training config: {e}",
-                    path.display()
-                ))
-            })?
-        }
+        (Some(path), None) => read_config_file(path)?.0,
         // TrainConfig's defaults are the measured ones (BENCHMARKS.md, "Training defaults").
         (None, None) => TrainConfig::default(),
     };
@@ -302,7 +332,9 @@ pub fn build_config(
     if let Some(v) = flags.backend {
         cfg.backend = v;
     }
-    cfg.seed = flags.seed;
+    if let Some(seed) = flags.seed {
+        cfg.seed = seed;
+    }
     cfg.validate()?;
     Ok(cfg)
 }
@@ -394,7 +426,11 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
     let scenario = match (&resumed, scenario_arg) {
         (Some(l), _) => l.meta.scenario.clone(),
         (None, Some(s)) => s,
-        (None, None) => Scenario::named("3u1o")?,
+        (None, None) => match &flags.config {
+            Some(path) => read_config_file(path)?.1,
+            None => None,
+        }
+        .map_or_else(|| Scenario::named("3u1o"), Ok)?,
     };
     let cfg = build_config(flags, resumed.as_ref().map(|l| l.meta.config.clone()))?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
@@ -462,7 +498,11 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
         time_limit: flags.time_limit,
         steps: flags.steps,
         stop_at_failure: flags.stop_at_failure,
-        progress: !flags.quiet,
+        progress: if flags.quiet {
+            crate::driver::Progress::Lines
+        } else {
+            crate::driver::Progress::Bar
+        },
         stop_when_disconnected: false,
         run_lock: Some(std::sync::Arc::new(lock)),
         test_episodes: flags.test_episodes as usize,
@@ -480,7 +520,91 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
 
 #[cfg(test)]
 mod tests {
-    use super::default_run_id;
+    use super::{TrainFlags, default_run_id, read_config_file};
+    use crate::config::TrainConfig;
+
+    #[derive(clap::Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        flags: TrainFlags,
+    }
+
+    /// The defaults that `--help` names by hand are `TrainConfig::default()`'s.
+    #[test]
+    fn the_defaults_named_in_help_are_the_real_ones() {
+        use clap::CommandFactory;
+        let d = TrainConfig::default();
+        let cmd = Wrap::command();
+        let help = |id: &str| {
+            cmd.get_arguments()
+                .find(|a| a.get_id() == id)
+                .and_then(|a| a.get_help())
+                .map(|h| h.to_string().replace('\n', " "))
+                .unwrap_or_default()
+        };
+        let want = [
+            ("batch", format!("[default: {}]", d.batch)),
+            ("lr_actor", format!("[default: {:e}]", d.lr_actor)),
+            ("lr_critic", format!("[default: {:e}]", d.lr_critic)),
+            (
+                "samples_per_insert",
+                format!("[default: {}]", d.limiter.samples_per_insert),
+            ),
+            ("n_step", format!("[default: {}]", d.n_step)),
+            (
+                "replay_capacity",
+                format!("[default: {}]", d.replay_capacity),
+            ),
+            (
+                "eas",
+                format!("[default: {}", if d.eas_in_training { "on" } else { "off" }),
+            ),
+            ("actor_update", "[default: dpg".to_owned()),
+        ];
+        assert_eq!(d.actor_update, crate::config::ActorUpdate::Dpg);
+        for (id, text) in want {
+            let h = help(id);
+            assert!(h.contains(&text), "--{id}: help '{h}' lacks '{text}'");
+        }
+    }
+
+    /// `--config` takes examples/train.toml (every default) and a run's own config.toml.
+    #[test]
+    fn config_files_round_trip() {
+        let example =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/train.toml");
+        let (cfg, scenario) = read_config_file(&example).unwrap();
+        assert_eq!(
+            cfg,
+            TrainConfig::default(),
+            "examples/train.toml drifted from the defaults"
+        );
+        assert!(scenario.is_none());
+
+        let dir = std::env::temp_dir().join(format!("maca-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut train = TrainConfig::default();
+        train.batch = 256;
+        train.seed = 7;
+        let run = super::RunConfig {
+            scenario: maca_sim::Scenario::named("2u1o").unwrap(),
+            train: train.clone(),
+            envs: 8,
+        };
+        let path = dir.join("config.toml");
+        std::fs::write(&path, toml::to_string(&run).unwrap()).unwrap();
+        let (back, scenario) = read_config_file(&path).unwrap();
+        assert_eq!(back, train);
+        assert_eq!(scenario.map(|s| s.name), Some("2u1o".to_owned()));
+
+        std::fs::write(&path, "batch = 64\nbtach = 3\n").unwrap();
+        let err = read_config_file(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("btach") && err.contains("examples/train.toml"),
+            "{err}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn same_named_folders_get_different_run_ids() {

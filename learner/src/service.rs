@@ -951,14 +951,30 @@ fn shm_policy_loop(
     }
 }
 
+/// What `serve` hands its caller with the bound address, for an acting loop in the learner's
+/// own process (`maca train --workers 0 --listen`): the experience channel the transports feed,
+/// the newest published weights, and the episode-seed counter workers draw blocks from.
+#[derive(Debug, Clone)]
+pub struct LocalPorts {
+    /// Experience into the driver (the channel gRPC and shared memory also feed).
+    pub experience: SyncSender<Experience>,
+    /// The newest published policy (the weights workers receive).
+    pub policy: watch::Receiver<Arc<PolicyUpdate>>,
+    /// Draw a block of [`SEED_BLOCK`] episode seeds from here, as a registered worker does.
+    pub seeds: Arc<AtomicU64>,
+}
+
 /// Serves `prepared` until the driver stops (a limit, `stop`, Ctrl-C/SIGTERM in the caller),
 /// then writes the final checkpoint and evaluation and shuts the server down. `on_listening`
-/// gets the bound address once the server accepts connections.
+/// gets the bound address once the server accepts connections (and [`LocalPorts`] for acting in
+/// this process); `on_trained` runs when the
+/// training loop has ended, before the final test (`maca train --workers` stops its workers).
 pub fn serve(
     prepared: Prepared,
     opts: &ServiceOptions,
     stop: &Arc<AtomicBool>,
-    on_listening: impl FnOnce(SocketAddr) -> Result<(), LearnerError>,
+    on_listening: impl FnOnce(SocketAddr, LocalPorts) -> Result<(), LearnerError>,
+    on_trained: impl FnOnce(),
 ) -> Result<(Driver, Summary, FinalReport), LearnerError> {
     let Prepared {
         core,
@@ -1168,6 +1184,10 @@ pub fn serve(
             Ok(k) => tracing::warn!("removed the shared-memory resources of {k} dead processes"),
             Err(e) => tracing::warn!("could not clean up dead shared-memory nodes: {e}"),
         }
+        let stale = crate::shm::remove_stale_run_locks();
+        if stale > 0 {
+            tracing::info!("removed {stale} run-lock files of stopped learners");
+        }
         for which in ["experience", "policy"] {
             let (state, names, stop, max, handle) = (
                 Arc::clone(&state),
@@ -1190,8 +1210,19 @@ pub fn serve(
         }
     }
     // The driver's channel closes only when every sender is gone; the state holds one.
-    let finished = on_listening(addr)
-        .and_then(|()| driver.run(&rx, stop))
+    let ports = LocalPorts {
+        experience: state.tx.clone(),
+        policy: state.policy.clone(),
+        seeds: Arc::clone(&state.next_env_seed),
+    };
+    let finished = on_listening(addr, ports)
+        .and_then(|()| {
+            let trained = driver.run(&rx, stop);
+            // Before the final test and the shutdown: local workers stop now, quietly,
+            // instead of finding their learner gone.
+            on_trained();
+            trained
+        })
         .and_then(|summary| {
             let report = driver.finish(&summary)?;
             Ok((summary, report))

@@ -346,6 +346,43 @@ impl RunLock {
     }
 }
 
+/// Removes the run-lock files that no live process holds (left by learners killed with
+/// SIGKILL: the kernel drops the lock, the empty file stays); returns how many. A learner that
+/// opened one of them just before it went re-opens the path (`process::lock_exclusive`).
+pub fn remove_stale_run_locks() -> usize {
+    let Ok(entries) = std::fs::read_dir(RunLock::dir()) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with("maca-run-") && name.ends_with(".lock")) {
+            continue;
+        }
+        let path = e.path();
+        let Ok(file) = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(&path)
+        else {
+            continue;
+        };
+        if file.try_lock().is_ok() && std::fs::remove_file(&path).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
+}
+
+impl Drop for RunLock {
+    /// Removes the lock file while still holding the lock, so a stopped learner leaves nothing
+    /// in /dev/shm (a learner killed with SIGKILL leaves the empty file; its lock dies with it).
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
 /// The event service that wakes the readers of publish-subscribe service `service`.
 fn ready_name(service: &str) -> String {
     format!("{service}/ready")
@@ -1303,8 +1340,15 @@ mod tests {
         assert!(RunLock::acquire(&format!("{id}-other")).is_ok());
         let path = first.path().to_path_buf();
         drop(first);
-        let _third = RunLock::acquire(&id).unwrap();
-        let _ = std::fs::remove_file(path);
+        assert!(!path.exists(), "a stopped learner leaves no lock file");
+        let third = RunLock::acquire(&id).unwrap();
+        // A lock file nobody holds (a learner killed with SIGKILL) is removed; a held one stays.
+        let stale = RunLock::dir().join(format!("maca-run-stale-{}.lock", std::process::id()));
+        std::fs::write(&stale, b"1 gone\n").unwrap();
+        assert!(remove_stale_run_locks() >= 1);
+        assert!(!stale.exists());
+        assert!(third.path().exists());
+        drop(third);
     }
 
     /// Payload `seq` of sender `sender`: a header, then words derived from both and the offset.

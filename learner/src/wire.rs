@@ -1,7 +1,7 @@
 //! The wire form of experience (`maca.v1.ExperienceChunk`), shared by gRPC and iceoryx2.
 //!
 //! A chunk holds `steps` pool steps of `envs` environments with `steps + 1` observations per
-//! environment (DESIGN.md: "observations T+1 x N x D"): the next observation of step `t` is the
+//! environment (docs/architecture.md: observations T+1 x N x D): the next observation of step `t` is the
 //! observation of step `t + 1`, except where an episode ended, whose last observation travels in
 //! `final_obs`. That halves the bytes of a chunk against sending `obs` and `next_obs`.
 //!

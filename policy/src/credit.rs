@@ -1,4 +1,4 @@
-//! Counterfactual credit assignment (SPEC A3, B5, B6): per-agent advantages from a centralized
+//! Counterfactual credit assignment (docs/model.md, Credit assignment): per-agent advantages from a centralized
 //! critic.
 //!
 //! Every method evaluates all of its counterfactuals in **one** batched critic pass: the joint
@@ -66,7 +66,7 @@ pub enum Credit {
 }
 
 impl Credit {
-    /// The defaults of SPEC A3 for the method called `name` (`maca`, `coma`, `shapley`, `none`).
+    /// The defaults (docs/model.md, Credit assignment) for the method called `name` (`maca`, `coma`, `shapley`, `none`).
     pub fn by_name(name: &str) -> Option<Self> {
         match name {
             "maca" => Some(Credit::Maca),

@@ -1,4 +1,4 @@
-//! `maca-policy`: the networks and the credit assignment of MACA (SPEC A2, A3).
+//! `maca-policy`: the networks and the credit assignment of MACA (docs/model.md, Networks and Credit assignment).
 //!
 //! - [`nets`]: the shared actor and the centralized critic in candle (CPU; the device is a
 //!   parameter), seeded initialisation, soft and hard target updates.

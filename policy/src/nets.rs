@@ -1,4 +1,4 @@
-//! The networks of SPEC A2 in candle: the shared actor and the centralized critic.
+//! The networks of docs/model.md, Networks in candle: the shared actor and the centralized critic.
 //!
 //! Actor: `o_i -> 256 -> 256 (ReLU) -> tanh`, one set of weights for every UAV.
 //! Critic `Q(s, a)`: agent slots `j = 1..n_max`, each observation slot `[p_j, o_j]` and action
@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "snake_case")]
 pub enum CriticArch {
     /// Observation branch `Dense(32)` and action branch `Dense(32)`, concatenated, then
-    /// `256 -> 256 -> 1` (SPEC A2, the paper's).
+    /// `256 -> 256 -> 1` (docs/model.md, Networks, the paper's).
     Paper,
     /// The encoded joint observation and action into `Dense(hidden)`, then `hidden -> 1`
     /// (textbook MADDPG/MATD3).

@@ -1,4 +1,4 @@
-//! Acting: the newest actor, exploration (SPEC A3) and EAS (SPEC A4) over a pool of
+//! Acting: the newest actor, exploration (docs/training.md) and EAS (docs/model.md, Emergency avoidance) over a pool of
 //! environments. Shared by the rollout worker and `maca train --workers 0`.
 //!
 //! Every UAV's action comes from the plain-Rust actor (one forward per UAV over the pool's

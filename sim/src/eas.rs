@@ -1,4 +1,4 @@
-//! The emergency avoidance scheme (EAS, paper Eq. 7-8, SPEC A4) as a pure, seeded function
+//! The emergency avoidance scheme (EAS, paper Eq. 7-8, docs/model.md, Emergency avoidance) as a pure, seeded function
 //! over one UAV's local view.
 //!
 //! EAS predicts where the UAV will be after one step under its proposed action and where the

@@ -1,4 +1,4 @@
-//! Energy model of SPEC A5 (our own model: the E2Coop paper's formula is not public).
+//! Energy model of docs/model.md, Energy model (our own model: the E2Coop paper's formula is not public).
 //!
 //! Per UAV and step:
 //! `P_t = (m |(a_x, a_y, g)|)^1.5 / (FM sqrt(2 rho A)) + 0.5 rho CdS |v|^3 + P_comm`,

@@ -1,5 +1,5 @@
 //! MACAEnv: N UAVs flying a pre-planned horizontal path while M point obstacles cross the
-//! arena (SPEC A1).
+//! arena (docs/model.md, Environment).
 //!
 //! One step: obstacles move, then each UAV turns by `a_i * yaw_max` and moves `speed * dt`
 //! along its new heading; collisions are judged (end points, or swept segments); the global

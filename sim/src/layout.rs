@@ -1,4 +1,4 @@
-//! The observation layout: which value sits where in a UAV's observation vector (SPEC A1/B2).
+//! The observation layout: which value sits where in a UAV's observation vector (docs/model.md, Observations).
 //!
 //! Ego block (8): `x/W, y/H, cos psi, sin psi, planned direction (2), (x - x_plan)/D_max,
 //! (y - y_plan)/D_max`; then `k_neighbors` neighbour slots and `k_obstacles` obstacle slots,

@@ -1,5 +1,5 @@
 //! `maca-sim`: MACAEnv, the multi-UAV collision-avoidance environment of the MACA paper
-//! (SPEC A1), with the emergency avoidance scheme (A4), the energy model (A5) and the episode
+//! (docs/model.md), with the emergency avoidance scheme, the energy model and the episode
 //! metrics (A6).
 //!
 //! Depends on nalgebra and rand (plus serde for the wire/TOML form of a scenario); never on

@@ -1,7 +1,7 @@
-//! Episode metrics and the Fig. 5 row (SPEC A6).
+//! Episode metrics and the Fig. 5 row (docs/model.md, Metrics).
 //!
 //! Per episode: minimum true UAV-obstacle and UAV-UAV distance over every state (the spawn
-//! included), collision, energy per UAV (our model, SPEC A5), return and length. Over episodes:
+//! included), collision, energy per UAV (our model, docs/model.md, Energy model), return and length. Over episodes:
 //! mean and (population) standard deviation, the failure rate as a fraction of episodes, and the
 //! response time per control step and per UAV.
 
@@ -24,7 +24,7 @@ pub struct EpisodeMetrics {
     pub min_dist_obstacle: f64,
     /// Minimum UAV-UAV distance over the episode, metres (`None` for a single UAV).
     pub min_dist_uav: Option<f64>,
-    /// Energy per UAV over the episode, kJ (our model, SPEC A5).
+    /// Energy per UAV over the episode, kJ (our model, docs/model.md, Energy model).
     pub energy_kj: f64,
     /// Actions EAS replaced.
     pub eas_interventions: u32,
@@ -72,7 +72,7 @@ pub struct ResponseTime {
     pub per_uav: f64,
 }
 
-/// One row of the paper's Fig. 5 table (the eval JSON of DESIGN.md).
+/// One row of the paper's Fig. 5 table (the eval JSON: docs/model.md, Eval and trace JSON).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
     /// Scenario name.
@@ -91,7 +91,7 @@ pub struct EvalReport {
     pub min_dist_obstacle: MeanStd,
     /// Per-episode minimum UAV-UAV distance, metres (`null` for one UAV).
     pub min_dist_uav: Option<MeanStd>,
-    /// Energy per UAV per episode, kJ (our model, SPEC A5).
+    /// Energy per UAV per episode, kJ (our model, docs/model.md, Energy model).
     pub energy_kj: MeanStd,
     /// Decision time.
     pub response_time_s: ResponseTime,

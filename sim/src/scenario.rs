@@ -1,4 +1,4 @@
-//! Scenarios: every parameter of MACAEnv in one serde value (SPEC A1).
+//! Scenarios: every parameter of MACAEnv in one serde value (docs/model.md, Environment).
 //!
 //! A scenario comes from a name (`2u1o`, `3u1o`, `4u2o`, any `<N>u<M>o`) or from a TOML file
 //! in which every field is optional and defaults to the paper preset. [`Scenario::validate`]
@@ -82,7 +82,7 @@ pub struct ObstacleSpawn {
     pub top: [f64; 2],
     /// Spawn point on the bottom side; x is jittered.
     pub bottom: [f64; 2],
-    /// Half-width of the uniform jitter along the side, in metres (SPEC: U[-50, 50]).
+    /// Half-width of the uniform jitter along the side, in metres (the paper's U[-50, 50]).
     pub jitter: f64,
 }
 
@@ -171,7 +171,7 @@ impl Default for RewardConfig {
     }
 }
 
-/// The energy model of SPEC A5 (ours: the E2Coop paper's formula is not public).
+/// The energy model of docs/model.md, Energy model (ours: the E2Coop paper's formula is not public).
 ///
 /// P_t = (m |(a_x, a_y, g)|)^1.5 / (FM sqrt(2 rho A)) + 0.5 rho CdS |v|^3 + P_comm.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -207,7 +207,7 @@ impl Default for EnergyModel {
     }
 }
 
-/// Parameters of the emergency avoidance scheme (SPEC A4).
+/// Parameters of the emergency avoidance scheme (docs/model.md, Emergency avoidance).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EasConfig {
@@ -231,7 +231,7 @@ impl Default for EasConfig {
 
 /// Every parameter of one MACAEnv configuration.
 ///
-/// The defaults are SPEC A1's `paper` preset for 3U1O; [`Scenario::named`] builds the other
+/// The defaults are the paper's preset for 3U1O; [`Scenario::named`] builds the other
 /// named scenarios. Serialises to TOML and JSON, so it travels in traces, checkpoints and the
 /// worker registration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -308,7 +308,7 @@ impl Scenario {
     /// The scenario named `<N>u<M>o` (case-insensitive), e.g. `3u1o` or `8u4o`.
     ///
     /// Swarms of up to 4 UAVs with up to 2 obstacles use K_n = 3, K_o = 2 (dimension 38);
-    /// larger ones K_n = K_o = 4 (dimension 56), as SPEC B2 recommends.
+    /// larger ones K_n = K_o = 4 (dimension 56), as docs/model.md, Observations, explains.
     pub fn named(name: &str) -> Result<Self, ScenarioError> {
         let unknown = || ScenarioError::UnknownName {
             name: name.to_owned(),

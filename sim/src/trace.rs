@@ -1,4 +1,4 @@
-//! The trace of one episode, every step recorded (the trace JSON of DESIGN.md).
+//! The trace of one episode, every step recorded (its JSON form: docs/model.md, Eval and trace JSON).
 //!
 //! `steps[t]` holds the state after the t-th move; `steps[0]` is the spawn, with reward 0 and
 //! zero actions.

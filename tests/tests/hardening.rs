@@ -231,6 +231,7 @@ fn silent_sockets_long_names_and_unread_streams_do_not_starve_a_worker() {
 #[test]
 fn same_named_shm_runs_are_isolated_and_a_live_run_id_is_refused() {
     let _g = serial();
+    let shm = ShmHygiene::start();
     let (_t, dir) = tmp();
     let start = |sub: &str, extra: &[&str]| {
         let d = dir.join(sub);
@@ -292,7 +293,7 @@ fn same_named_shm_runs_are_isolated_and_a_live_run_id_is_refused() {
     assert!(!code.success());
     let log = lc.output();
     assert!(log.contains("already served"), "{log}");
-    drop((la, lb, wa, wb));
+    shm.check(|| drop((la, lb, wa, wb, lc)));
 }
 
 /// `--resume` keeps best/ and its score unless a better policy comes, and removes what

@@ -115,6 +115,7 @@ fn grpc_workers_train_survive_sigkill_and_malformed_chunks_are_refused() {
 #[test]
 fn shm_workers_reconnect_to_a_learner_restarted_with_resume_after_sigkill() {
     let _g = serial();
+    let shm = ShmHygiene::start();
     let (_t, dir) = tmp();
     let (mut l, url) = learner(&dir, "127.0.0.1:0", "shm", &["--scenario", "2u1o"]);
     let w1 = worker(&dir, &url, "shm", "s1");
@@ -165,12 +166,13 @@ fn shm_workers_reconnect_to_a_learner_restarted_with_resume_after_sigkill() {
         s["scenario"], "2u1o",
         "the scenario comes from the checkpoint"
     );
-    drop((w1, w2, l2));
+    shm.check(|| drop((w1, w2, l2)));
 }
 
 #[test]
 fn maca_train_starts_a_learner_and_local_workers_and_remote_ones_may_join() {
     let _g = serial();
+    let shm = ShmHygiene::start();
     let (_t, dir) = tmp();
     let run = dir.join("run");
     let mut train = Proc::start(
@@ -275,7 +277,13 @@ fn maca_train_starts_a_learner_and_local_workers_and_remote_ones_may_join() {
         assert!(run.join(f).is_file(), "{f} missing");
     }
     assert!(run.join("checkpoint").join("LATEST").is_file());
-    drop(remote);
+    // The local workers are stopped before the learner goes: none of them reports losing it.
+    assert!(
+        !train.output().contains("lost the learner"),
+        "{}",
+        train.output()
+    );
+    shm.check(|| drop((remote, train)));
 }
 
 /// A gRPC client in another language (Python, grpcio), built only from `proto/`, reads the

@@ -414,3 +414,149 @@ fn reproduce_quick_writes_the_report_and_resumes() {
     let o2 = maca_tests::maca(&["reproduce", "--methods", "maca,mappo"]);
     assert_eq!(o2.status.code(), Some(2));
 }
+
+/// The README's first command (`maca train` with a time limit, here 25 s instead of 5 min):
+/// progress lines while it runs when stderr is not a terminal, the report, and every file it
+/// names; then `--config` of the run's own config.toml repeats its configuration.
+#[test]
+fn the_first_command_reports_progress_and_leaves_the_files_it_names() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("first");
+    let o = maca_tests::maca(&[
+        "train",
+        "--time-limit",
+        "25s",
+        "--eval-every",
+        "5s",
+        "--test-episodes",
+        "10",
+        "--seed",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    );
+    assert!(o.status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains(&format!("training into {}", out.display())),
+        "{stderr}"
+    );
+    let lines = stderr.lines().filter(|l| l.contains("ETA")).count();
+    assert!(lines >= 2, "a progress line per validation:\n{stderr}");
+    assert!(
+        !stderr.contains('\u{1b}'),
+        "no terminal codes into a pipe:\n{stderr}"
+    );
+    for f in [
+        "eval.json",
+        "curves.png",
+        "trajectory-seed0.png",
+        "trajectory-seed0.json",
+        "metrics.csv",
+    ] {
+        assert!(stdout.contains(f), "the report names {f}:\n{stdout}");
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    for png in ["curves.png", "trajectory-seed0.png"] {
+        let bytes = std::fs::read(out.join(png)).unwrap();
+        assert!(
+            bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
+            "{png}"
+        );
+    }
+    let eval = json_of(&std::fs::read_to_string(out.join("eval.json")).unwrap());
+    assert!(eval["failure_rate"].is_number() && eval["last"]["mean_return"].is_number());
+
+    // The run's own config.toml is a valid --config: the same scenario and hyper-parameters
+    // (the seed included) without naming them again.
+    let again = dir.path().join("again");
+    let cfg = out.join("config.toml");
+    maca_ok(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--steps",
+        "3000",
+        "--test-episodes",
+        "2",
+        "--quiet",
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        std::fs::read_to_string(&cfg).unwrap(),
+        std::fs::read_to_string(again.join("config.toml")).unwrap()
+    );
+    // The example config is accepted as it is.
+    let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/train.toml");
+    maca_ok(&[
+        "train",
+        "--config",
+        example.to_str().unwrap(),
+        "--scenario",
+        "2u1o",
+        "--steps",
+        "500",
+        "--test-episodes",
+        "2",
+        "--quiet",
+        "--out",
+        dir.path().join("example").to_str().unwrap(),
+    ]);
+}
+
+/// In-process training with `--listen` serves the learner's status: `maca status` reads it
+/// while the run trains, and the run still ends with its report.
+#[test]
+fn in_process_training_serves_status_when_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("served");
+    let mut run = maca_tests::Proc::start(
+        "maca",
+        &[
+            "train",
+            "--scenario",
+            "2u1o",
+            "--listen",
+            "127.0.0.1:0",
+            "--time-limit",
+            "25s",
+            "--eval-every",
+            "5s",
+            "--test-episodes",
+            "5",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        dir.path().join("train.log"),
+    );
+    let addr_file = out.join("learner.addr");
+    let t0 = std::time::Instant::now();
+    let mut status = None;
+    while t0.elapsed() < std::time::Duration::from_secs(60) {
+        if let Ok(a) = std::fs::read_to_string(&addr_file) {
+            let url = format!("http://{}", a.trim());
+            let o = maca_tests::maca(&["status", "--learner", &url, "--json"]);
+            if o.status.success() {
+                let s = json_of(&String::from_utf8_lossy(&o.stdout));
+                if s["env_steps"].as_u64().unwrap_or(0) > 0
+                    && s["updates"].as_u64().unwrap_or(0) > 0
+                {
+                    status = Some(s);
+                    break;
+                }
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(500));
+    }
+    let log = || std::fs::read_to_string(dir.path().join("train.log")).unwrap_or_default();
+    let s = status.unwrap_or_else(|| panic!("no status with steps and updates:\n{}", log()));
+    assert_eq!(s["scenario"], "2u1o", "{s}");
+    let code = run.child.wait().unwrap();
+    assert!(code.success(), "{}", log());
+    assert!(out.join("eval.json").is_file(), "{}", log());
+}

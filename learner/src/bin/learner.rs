@@ -78,7 +78,7 @@ struct Args {
 }
 
 fn main() -> Result<()> {
-    // candle's matmul threads: one per process (DESIGN.md pitfalls, BENCHMARKS.md).
+    // candle's matmul threads: one per process (docs/architecture.md, BENCHMARKS.md).
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         set_env("RAYON_NUM_THREADS", "1");
     }
@@ -87,7 +87,9 @@ fn main() -> Result<()> {
     let mut flags = args.flags.clone();
     // A service has no terminal to draw a bar on.
     flags.quiet = true;
-    let prepared = prepare(&flags)?;
+    let mut prepared = prepare(&flags)?;
+    // Each evaluation is an info event in the service's log.
+    prepared.opts.progress = maca_learner::driver::Progress::Log;
     let run_id = args
         .run_id
         .clone()
@@ -117,10 +119,16 @@ fn main() -> Result<()> {
         metrics_addr_file: args.metrics_addr_file.clone(),
     };
     let out = prepared.opts.out.clone();
-    let (driver, summary, report) = serve(prepared, &opts, &stop, |addr| {
-        eprintln!("learner listening on {addr}");
-        Ok(())
-    })?;
+    let (driver, summary, report) = serve(
+        prepared,
+        &opts,
+        &stop,
+        |addr, _local| {
+            eprintln!("learner listening on {addr}");
+            Ok(())
+        },
+        || {},
+    )?;
     let r = &report.best_no_eas;
     if args.flags.json {
         println!("{}", serde_json::to_string(r)?);

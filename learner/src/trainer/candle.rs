@@ -543,7 +543,7 @@ mod tests {
 
     #[test]
     fn dpg_gradient_is_the_same_for_every_credit() {
-        // SPEC A3: in `dpg` agent i's term moves only through a_i, so a baseline that does not
+        // docs/model.md, Credit assignment: in `dpg` agent i's term moves only through a_i, so a baseline that does not
         // depend on a_i (MACA's null agent, COMA's samples around the detached a_i, none) adds
         // nothing: the explicit advantages' gradient equals the plain critic gradient that
         // `dpg_loss` computes, for every method.

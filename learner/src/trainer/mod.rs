@@ -1,4 +1,4 @@
-//! One full update (SPEC A3, with the TD3 machinery of BENCHMARKS.md "Training quality"):
+//! One full update (docs/training.md, with the TD3 machinery of BENCHMARKS.md "Training quality"):
 //! the critic(s) by TD(0) against the target critic(s) and target actor, the actor step, and
 //! soft target updates.
 //!

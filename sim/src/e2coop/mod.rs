@@ -1,4 +1,4 @@
-//! E2Coop, the conventional planner the MACA paper compares against (SPEC A5, B8): an
+//! E2Coop, the conventional planner the MACA paper compares against (docs/e2coop.md): an
 //! artificial potential field (APF) around the obstacles and the swarm, the contour of that
 //! field through each UAV, and a particle swarm optimiser (PSO) that picks the UAV's next
 //! circular arc so that it runs along its contour while staying smooth and clear of the

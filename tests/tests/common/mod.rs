@@ -23,6 +23,64 @@ pub fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// What iceoryx2 and our run locks keep on this host: /dev/shm (shared memory, run locks) and
+/// /tmp/iceoryx2 (node and service records), as paths with their sizes.
+pub fn shm_files() -> std::collections::BTreeMap<PathBuf, u64> {
+    fn walk(dir: &Path, out: &mut std::collections::BTreeMap<PathBuf, u64>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            match e.metadata() {
+                Ok(m) if m.is_dir() => walk(&p, out),
+                // iceoryx2's one management record per host (16 bytes), kept by design.
+                Ok(_) if p.to_string_lossy().ends_with(".global_mgmt") => {}
+                Ok(m) => {
+                    out.insert(p, m.len());
+                }
+                Err(_) => {}
+            }
+        }
+    }
+    let mut out = std::collections::BTreeMap::new();
+    walk(Path::new("/dev/shm"), &mut out);
+    walk(Path::new("/tmp/iceoryx2"), &mut out);
+    out
+}
+
+/// Checks that a test leaves /dev/shm and /tmp/iceoryx2 as it found them: take it after
+/// `serial()` (the shared-memory tests of one binary run one at a time, and cargo runs the test
+/// binaries one after another), call [`ShmHygiene::check`] once the test's processes are gone.
+/// Processes the test killed with SIGKILL cannot clean up after themselves; their dead nodes
+/// and run locks are removed first, as the next learner does on start.
+pub struct ShmHygiene(std::collections::BTreeMap<PathBuf, u64>);
+
+impl ShmHygiene {
+    pub fn start() -> Self {
+        Self(shm_files())
+    }
+
+    pub fn check(self, procs: impl FnOnce()) {
+        procs();
+        let _ = maca_learner::shm::cleanup_dead_nodes();
+        maca_learner::shm::remove_stale_run_locks();
+        let after = wait_for(Duration::from_secs(10), || {
+            let now = shm_files();
+            now.keys().all(|p| self.0.contains_key(p)).then_some(now)
+        });
+        if after.is_none() {
+            let now = shm_files();
+            let left: Vec<String> = now
+                .iter()
+                .filter(|(p, _)| !self.0.contains_key(*p))
+                .map(|(p, n)| format!("{} ({n} bytes)", p.display()))
+                .collect();
+            panic!("the test left {} shared-memory files: {left:?}", left.len());
+        }
+    }
+}
+
 /// Starts a learner on `listen` (port 0 for a fresh one); returns it and its URL.
 pub fn learner(dir: &Path, listen: &str, transport: &str, extra: &[&str]) -> (Proc, String) {
     let addr_file = dir.join("addr");
@@ -251,7 +309,13 @@ pub fn python_client(dir: &Path, url: &str, extra: &[&str]) -> Option<String> {
             std::env::var_os("MACA_REQUIRE_PYTHON_GRPC").is_none(),
             "python3 with grpcio and grpcio-tools is required (pip install grpcio grpcio-tools)"
         );
-        eprintln!("skipped: python3 with grpcio and grpcio-tools not installed");
+        // Straight to the process's stderr, past libtest's capture, so the skip shows in the
+        // test run's output without --nocapture.
+        let _ = std::io::Write::write_all(
+            &mut std::io::stderr(),
+            b"SKIPPED the Python gRPC client test: python3 with grpcio and grpcio-tools is not \
+              installed (pip install grpcio grpcio-tools; CI requires it)\n",
+        );
         return None;
     }
     let proto = Path::new(env!("CARGO_MANIFEST_DIR")).join("../proto");
