@@ -159,21 +159,11 @@ pub(crate) fn run(
 ) -> Result<(Driver, Summary, FinalReport)> {
     let bin = worker_binary()?;
     let out = prepared.opts.out.clone();
-    let run_id = maca_learner::run::default_run_id(&out);
-    let opts = ServiceOptions {
-        listen: args
-            .listen
-            .unwrap_or_else(|| std::net::SocketAddr::from(([127, 0, 0, 1], 0))),
-        run_id: run_id.clone(),
-        shm: args.transport == Transport::Shm,
-        addr_file: Some(out.join("learner.addr")),
-        max_workers: 64,
-        limits: maca_learner::guard::ConnectionLimits::default(),
-        token: None,
-        tls: maca_learner::auth::ServerTls::default(),
-        metrics_listen: None,
-        metrics_addr_file: None,
-    };
+    let listen = args
+        .listen
+        .unwrap_or_else(|| std::net::SocketAddr::from(([127, 0, 0, 1], 0)));
+    let opts = ServiceOptions::local(listen, &out, args.transport == Transport::Shm);
+    let run_id = opts.run_id.clone();
     let workers = Arc::new(Mutex::new(Workers::default()));
     let done = Arc::new(AtomicBool::new(false));
     let quiet = args.flags.quiet;

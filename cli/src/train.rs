@@ -43,6 +43,13 @@ struct ActingThread {
     tx: SyncSender<Experience>,
 }
 
+/// Starts the acting thread.
+fn spawn_acting(a: ActingThread) -> std::io::Result<std::thread::JoinHandle<Result<()>>> {
+    std::thread::Builder::new()
+        .name("acting".into())
+        .spawn(move || acting_loop(a))
+}
+
 fn acting_loop(a: ActingThread) -> Result<()> {
     let ActingThread {
         scenario,
@@ -370,24 +377,17 @@ fn in_process(
         publish,
     );
     let (tx, rx) = sync_channel::<Experience>(8);
-    let acting = {
-        let (stop, envs) = (Arc::clone(stop), flags.envs as usize);
-        std::thread::Builder::new()
-            .name("acting".into())
-            .spawn(move || {
-                acting_loop(ActingThread {
-                    scenario,
-                    cfg,
-                    envs,
-                    first_seed,
-                    first_steps: resume.env_steps,
-                    policy: shared,
-                    next_seed,
-                    stop,
-                    tx,
-                })
-            })?
-    };
+    let acting = spawn_acting(ActingThread {
+        scenario,
+        cfg,
+        envs: flags.envs as usize,
+        first_seed,
+        first_steps: resume.env_steps,
+        policy: shared,
+        next_seed,
+        stop: Arc::clone(stop),
+        tx,
+    })?;
     let result = driver.run(&rx, stop);
     stop.store(true, Ordering::SeqCst);
     drop(rx);
@@ -414,18 +414,7 @@ fn served_in_process(
     let out = p.opts.out.clone();
     let (scenario, cfg, net) = (p.scenario.clone(), p.cfg.clone(), p.net);
     let (envs, first_steps) = (flags.envs as usize, p.resume.env_steps);
-    let opts = ServiceOptions {
-        listen,
-        run_id: maca_learner::run::default_run_id(&out),
-        shm: false,
-        addr_file: Some(out.join("learner.addr")),
-        max_workers: 64,
-        limits: maca_learner::guard::ConnectionLimits::default(),
-        token: None,
-        tls: maca_learner::auth::ServerTls::default(),
-        metrics_listen: None,
-        metrics_addr_file: None,
-    };
+    let opts = ServiceOptions::local(listen, &out, false);
     let local_stop = Arc::new(AtomicBool::new(false));
     let mut threads = None;
     let start = |addr: std::net::SocketAddr, ports: LocalPorts| -> Result<(), LearnerError> {
@@ -471,25 +460,18 @@ fn served_in_process(
                 .map_err(|e| bad(e.to_string()))?
         };
         let first_seed = ports.seeds.fetch_add(SEED_BLOCK, Ordering::SeqCst);
-        let acting = {
-            let stop = Arc::clone(&local_stop);
-            std::thread::Builder::new()
-                .name("acting".into())
-                .spawn(move || {
-                    acting_loop(ActingThread {
-                        scenario,
-                        cfg,
-                        envs,
-                        first_seed,
-                        first_steps,
-                        policy: shared,
-                        next_seed: Arc::new(AtomicU64::new(first_seed)),
-                        stop,
-                        tx: ports.experience,
-                    })
-                })
-                .map_err(|e| bad(e.to_string()))?
-        };
+        let acting = spawn_acting(ActingThread {
+            scenario,
+            cfg,
+            envs,
+            first_seed,
+            first_steps,
+            policy: shared,
+            next_seed: Arc::new(AtomicU64::new(first_seed)),
+            stop: Arc::clone(&local_stop),
+            tx: ports.experience,
+        })
+        .map_err(|e| bad(e.to_string()))?;
         threads = Some((follower, acting));
         Ok(())
     };

@@ -583,9 +583,11 @@ mod tests {
 
         let dir = std::env::temp_dir().join(format!("maca-cfg-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let mut train = TrainConfig::default();
-        train.batch = 256;
-        train.seed = 7;
+        let train = TrainConfig {
+            batch: 256,
+            seed: 7,
+            ..TrainConfig::default()
+        };
         let run = super::RunConfig {
             scenario: maca_sim::Scenario::named("2u1o").unwrap(),
             train: train.clone(),

@@ -142,6 +142,26 @@ pub struct ServiceOptions {
     pub metrics_addr_file: Option<PathBuf>,
 }
 
+impl ServiceOptions {
+    /// A learner `maca train` serves on this host for run folder `out`: its default run id,
+    /// the bound address written to `out/learner.addr`, 64 workers, default connection limits,
+    /// no token, TLS or metrics endpoint.
+    pub fn local(listen: SocketAddr, out: &std::path::Path, shm: bool) -> Self {
+        Self {
+            listen,
+            run_id: crate::run::default_run_id(out),
+            shm,
+            addr_file: Some(out.join("learner.addr")),
+            max_workers: 64,
+            limits: crate::guard::ConnectionLimits::default(),
+            token: None,
+            tls: crate::auth::ServerTls::default(),
+            metrics_listen: None,
+            metrics_addr_file: None,
+        }
+    }
+}
+
 /// Wire form of a layout.
 pub fn layout_to_pb(l: &ObsLayout) -> pb::ObsLayout {
     pb::ObsLayout {

@@ -239,10 +239,12 @@ fn bad_training_input_is_refused() {
     assert!(err.contains("stop-at-failure"), "{err}");
 }
 
-/// Environment steps of the short run (BENCHMARKS.md, "Training quality": on every seed
-/// measured the validation return passed flying straight's between 100k and 160k env steps;
-/// at 160k one run in three had not yet cleared it on the test seeds).
-const SHORT_RUN_STEPS: &str = "200000";
+/// Environment steps of the short run: the budget of a quiet five-minute 3U1O run with the
+/// candle backend, where every measured seed met the 5 % target with the defaults (BENCHMARKS.md,
+/// "Training quality"). 200k steps with a faster actor (3e-4) passed in most runs but once, in
+/// a debug build beside the other training tests, kept a policy at 15 % / +95.4 against
+/// straight flight's 54 % / +96.0.
+const SHORT_RUN_STEPS: &str = "300000";
 
 fn json_of(text: &str) -> Value {
     serde_json::from_str(text.trim()).unwrap()
@@ -262,10 +264,6 @@ fn a_short_training_run_beats_flying_straight_on_held_out_seeds() {
         "3u1o",
         "--steps",
         SHORT_RUN_STEPS,
-        // The actor rate whose 200k-step behaviour was measured for this test (the default
-        // 1e-4 is steadier but reaches the target later, BENCHMARKS.md "Training quality").
-        "--lr-actor",
-        "3e-4",
         "--eval-every",
         "5s",
         "--quiet",
