@@ -158,6 +158,51 @@ pub(crate) fn curves(args: &PlotCurvesArgs) -> Result<()> {
     Ok(())
 }
 
+/// A panel of `maca plot curves` or of the reproduction's curves: x from 0 to `x_max` (labelled
+/// in thousands when it counts env `steps`), y over `(lo, hi)` padded by 5 % (0..1 when
+/// nothing finite was seen, a unit around a constant), with its caption and grid drawn.
+fn panel_chart<'a, 'b>(
+    area: &'a DrawingArea<BitMapBackend<'b>, plotters::coord::Shift>,
+    caption: &str,
+    x_max: f64,
+    (mut lo, mut hi): (f64, f64),
+    steps: bool,
+) -> Result<
+    ChartContext<
+        'a,
+        BitMapBackend<'b>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+> {
+    if !lo.is_finite() {
+        (lo, hi) = (0.0, 1.0);
+    }
+    if hi - lo < 1e-9 {
+        (lo, hi) = (lo - 0.5, hi + 0.5);
+    }
+    let pad = 0.05 * (hi - lo);
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, (FONT, 16))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))?;
+    chart
+        .configure_mesh()
+        .x_labels(6)
+        .y_labels(6)
+        .x_label_formatter(&|x| {
+            if steps {
+                format!("{:.0}k", x / 1000.0)
+            } else {
+                format!("{x:.0}")
+            }
+        })
+        .label_style((FONT, 12))
+        .draw()?;
+    Ok(chart)
+}
+
 /// The diagnostics panels of `runs` as one PNG at `out`.
 pub(crate) fn draw(runs: &[Curves], out: &Path) -> Result<()> {
     register_font()?;
@@ -196,26 +241,7 @@ pub(crate) fn draw(runs: &[Curves], out: &Path) -> Result<()> {
                 }
             }
         }
-        if !lo.is_finite() {
-            (lo, hi) = (0.0, 1.0);
-        }
-        if hi - lo < 1e-9 {
-            (lo, hi) = (lo - 0.5, hi + 0.5);
-        }
-        let pad = 0.05 * (hi - lo);
-        let mut chart = ChartBuilder::on(area)
-            .caption(panel.title, (FONT, 16))
-            .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(55)
-            .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))?;
-        chart
-            .configure_mesh()
-            .x_labels(6)
-            .y_labels(6)
-            .x_label_formatter(&|x| format!("{:.0}k", x / 1000.0))
-            .label_style((FONT, 12))
-            .draw()?;
+        let mut chart = panel_chart(area, panel.title, x_max, (lo, hi), true)?;
         for (k, r) in runs.iter().enumerate() {
             let color = palette(k);
             let xs = r.col("env_steps");
@@ -373,39 +399,13 @@ pub(crate) fn draw_bands(groups: &[(String, Vec<PathBuf>)], title: &str, out: &P
             .map(|(_, runs)| banded(runs, x_col, y_col, *scale))
             .collect();
         let x_max = lines.iter().flatten().map(|p| p.0).fold(1.0f64, f64::max);
-        let (mut lo, mut hi) = lines
+        let (lo, hi) = lines
             .iter()
             .flatten()
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
                 (lo.min(p.2), hi.max(p.3))
             });
-        if !lo.is_finite() {
-            (lo, hi) = (0.0, 1.0);
-        }
-        if hi - lo < 1e-9 {
-            (lo, hi) = (lo - 0.5, hi + 0.5);
-        }
-        let pad = 0.05 * (hi - lo);
-        let mut chart = ChartBuilder::on(area)
-            .caption(*caption, (FONT, 16))
-            .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(55)
-            .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))?;
-        let steps = *x_col == "env_steps";
-        chart
-            .configure_mesh()
-            .x_labels(6)
-            .y_labels(6)
-            .x_label_formatter(&|x| {
-                if steps {
-                    format!("{:.0}k", x / 1000.0)
-                } else {
-                    format!("{x:.0}")
-                }
-            })
-            .label_style((FONT, 12))
-            .draw()?;
+        let mut chart = panel_chart(area, caption, x_max, (lo, hi), *x_col == "env_steps")?;
         for (k, pts) in lines.iter().enumerate() {
             let color = palette(k);
             if pts.len() >= 2 {

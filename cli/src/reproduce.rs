@@ -541,6 +541,23 @@ struct Ci {
 }
 
 impl Ci {
+    /// No data: every field NaN (printed as a dash).
+    const NONE: Ci = Ci {
+        value: f64::NAN,
+        lo: f64::NAN,
+        hi: f64::NAN,
+    };
+
+    /// `value` with the 2.5 and 97.5 percentiles of its bootstrap replicates.
+    fn from_replicates(value: f64, mut replicates: Vec<f64>) -> Ci {
+        replicates.sort_by(f64::total_cmp);
+        Ci {
+            value,
+            lo: percentile(&replicates, 0.025),
+            hi: percentile(&replicates, 0.975),
+        }
+    }
+
     fn text(&self, unit: &str) -> String {
         if self.lo.is_finite() && self.hi.is_finite() {
             format!(
@@ -575,22 +592,13 @@ fn resample_mean(xs: &[f64], rng: &mut StdRng) -> f64 {
 /// reproducible).
 fn bootstrap_mean(xs: &[f64], seed: u64) -> Ci {
     if xs.is_empty() {
-        return Ci {
-            value: f64::NAN,
-            lo: f64::NAN,
-            hi: f64::NAN,
-        };
+        return Ci::NONE;
     }
     let mut rng = StdRng::seed_from_u64(seed);
-    let mut m: Vec<f64> = (0..BOOTSTRAP)
+    let m = (0..BOOTSTRAP)
         .map(|_| resample_mean(xs, &mut rng))
         .collect();
-    m.sort_by(f64::total_cmp);
-    Ci {
-        value: mean(xs),
-        lo: percentile(&m, 0.025),
-        hi: percentile(&m, 0.975),
-    }
+    Ci::from_replicates(mean(xs), m)
 }
 
 /// `100 (mean(a) - mean(b)) / |mean(b)|` with a bootstrap 95 % interval (seeds resampled
@@ -598,22 +606,13 @@ fn bootstrap_mean(xs: &[f64], seed: u64) -> Ci {
 fn bootstrap_gain_pct(a: &[f64], b: &[f64], seed: u64) -> Ci {
     let gain = |ma: f64, mb: f64| 100.0 * (ma - mb) / mb.abs().max(1e-9);
     if a.is_empty() || b.is_empty() {
-        return Ci {
-            value: f64::NAN,
-            lo: f64::NAN,
-            hi: f64::NAN,
-        };
+        return Ci::NONE;
     }
     let mut rng = StdRng::seed_from_u64(seed);
-    let mut g: Vec<f64> = (0..BOOTSTRAP)
+    let g = (0..BOOTSTRAP)
         .map(|_| gain(resample_mean(a, &mut rng), resample_mean(b, &mut rng)))
         .collect();
-    g.sort_by(f64::total_cmp);
-    Ci {
-        value: gain(mean(a), mean(b)),
-        lo: percentile(&g, 0.025),
-        hi: percentile(&g, 0.975),
-    }
+    Ci::from_replicates(gain(mean(a), mean(b)), g)
 }
 
 /// The cells of one scenario and method.

@@ -14,7 +14,7 @@ use anyhow::{Result, anyhow};
 use maca_learner::driver::{Driver, EpisodeSummary, Experience, FinalReport, Summary};
 use maca_learner::run::{Prepared, prepare};
 use maca_learner::{PolicySnapshot, TrainConfig, TransitionChunk};
-use maca_policy::{PlainActor, weights};
+use maca_policy::{NetConfig, PlainActor, weights};
 use maca_sim::Scenario;
 use maca_worker::acting::Acting;
 use serde::Serialize;
@@ -26,6 +26,30 @@ use crate::args::{Algo, TrainArgs, TrainFlags, Transport};
 struct SharedPolicy {
     version: AtomicU64,
     actor: Mutex<Arc<PlainActor>>,
+}
+
+impl SharedPolicy {
+    /// Starts from the safetensors actor `bytes` of policy `version`.
+    fn new(net: &NetConfig, bytes: &[u8], version: u64) -> Result<Self> {
+        Ok(Self {
+            version: AtomicU64::new(version),
+            actor: Mutex::new(Arc::new(weights::plain_actor_from_bytes(net, bytes)?)),
+        })
+    }
+
+    /// Replaces the actor with a published one (logged and kept as it was if it does not
+    /// load).
+    fn publish(&self, net: &NetConfig, bytes: &[u8], version: u64) {
+        match weights::plain_actor_from_bytes(net, bytes) {
+            Ok(actor) => {
+                if let Ok(mut g) = self.actor.lock() {
+                    *g = Arc::new(actor);
+                }
+                self.version.store(version, Ordering::Release);
+            }
+            Err(e) => tracing::error!("could not load the published actor: {e}"),
+        }
+    }
 }
 
 /// Everything the acting thread owns.
@@ -346,26 +370,12 @@ fn in_process(
     } = p;
     opts.stop_when_disconnected = true;
     let snap = core.snapshot()?;
-    let shared = Arc::new(SharedPolicy {
-        version: AtomicU64::new(snap.version),
-        actor: Mutex::new(Arc::new(weights::plain_actor_from_bytes(
-            &net,
-            &snap.actor,
-        )?)),
-    });
+    let shared = Arc::new(SharedPolicy::new(&net, &snap.actor, snap.version)?);
     let next_seed = Arc::new(AtomicU64::new(first_seed));
     let publish = {
         let (shared, net) = (Arc::clone(&shared), net);
         Box::new(move |s: &PolicySnapshot, _env_steps: u64| {
-            match weights::plain_actor_from_bytes(&net, &s.actor) {
-                Ok(actor) => {
-                    if let Ok(mut g) = shared.actor.lock() {
-                        *g = Arc::new(actor);
-                    }
-                    shared.version.store(s.version, Ordering::Release);
-                }
-                Err(e) => tracing::error!("could not load the published actor: {e}"),
-            }
+            shared.publish(&net, &s.actor, s.version);
         })
     };
     let mut driver = Driver::new(
@@ -423,13 +433,10 @@ fn served_in_process(
         }
         let bad = |e: String| LearnerError::Usage(format!("the published actor: {e}"));
         let first = Arc::clone(&*ports.policy.borrow());
-        let shared = Arc::new(SharedPolicy {
-            version: AtomicU64::new(first.version),
-            actor: Mutex::new(Arc::new(
-                weights::plain_actor_from_bytes(&net, &first.actor_safetensors)
-                    .map_err(|e| bad(e.to_string()))?,
-            )),
-        });
+        let shared = Arc::new(
+            SharedPolicy::new(&net, &first.actor_safetensors, first.version)
+                .map_err(|e| bad(e.to_string()))?,
+        );
         let follower = {
             let (shared, stop, mut rx) = (
                 Arc::clone(&shared),
@@ -442,17 +449,7 @@ fn served_in_process(
                     while !stop.load(Ordering::Relaxed) {
                         if rx.has_changed().unwrap_or(false) {
                             let u = Arc::clone(&*rx.borrow_and_update());
-                            match weights::plain_actor_from_bytes(&net, &u.actor_safetensors) {
-                                Ok(a) => {
-                                    if let Ok(mut g) = shared.actor.lock() {
-                                        *g = Arc::new(a);
-                                    }
-                                    shared.version.store(u.version, Ordering::Release);
-                                }
-                                Err(e) => {
-                                    tracing::error!("could not load the published actor: {e}")
-                                }
-                            }
+                            shared.publish(&net, &u.actor_safetensors, u.version);
                         }
                         std::thread::sleep(Duration::from_millis(20));
                     }

@@ -542,16 +542,16 @@ impl Driver {
         // The bar counts seconds towards a time limit, else env steps towards a step limit.
         let steps_at_start = self.env_steps;
         let bar = if progress == Progress::Bar {
-            let (b, template) = match (self.opts.time_limit, self.opts.steps) {
-                (Some(t), _) => (
-                    indicatif::ProgressBar::new(t.as_secs().max(1)),
+            let length = match (self.opts.time_limit, self.opts.steps) {
+                (Some(t), _) => Some(t.as_secs()),
+                (None, s) => s,
+            };
+            let (b, template) = match length {
+                Some(n) => (
+                    indicatif::ProgressBar::new(n.max(1)),
                     "{elapsed_precise} [{bar:30}] ETA {eta_precise} {msg}",
                 ),
-                (None, Some(s)) => (
-                    indicatif::ProgressBar::new(s.max(1)),
-                    "{elapsed_precise} [{bar:30}] ETA {eta_precise} {msg}",
-                ),
-                (None, None) => (
+                None => (
                     indicatif::ProgressBar::new_spinner(),
                     "{elapsed_precise} {spinner} (no limit: Ctrl-C stops) {msg}",
                 ),

@@ -287,18 +287,14 @@ pub fn read_config_file(path: &Path) -> Result<(TrainConfig, Option<Scenario>), 
     }
 }
 
-/// The training configuration: `base` (a checkpoint's) or `--config` or the defaults, with
-/// the flags applied on top.
+/// The training configuration: `base` (a checkpoint's or the `--config` file's) or the
+/// defaults, with the flags applied on top.
 pub fn build_config(
     flags: &TrainFlags,
     base: Option<TrainConfig>,
 ) -> Result<TrainConfig, LearnerError> {
-    let mut cfg = match (&flags.config, base) {
-        (_, Some(b)) => b,
-        (Some(path), None) => read_config_file(path)?.0,
-        // TrainConfig's defaults are the measured ones (BENCHMARKS.md, "Training defaults").
-        (None, None) => TrainConfig::default(),
-    };
+    // TrainConfig's defaults are the measured ones (BENCHMARKS.md, "Training defaults").
+    let mut cfg = base.unwrap_or_default();
     if let Some(a) = flags.algo {
         cfg.credit = Credit::by_name(a.name()).unwrap_or(Credit::Maca);
     }
@@ -423,16 +419,21 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
         }
         None
     };
+    // A resumed run takes everything from its checkpoint; a new one from --config if given.
+    let (base, file_scenario) = match (&resumed, &flags.config) {
+        (Some(l), _) => (Some(l.meta.config.clone()), None),
+        (None, Some(path)) => {
+            let (cfg, scenario) = read_config_file(path)?;
+            (Some(cfg), scenario)
+        }
+        (None, None) => (None, None),
+    };
     let scenario = match (&resumed, scenario_arg) {
         (Some(l), _) => l.meta.scenario.clone(),
         (None, Some(s)) => s,
-        (None, None) => match &flags.config {
-            Some(path) => read_config_file(path)?.1,
-            None => None,
-        }
-        .map_or_else(|| Scenario::named("3u1o"), Ok)?,
+        (None, None) => file_scenario.map_or_else(|| Scenario::named("3u1o"), Ok)?,
     };
-    let cfg = build_config(flags, resumed.as_ref().map(|l| l.meta.config.clone()))?;
+    let cfg = build_config(flags, base)?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
     check_replay_memory(&cfg, n, dim)?;
     let net = net_config(&cfg, &scenario);
