@@ -71,6 +71,13 @@ pub(crate) enum Command {
     /// rollout-worker --learner https://learner.example.org:50051 --tls-ca secrets/ca.pem
     /// --token-file secrets/token
     Certs(CertsArgs),
+    /// Write a trained actor as one standalone safetensors file, for PyTorch, numpy or any
+    /// other safetensors reader: l1/l2/out weights and biases in nn.Linear's [out, in] order
+    /// (obs -> hidden ReLU -> hidden ReLU -> 1, tanh), with the scenario and the layout in
+    /// its metadata. python/examples/torch_actor.py loads it in 20 lines.
+    ///
+    /// Example: maca export --checkpoint runs/first/best --out actor.safetensors
+    Export(ExportArgs),
     /// Draw figures.
     Plot {
         #[command(subcommand)]
@@ -81,6 +88,20 @@ pub(crate) enum Command {
         #[command(subcommand)]
         what: BenchCommand,
     },
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct ExportArgs {
+    /// Checkpoint to export: a run directory (runs/NAME, its latest checkpoint), its best/ or
+    /// checkpoint/, or one step-*.
+    #[arg(long)]
+    pub(crate) checkpoint: PathBuf,
+    /// The file to write (replaced atomically when it exists).
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// Print what was written as JSON on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
 }
 
 /// A scripted policy.
@@ -141,9 +162,10 @@ pub(crate) struct BaselineE2coopArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct RolloutArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
-    #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
-    pub(crate) scenario: String,
+    /// Scenario name (<N>u<M>o) or path to a TOML scenario file [default: 3u1o, or the
+    /// checkpoint's]. A checkpoint can fly any scenario with the same observation layout.
+    #[arg(long, env = "MACA_SCENARIO")]
+    pub(crate) scenario: Option<String>,
     /// Episode seed: (scenario, seed) fixes the obstacles and every random draw.
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,

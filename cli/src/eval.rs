@@ -5,35 +5,13 @@ use maca_sim::rollout::{evaluate, outcome_counts};
 use maca_sim::{EpisodeMetrics, EvalReport, Scenario};
 
 use crate::args::EvalArgs;
-use crate::rollout::{scenario_for, scripted};
 
 pub(crate) fn run(args: &EvalArgs) -> Result<()> {
-    let (scenario, mut policy): (Scenario, Box<dyn maca_sim::rollout::Policy>) =
-        match &args.checkpoint {
-            Some(dir) => {
-                let (trained_on, policy) = maca_learner::driver::load_checkpoint_policy(dir)?;
-                let scenario = match &args.scenario {
-                    Some(s) => Scenario::resolve(s)?,
-                    None => trained_on.clone(),
-                };
-                if scenario.layout() != trained_on.layout() {
-                    anyhow::bail!(
-                        "the checkpoint was trained on '{}' with observation layout {:?}; \
-                         '{}' has {:?}, which its actor cannot read",
-                        trained_on.name,
-                        trained_on.layout(),
-                        scenario.name,
-                        scenario.layout()
-                    );
-                }
-                (scenario, Box::new(policy))
-            }
-            None => {
-                let kind = args.policy.unwrap_or(crate::args::PolicyKind::Straight);
-                let scenario = Scenario::resolve(args.scenario.as_deref().unwrap_or("3u1o"))?;
-                (scenario_for(kind, scenario), scripted(kind))
-            }
-        };
+    let (scenario, mut policy) = crate::rollout::scenario_and_policy(
+        args.scenario.as_deref(),
+        args.checkpoint.as_deref(),
+        args.policy.unwrap_or(crate::args::PolicyKind::Straight),
+    )?;
     let (report, episodes) = evaluate(
         &scenario,
         policy.as_mut(),

@@ -5,6 +5,7 @@
 //! - `eval`: the Fig. 5 row of a policy over seeded episodes;
 //! - `baseline e2coop`: the same row for the E2Coop planner;
 //! - `plot trajectory`: a Fig. 4-style PNG of a trace;
+//! - `export`: a trained actor as one safetensors file for PyTorch or numpy;
 //! - `reproduce`: the paper's comparison over scenarios, methods and seeds;
 //! - `train`: in-process, or the learner service with local worker processes;
 //! - `status`: a running learner's training status over gRPC;
@@ -21,6 +22,7 @@ mod certs;
 mod curves;
 mod distributed;
 mod eval;
+mod export;
 mod plot;
 mod reproduce;
 mod rollout;
@@ -73,6 +75,7 @@ fn main() -> ExitCode {
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Status(a) => status::run(&a),
         Command::Certs(a) => certs::run(&a),
+        Command::Export(a) => export::run(&a),
         Command::Plot {
             what: PlotCommand::Trajectory(a),
         } => plot::trajectory(&a),

@@ -1,5 +1,7 @@
 //! `maca rollout`: one seeded episode, optionally recorded as a trace.
 
+use std::path::Path;
+
 use anyhow::Result;
 use maca_sim::e2coop::{self, E2Coop, E2CoopConfig, Preset};
 use maca_sim::rollout::{Policy, RandomPolicy, Straight, run_episode};
@@ -25,27 +27,46 @@ pub(crate) fn scenario_for(kind: PolicyKind, scenario: Scenario) -> Scenario {
     }
 }
 
-pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
-    let mut scenario = Scenario::resolve(&args.scenario)?;
-    let mut policy: Box<dyn Policy> = match &args.checkpoint {
+/// The scenario to fly and the policy that flies it: the checkpoint's actor (on `scenario`, by
+/// default the one it was trained on, refused when its observation layout differs) or the
+/// scripted policy `kind` (on `scenario`, by default 3u1o).
+pub(crate) fn scenario_and_policy(
+    scenario: Option<&str>,
+    checkpoint: Option<&Path>,
+    kind: PolicyKind,
+) -> Result<(Scenario, Box<dyn Policy>)> {
+    match checkpoint {
         Some(dir) => {
-            let (trained_on, p) = maca_learner::driver::load_checkpoint_policy(dir)?;
-            if trained_on.layout() != scenario.layout() {
+            let (trained_on, policy) = maca_learner::driver::load_checkpoint_policy(dir)?;
+            let scenario = match scenario {
+                Some(s) => Scenario::resolve(s)?,
+                None => trained_on.clone(),
+            };
+            if scenario.layout() != trained_on.layout() {
                 anyhow::bail!(
-                    "the checkpoint was trained on '{}' (observation dimension {}); '{}' has {}",
+                    "the checkpoint was trained on '{}' with observation layout {:?}; \
+                     '{}' has {:?}, which its actor cannot read",
                     trained_on.name,
-                    trained_on.layout().dim,
+                    trained_on.layout(),
                     scenario.name,
-                    scenario.layout().dim
+                    scenario.layout()
                 );
             }
-            Box::new(p)
+            Ok((scenario, Box::new(policy)))
         }
         None => {
-            scenario = scenario_for(args.policy, scenario);
-            scripted(args.policy)
+            let scenario = Scenario::resolve(scenario.unwrap_or("3u1o"))?;
+            Ok((scenario_for(kind, scenario), scripted(kind)))
         }
-    };
+    }
+}
+
+pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
+    let (scenario, mut policy) = scenario_and_policy(
+        args.scenario.as_deref(),
+        args.checkpoint.as_deref(),
+        args.policy,
+    )?;
     let mut env = MacaEnv::new(scenario.clone())?;
     let run = run_episode(&mut env, policy.as_mut(), args.seed, args.eas.is_on(), true)?;
     if let (Some(path), Some(trace)) = (&args.trace, &run.trace) {

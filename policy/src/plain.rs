@@ -111,6 +111,38 @@ impl PlainActor {
     pub fn hidden(&self) -> usize {
         self.hidden
     }
+
+    /// The actor alone as safetensors bytes: `l1.weight [hidden, obs_dim]`, `l1.bias`,
+    /// `l2.weight [hidden, hidden]`, `l2.bias`, `out.weight [1, hidden]`, `out.bias [1]`
+    /// (f32, the `[out, in]` order of PyTorch's `nn.Linear`, so a state dict loads as is),
+    /// with `metadata` in the header.
+    pub fn to_safetensors(
+        &self,
+        metadata: std::collections::HashMap<String, String>,
+    ) -> Result<Vec<u8>, PolicyError> {
+        use crate::fused::io::StateTensor;
+        let (d, h) = (self.obs_dim, self.hidden);
+        let b3 = [self.b3];
+        let tensors = vec![
+            (
+                "l1.weight".to_owned(),
+                StateTensor::f32(&self.w1, vec![h, d]),
+            ),
+            ("l1.bias".to_owned(), StateTensor::f32(&self.b1, vec![h])),
+            (
+                "l2.weight".to_owned(),
+                StateTensor::f32(&self.w2, vec![h, h]),
+            ),
+            ("l2.bias".to_owned(), StateTensor::f32(&self.b2, vec![h])),
+            (
+                "out.weight".to_owned(),
+                StateTensor::f32(&self.w3, vec![1, h]),
+            ),
+            ("out.bias".to_owned(), StateTensor::f32(&b3, vec![1])),
+        ];
+        safetensors::serialize(tensors, Some(metadata))
+            .map_err(|e| PolicyError::Weights(format!("serialising safetensors: {e}")))
+    }
 }
 
 /// The greedy policy of a plain actor: each UAV acts on its own observation (decentralised

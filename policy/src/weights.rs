@@ -168,4 +168,34 @@ mod tests {
             assert!((got - w).abs() < 1e-5, "{got} vs {w}");
         }
     }
+
+    #[test]
+    fn the_exported_actor_has_torch_shapes_and_reloads_exactly() {
+        let cfg = NetConfig::paper(38, 3);
+        let a = new_actor(&cfg, &Device::Cpu, 7).unwrap();
+        let plain = plain_actor_from_bytes(&cfg, &to_bytes(&[("", &a.vars)]).unwrap()).unwrap();
+        let meta = HashMap::from([("obs_dim".to_owned(), "38".to_owned())]);
+        let bytes = plain.to_safetensors(meta).unwrap();
+        let parsed = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let h = cfg.actor_hidden;
+        for (name, shape) in [
+            ("l1.weight", vec![h, 38]),
+            ("l1.bias", vec![h]),
+            ("l2.weight", vec![h, h]),
+            ("l2.bias", vec![h]),
+            ("out.weight", vec![1, h]),
+            ("out.bias", vec![1]),
+        ] {
+            assert_eq!(parsed.tensor(name).unwrap().shape(), &shape[..], "{name}");
+        }
+        let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        assert_eq!(
+            header.metadata().as_ref().unwrap()["obs_dim"],
+            "38",
+            "the metadata travels"
+        );
+        // The same names as the candle actor: the weights load back into an identical actor.
+        let again = plain_actor_from_bytes(&cfg, &bytes).unwrap();
+        assert_eq!(again, plain);
+    }
 }
