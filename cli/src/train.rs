@@ -86,7 +86,7 @@ fn acting_loop(a: ActingThread) -> Result<()> {
         stop,
         tx,
     } = a;
-    let mut acting = Acting::new(scenario, cfg, envs, first_seed)?;
+    let mut acting = Acting::new(scenario, (&cfg).into(), envs, first_seed)?;
     let mut version = u64::MAX;
     let mut actor = Arc::clone(&*policy.actor.lock().map_err(|_| anyhow!("poisoned"))?);
     let mut steps = first_steps;

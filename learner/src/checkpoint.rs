@@ -100,15 +100,7 @@ pub fn remove_stale_tmp(root: &Path) -> usize {
     removed
 }
 
-/// FNV-1a, 64 bit: enough to catch truncation and corruption of a file we wrote ourselves.
-pub fn fnv64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
+pub use maca_transport::fnv64;
 
 fn err(path: &Path, reason: impl Into<String>) -> LearnerError {
     LearnerError::Checkpoint {

@@ -1,22 +1,11 @@
 //! Training configuration: every hyper-parameter (docs/training.md, docs/model.md) with its default, validated.
 
+pub use maca_policy::acting::{ActingConfig, ActorUpdate, ExploreConfig, ExploreKind};
 use maca_policy::{Credit, CriticArch};
 use serde::{Deserialize, Serialize};
 
 use crate::error::LearnerError;
 use crate::limiter::LimiterConfig;
-
-/// How the actor is updated from the critic.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ActorUpdate {
-    /// Score function (paper Eq. 3): fresh Gaussian joint actions from the current policy,
-    /// `-mean(sum_i log pi(a_i|o_i) * stopgrad(A_i))`.
-    Pg,
-    /// Deterministic gradient through the critic (the authors' code): maximise
-    /// `sum_i A_i` evaluated at `a = mu(o)`.
-    Dpg,
-}
 
 /// Where the other agents' actions in the deterministic actor loss come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -53,62 +42,6 @@ impl Backend {
             Backend::Fused => "fused",
             Backend::Candle => "candle",
         }
-    }
-}
-
-/// How the acting side explores.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ExploreKind {
-    /// TD3: uniform random actions for `warmup_steps`, then Gaussian noise of `sigma` on every
-    /// action (`dpg`).
-    #[default]
-    Gaussian,
-    /// The paper's: with probability epsilon (linear from `eps_start` to `eps_end` over
-    /// `eps_steps`) add Gaussian noise of `sigma` (`dpg`).
-    Epsilon,
-}
-
-/// Exploration of the acting side.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ExploreConfig {
-    /// Gaussian after a uniform warm-up (TD3), or epsilon-noise (the paper's).
-    pub kind: ExploreKind,
-    /// Environment (swarm) steps of uniform random actions at the start of a run (both
-    /// kinds, and `pg`).
-    pub warmup_steps: u64,
-    /// Probability of adding noise at the start (`dpg`, `epsilon`).
-    pub eps_start: f64,
-    /// Probability after the schedule (`dpg`).
-    pub eps_end: f64,
-    /// Environment steps of the linear schedule.
-    pub eps_steps: u64,
-    /// Standard deviation of the added noise (`dpg`).
-    pub sigma: f64,
-}
-
-impl Default for ExploreConfig {
-    fn default() -> Self {
-        Self {
-            kind: ExploreKind::Gaussian,
-            warmup_steps: 10_000,
-            eps_start: 1.0,
-            eps_end: 0.1,
-            eps_steps: 50_000,
-            sigma: 0.1,
-        }
-    }
-}
-
-impl ExploreConfig {
-    /// Noise probability after `env_steps` environment steps (1 for `gaussian`).
-    pub fn epsilon(&self, env_steps: u64) -> f64 {
-        if self.kind == ExploreKind::Gaussian {
-            return 1.0;
-        }
-        let f = (env_steps as f64 / self.eps_steps.max(1) as f64).min(1.0);
-        self.eps_start + (self.eps_end - self.eps_start) * f
     }
 }
 
@@ -412,5 +345,52 @@ impl TrainConfig {
             }
             _ => Ok(()),
         }
+    }
+}
+
+impl From<&TrainConfig> for ActingConfig {
+    /// What the acting side needs of `cfg` (the fields a worker reads from the registration's
+    /// config JSON).
+    fn from(cfg: &TrainConfig) -> Self {
+        Self {
+            seed: cfg.seed,
+            actor_update: cfg.actor_update,
+            explore: cfg.explore,
+            pg_sigma: cfg.pg_sigma,
+            eas_in_training: cfg.eas_in_training,
+            actor_hidden: cfg.actor_hidden,
+            critic_hidden: cfg.critic_hidden,
+            critic_arch: cfg.critic_arch,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A worker reads its part of the config from the JSON the learner sends at registration
+    /// (`WorkerConfig.train_config_json`): both readings must agree, field for field.
+    #[test]
+    fn the_acting_side_reads_its_part_of_the_config_json() {
+        let cfg = TrainConfig {
+            seed: 9,
+            actor_update: ActorUpdate::Pg,
+            explore: ExploreConfig {
+                kind: ExploreKind::Epsilon,
+                warmup_steps: 123,
+                sigma: 0.25,
+                ..ExploreConfig::default()
+            },
+            pg_sigma: 0.3,
+            eas_in_training: true,
+            actor_hidden: 32,
+            critic_hidden: 48,
+            critic_arch: CriticArch::Paper,
+            ..TrainConfig::default()
+        };
+        let json = serde_json::to_string(&cfg).unwrap_or_default();
+        let acting: Result<ActingConfig, _> = serde_json::from_str(&json);
+        assert_eq!(acting.ok(), Some(ActingConfig::from(&cfg)));
     }
 }

@@ -139,7 +139,7 @@ impl LearnerCore {
             });
         if let Err(e) = checked {
             self.counters.chunks_refused += 1;
-            return Err(e);
+            return Err(e.into());
         }
         if !self.limiter.try_insert(chunk.len() as u64) {
             return Ok(Ingest::Backpressure);

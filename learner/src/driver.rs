@@ -71,12 +71,7 @@ pub struct Experience {
 
 /// The network widths of `cfg` for `sc`.
 pub fn net_config(cfg: &TrainConfig, sc: &Scenario) -> NetConfig {
-    NetConfig {
-        actor_hidden: cfg.actor_hidden,
-        critic_hidden: cfg.critic_hidden,
-        critic_arch: cfg.critic_arch,
-        ..NetConfig::paper(sc.layout().dim, sc.n_uavs)
-    }
+    maca_policy::acting::ActingConfig::from(cfg).net_config(sc)
 }
 
 /// A validation evaluation with the diagnostics that say why a policy is where it is.

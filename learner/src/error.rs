@@ -61,3 +61,12 @@ pub enum LearnerError {
     #[error("tensor error: {0}")]
     Candle(#[from] candle_core::Error),
 }
+
+impl From<maca_transport::TransportError> for LearnerError {
+    fn from(e: maca_transport::TransportError) -> Self {
+        match e {
+            maca_transport::TransportError::InvalidChunk(m) => LearnerError::InvalidChunk(m),
+            other => LearnerError::Usage(other.to_string()),
+        }
+    }
+}

@@ -6,9 +6,10 @@
 //! (critic TD(0) with target critic and target actor, the actor step with MACA / COMA /
 //! Shapley / no credit, soft target updates) and publishes versioned actor weights, and
 //! [`checkpoint`] writes everything atomically. Transports (the in-process driver of
-//! `maca train`; gRPC and iceoryx2 later) only drive it.
+//! `maca train`, the gRPC [`service`] and its iceoryx2 endpoints) only drive it; how bytes
+//! travel is `maca-transport`'s, re-exported here as [`wire`], [`shm`], [`auth`] and
+//! [`process`].
 
-pub mod auth;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
@@ -17,14 +18,13 @@ pub mod driver;
 pub mod error;
 pub mod guard;
 pub mod limiter;
-pub mod process;
 pub mod prom;
 pub mod replay;
 pub mod run;
 pub mod service;
-pub mod shm;
 pub mod trainer;
-pub mod wire;
+
+pub use maca_transport::{auth, process, shm, wire};
 
 pub use crate::config::{ActorUpdate, Backend, DpgOthers, ExploreConfig, ExploreKind, TrainConfig};
 pub use crate::core::{CoreCounters, Ingest, LearnerCore, PolicySnapshot};

@@ -5,11 +5,14 @@
 //! - [`credit`]: MACA, COMA, Shapley and `none` advantages, each one batched critic pass.
 //! - [`plain`]: a plain-Rust actor forward for per-UAV decisions (no candle on that path).
 //! - [`weights`]: weights to and from safetensors bytes.
+//! - [`acting`]: what the acting side needs of a training configuration (exploration, network
+//!   sizes).
 //! - [`fused`]: the fused CPU training backend's networks (flat buffers, hand-written
 //!   backward passes, Adam), checked against the candle ones.
 //!
 //! Depends on `maca-sim` for the observation layout; never on tokio, tonic or iceoryx2.
 
+pub mod acting;
 pub mod credit;
 pub mod error;
 pub mod fused;

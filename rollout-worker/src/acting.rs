@@ -9,8 +9,8 @@
 //! epsilon-noise (`epsilon`, the paper's). EAS, when on, replaces the actions it must; the pool
 //! steps and auto-resets finished episodes.
 
-use maca_learner::{ActorUpdate, TrainConfig};
 use maca_policy::PlainActor;
+use maca_policy::acting::{ActingConfig, ActorUpdate};
 use maca_policy::plain::Scratch;
 use maca_sim::{EnvPool, PoolStep, Scenario, ScenarioError, SimError};
 use rand::rngs::SmallRng;
@@ -33,7 +33,7 @@ pub struct Acted<'a> {
 #[derive(Debug)]
 pub struct Acting {
     pool: EnvPool,
-    cfg: TrainConfig,
+    cfg: ActingConfig,
     rng: SmallRng,
     scratch: Scratch,
     obs: Vec<f32>,
@@ -45,7 +45,7 @@ impl Acting {
     /// `envs` environments of `scenario`, episodes seeded from `first_seed` on.
     pub fn new(
         scenario: Scenario,
-        cfg: TrainConfig,
+        cfg: ActingConfig,
         envs: usize,
         first_seed: u64,
     ) -> Result<Self, ScenarioError> {

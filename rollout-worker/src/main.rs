@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::Result;
 use clap::Parser;
-use maca_learner::service::Transport;
+use maca_transport::grpc::Transport;
 use maca_worker::worker::{WorkerOptions, run};
 
 #[global_allocator]
@@ -49,7 +49,7 @@ struct Args {
           env = "MACA_MAX_BACKOFF")]
     max_backoff: Duration,
     #[command(flatten)]
-    security: maca_learner::auth::ClientFlags,
+    security: maca_transport::auth::ClientFlags,
 }
 
 fn hostname() -> String {
@@ -62,9 +62,9 @@ fn hostname() -> String {
 }
 
 fn main() -> Result<()> {
-    maca_learner::process::init_logging("info");
+    maca_transport::process::init_logging("info");
     let args = Args::parse();
-    let stop = maca_learner::process::stop_on_signals()?;
+    let stop = maca_transport::process::stop_on_signals()?;
     let opts = WorkerOptions {
         learner: args.learner,
         envs: args.envs,

@@ -17,15 +17,14 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use maca_learner::TrainConfig;
-use maca_learner::auth::{Client, ClientTls, Credentials};
-use maca_learner::driver::net_config;
-use maca_learner::service::{Transport, layout_from_pb, layout_to_pb};
-use maca_learner::shm::{ExperienceSender, PolicyReceiver, ShmNames};
-use maca_learner::wire::ChunkBuilder;
+use maca_policy::acting::ActingConfig;
 use maca_policy::{NetConfig, PlainActor, weights};
 use maca_proto::v1::{ExperienceChunk, PolicyRequest, PolicyUpdate, WorkerConfig, WorkerHello};
 use maca_sim::Scenario;
+use maca_transport::auth::{Client, ClientTls, Credentials};
+use maca_transport::grpc::{Transport, layout_from_pb, layout_to_pb};
+use maca_transport::shm::{ExperienceSender, PolicyReceiver, ShmNames};
+use maca_transport::wire::ChunkBuilder;
 use prost::Message;
 use thiserror::Error;
 use tokio::sync::mpsc;
@@ -35,7 +34,7 @@ use tonic::transport::Endpoint;
 use crate::acting::Acting;
 
 /// Largest message the worker sends or accepts.
-const MAX_MESSAGE_BYTES: usize = maca_learner::service::MAX_MESSAGE_BYTES;
+const MAX_MESSAGE_BYTES: usize = maca_transport::grpc::MAX_MESSAGE_BYTES;
 
 /// Why the worker stopped.
 #[derive(Debug, Error)]
@@ -145,7 +144,7 @@ fn hello(opts: &WorkerOptions, layout: Option<maca_proto::v1::ObsLayout>) -> Wor
 async fn connect(opts: &WorkerOptions) -> Result<Client, String> {
     // A fresh registration gets a fresh key.
     opts.credentials.set_worker_key("");
-    let client = maca_learner::auth::connect(&opts.learner, &opts.tls, opts.credentials.clone())
+    let client = maca_transport::auth::connect(&opts.learner, &opts.tls, opts.credentials.clone())
         .await
         .map_err(|e| e.to_string())?;
     Ok(client
@@ -158,7 +157,7 @@ async fn connect(opts: &WorkerOptions) -> Result<Client, String> {
 struct Session {
     cfg: WorkerConfig,
     scenario: Scenario,
-    train: TrainConfig,
+    train: ActingConfig,
     net: NetConfig,
 }
 
@@ -167,7 +166,7 @@ fn parse_config(cfg: WorkerConfig) -> Result<Session, WorkerError> {
     let scenario: Scenario = serde_json::from_str(&cfg.scenario_json)
         .map_err(|e| bad(format!("the learner's scenario is unreadable here: {e}")))?;
     scenario.validate()?;
-    let train: TrainConfig = serde_json::from_str(&cfg.train_config_json).map_err(|e| {
+    let train: ActingConfig = serde_json::from_str(&cfg.train_config_json).map_err(|e| {
         bad(format!(
             "the learner's training config is unreadable here: {e}"
         ))
@@ -180,7 +179,7 @@ fn parse_config(cfg: WorkerConfig) -> Result<Session, WorkerError> {
             scenario.name
         )));
     }
-    let net = net_config(&train, &scenario);
+    let net = train.net_config(&scenario);
     Ok(Session {
         cfg,
         scenario,
@@ -306,7 +305,7 @@ fn shm_loop(
     chunks: &mut mpsc::Receiver<ExperienceChunk>,
     stop: &AtomicBool,
 ) -> Result<(), String> {
-    maca_learner::shm::quiet_iceoryx2_logs();
+    maca_transport::shm::quiet_iceoryx2_logs();
     let mut tx = ExperienceSender::open(names, max_workers).map_err(|e| e.to_string())?;
     let mut policy = PolicyReceiver::open(names, max_workers).map_err(|e| e.to_string())?;
     let mut held: Option<ExperienceChunk> = None;
@@ -375,7 +374,7 @@ fn spawn_acting(
 ) -> Result<std::thread::JoinHandle<Result<(), WorkerError>>, WorkerError> {
     let acting = Acting::new(
         session.scenario.clone(),
-        session.train.clone(),
+        session.train,
         opts.envs as usize,
         session.cfg.first_env_seed,
     )?;

@@ -1,4 +1,5 @@
-"""A gRPC client of maca.v1.Learner written only from proto/ (stubs by grpc_tools.protoc).
+"""A gRPC client of maca.v1.Learner written only from proto/ (stubs by grpc_tools.protoc from
+proto/maca/v1/learner.proto, as top-level modules learner_pb2 and learner_pb2_grpc).
 
 Usage: PYTHONPATH=<generated stubs> python3 client.py HOST:PORT --protocol N
        [--token TOKEN_FILE] [--ca CA_PEM]
@@ -13,7 +14,8 @@ import sys
 
 import grpc
 
-from maca.v1 import learner_pb2, learner_pb2_grpc
+import learner_pb2
+import learner_pb2_grpc
 
 
 def outcome(call) -> str:

@@ -318,7 +318,9 @@ pub fn python_client(dir: &Path, url: &str, extra: &[&str]) -> Option<String> {
         );
         return None;
     }
-    let proto = Path::new(env!("CARGO_MANIFEST_DIR")).join("../proto");
+    // Stubs as top-level modules (`learner_pb2`): generated under the proto's own path they
+    // would be a package `maca.v1`, which the installed `maca` wheel (python/) shadows.
+    let proto = Path::new(env!("CARGO_MANIFEST_DIR")).join("../proto/maca/v1");
     let gen_dir = dir.join("py");
     std::fs::create_dir_all(&gen_dir).unwrap();
     let st = std::process::Command::new("python3")
@@ -326,7 +328,7 @@ pub fn python_client(dir: &Path, url: &str, extra: &[&str]) -> Option<String> {
         .arg(&proto)
         .arg(format!("--python_out={}", gen_dir.display()))
         .arg(format!("--grpc_python_out={}", gen_dir.display()))
-        .arg(proto.join("maca/v1/learner.proto"))
+        .arg(proto.join("learner.proto"))
         .status()
         .unwrap();
     assert!(st.success(), "protoc (grpc_tools) failed");

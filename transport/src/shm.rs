@@ -329,7 +329,7 @@ impl RunLock {
 
     /// Takes the run's lock, or says which process holds it.
     pub fn acquire(run_id: &str) -> Result<Self, ShmError> {
-        let key = crate::checkpoint::fnv64(run_id.as_bytes());
+        let key = crate::fnv64(run_id.as_bytes());
         let path = Self::dir().join(format!("maca-run-{key:016x}.lock"));
         let file = crate::process::lock_exclusive(&path, run_id).map_err(|detail| {
             ShmError::RunLocked {

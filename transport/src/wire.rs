@@ -12,8 +12,8 @@
 use maca_proto::v1::{EpisodeSummary, ExperienceChunk};
 use maca_sim::{EpisodeMetrics, PoolStep};
 
-use crate::error::LearnerError;
-use crate::replay::TransitionChunk;
+use crate::chunk::TransitionChunk;
+use crate::error::TransportError;
 
 /// `done` values.
 const RUNNING: u8 = 0;
@@ -28,9 +28,9 @@ fn put_f32s(out: &mut Vec<u8>, xs: &[f32]) {
 }
 
 /// Reads little-endian f32s. `prost` `bytes` are not f32-aligned, so this copies.
-fn get_f32s(name: &str, b: &[u8], want: usize) -> Result<Vec<f32>, LearnerError> {
+fn get_f32s(name: &str, b: &[u8], want: usize) -> Result<Vec<f32>, TransportError> {
     if b.len() != want * 4 {
-        return Err(LearnerError::InvalidChunk(format!(
+        return Err(TransportError::InvalidChunk(format!(
             "{name} has {} bytes, expected {} ({want} f32 values)",
             b.len(),
             want * 4
@@ -41,11 +41,11 @@ fn get_f32s(name: &str, b: &[u8], want: usize) -> Result<Vec<f32>, LearnerError>
         .collect())
 }
 
-fn check_len(name: &str, got: usize, want: usize) -> Result<(), LearnerError> {
+fn check_len(name: &str, got: usize, want: usize) -> Result<(), TransportError> {
     if got == want {
         Ok(())
     } else {
-        Err(LearnerError::InvalidChunk(format!(
+        Err(TransportError::InvalidChunk(format!(
             "{name} has {got} bytes, expected {want}"
         )))
     }
@@ -138,8 +138,8 @@ pub fn decode_chunk(
     c: &ExperienceChunk,
     n: usize,
     dim: usize,
-) -> Result<TransitionChunk, LearnerError> {
-    let bad = |m: String| Err(LearnerError::InvalidChunk(m));
+) -> Result<TransitionChunk, TransportError> {
+    let bad = |m: String| Err(TransportError::InvalidChunk(m));
     if c.n_uavs as usize != n || c.obs_dim as usize != dim {
         return bad(format!(
             "layout {}x{} does not match the run's {n} UAVs x {dim} observation values",
@@ -151,10 +151,9 @@ pub fn decode_chunk(
         return bad(format!("empty chunk ({t} steps x {k} envs)"));
     }
     // A chunk larger than any message limit is refused before any multiplication can wrap.
-    let rows = t
-        .checked_mul(k)
-        .filter(|r| *r <= 1 << 24)
-        .ok_or_else(|| LearnerError::InvalidChunk(format!("{t} steps x {k} envs is too large")))?;
+    let rows = t.checked_mul(k).filter(|r| *r <= 1 << 24).ok_or_else(|| {
+        TransportError::InvalidChunk(format!("{t} steps x {k} envs is too large"))
+    })?;
     let per = n * dim;
     let obs = get_f32s("obs", &c.obs, (t + 1) * k * per)?;
     let actions = get_f32s("actions", &c.actions, rows * n)?;

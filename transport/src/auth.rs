@@ -24,7 +24,7 @@ use tonic::service::Interceptor;
 use tonic::transport::{Certificate, ClientTlsConfig, Identity, ServerTlsConfig};
 use tonic::{Request, Status};
 
-use crate::error::LearnerError;
+use crate::error::TransportError;
 
 /// Metadata key of the worker key.
 pub const WORKER_KEY_HEADER: &str = "x-maca-worker-key";
@@ -66,13 +66,13 @@ pub fn ct_eq(a: &[u8], b: &[u8]) -> bool {
 
 /// A run token read from `path`: its content without surrounding whitespace, at least
 /// [`MIN_TOKEN_BYTES`] long, printable ASCII (it travels in an HTTP header).
-pub fn read_token_file(path: &Path) -> Result<String, LearnerError> {
+pub fn read_token_file(path: &Path) -> Result<String, TransportError> {
     let text = std::fs::read_to_string(path).map_err(|e| {
-        LearnerError::Usage(format!("--token-file {}: cannot read: {e}", path.display()))
+        TransportError::Security(format!("--token-file {}: cannot read: {e}", path.display()))
     })?;
     let token = text.trim();
     if token.len() < MIN_TOKEN_BYTES || !token.bytes().all(|b| (0x21..0x7f).contains(&b)) {
-        return Err(LearnerError::Usage(format!(
+        return Err(TransportError::Security(format!(
             "--token-file {}: a token must be at least {MIN_TOKEN_BYTES} printable ASCII \
              characters without spaces (`maca certs` writes one)",
             path.display()
@@ -82,12 +82,12 @@ pub fn read_token_file(path: &Path) -> Result<String, LearnerError> {
 }
 
 /// `n` random bytes from the operating system, hex-encoded.
-pub fn random_hex(n: usize) -> Result<String, LearnerError> {
+pub fn random_hex(n: usize) -> Result<String, TransportError> {
     use std::io::Read;
     let mut buf = vec![0u8; n];
     std::fs::File::open("/dev/urandom")
         .and_then(|mut f| f.read_exact(&mut buf))
-        .map_err(|e| LearnerError::Usage(format!("reading /dev/urandom: {e}")))?;
+        .map_err(|e| TransportError::Security(format!("reading /dev/urandom: {e}")))?;
     Ok(buf.iter().map(|b| format!("{b:02x}")).collect())
 }
 
@@ -132,12 +132,12 @@ pub struct Credentials {
 
 impl Credentials {
     /// Credentials with `token` (`None`: none).
-    pub fn new(token: Option<&str>) -> Result<Self, LearnerError> {
+    pub fn new(token: Option<&str>) -> Result<Self, TransportError> {
         let bearer = token
             .map(|t| {
                 format!("Bearer {t}")
                     .parse()
-                    .map_err(|_| LearnerError::Usage("the token is not a valid header".into()))
+                    .map_err(|_| TransportError::Security("the token is not a valid header".into()))
             })
             .transpose()?;
         Ok(Self {
@@ -147,7 +147,7 @@ impl Credentials {
     }
 
     /// From an optional token file.
-    pub fn from_token_file(path: Option<&Path>) -> Result<Self, LearnerError> {
+    pub fn from_token_file(path: Option<&Path>) -> Result<Self, TransportError> {
         let token = path.map(read_token_file).transpose()?;
         Self::new(token.as_deref())
     }
@@ -188,19 +188,20 @@ pub struct ServerTls {
     pub client_ca: Option<PathBuf>,
 }
 
-fn read(path: &Path, flag: &str) -> Result<Vec<u8>, LearnerError> {
-    std::fs::read(path)
-        .map_err(|e| LearnerError::Usage(format!("{flag} {}: cannot read: {e}", path.display())))
+fn read(path: &Path, flag: &str) -> Result<Vec<u8>, TransportError> {
+    std::fs::read(path).map_err(|e| {
+        TransportError::Security(format!("{flag} {}: cannot read: {e}", path.display()))
+    })
 }
 
 impl ServerTls {
     /// The rustls server config, `None` without a certificate; a key without a certificate
     /// (or the reverse) is an error.
-    pub fn config(&self) -> Result<Option<ServerTlsConfig>, LearnerError> {
+    pub fn config(&self) -> Result<Option<ServerTlsConfig>, TransportError> {
         match (&self.cert, &self.key) {
             (None, None) => {
                 if self.client_ca.is_some() {
-                    return Err(LearnerError::Usage(
+                    return Err(TransportError::Security(
                         "--tls-client-ca needs --tls-cert and --tls-key".into(),
                     ));
                 }
@@ -214,7 +215,7 @@ impl ServerTls {
                 }
                 Ok(Some(cfg))
             }
-            _ => Err(LearnerError::Usage(
+            _ => Err(TransportError::Security(
                 "--tls-cert and --tls-key go together".into(),
             )),
         }
@@ -243,7 +244,7 @@ pub struct ClientFlags {
 
 impl ClientFlags {
     /// The token (read from its file) and an empty worker key.
-    pub fn credentials(&self) -> Result<Credentials, LearnerError> {
+    pub fn credentials(&self) -> Result<Credentials, TransportError> {
         Credentials::from_token_file(self.token_file.as_deref())
     }
 
@@ -258,7 +259,7 @@ impl ClientFlags {
     }
 
     /// A connected client of the learner at `url` that sends these credentials.
-    pub async fn connect(&self, url: &str) -> Result<Client, LearnerError> {
+    pub async fn connect(&self, url: &str) -> Result<Client, TransportError> {
         connect(url, &self.tls(), self.credentials()?).await
     }
 }
@@ -275,19 +276,19 @@ pub async fn connect(
     url: &str,
     tls: &ClientTls,
     credentials: Credentials,
-) -> Result<Client, LearnerError> {
+) -> Result<Client, TransportError> {
     if !url.contains("://") {
-        return Err(LearnerError::Usage(format!(
+        return Err(TransportError::Security(format!(
             "the learner URL '{url}' has no scheme: write http://{url} (or https://{url} when \
              the learner serves TLS)"
         )));
     }
-    let mut ep = crate::service::endpoint(url)
-        .map_err(|e| LearnerError::Usage(format!("bad learner URL '{url}': {e}")))?;
+    let mut ep = crate::grpc::endpoint(url)
+        .map_err(|e| TransportError::Security(format!("bad learner URL '{url}': {e}")))?;
     if let Some(tls) = tls.config()? {
         ep = ep
             .tls_config(tls)
-            .map_err(|e| LearnerError::Usage(format!("TLS: {e}")))?;
+            .map_err(|e| TransportError::Security(format!("TLS: {e}")))?;
     }
     let ch = ep.connect().await.map_err(|e| {
         let why = error_chain(&e);
@@ -299,7 +300,7 @@ pub async fn connect(
         } else {
             ""
         };
-        LearnerError::Usage(format!("no learner answers at {url}: {why}{hint}"))
+        TransportError::Security(format!("no learner answers at {url}: {why}{hint}"))
     })?;
     Ok(maca_proto::v1::learner_client::LearnerClient::with_interceptor(ch, credentials))
 }
@@ -319,7 +320,7 @@ pub struct ClientTls {
 
 impl ClientTls {
     /// The rustls client config, `None` when no TLS flag is set.
-    pub fn config(&self) -> Result<Option<ClientTlsConfig>, LearnerError> {
+    pub fn config(&self) -> Result<Option<ClientTlsConfig>, TransportError> {
         if self.ca.is_none() && self.cert.is_none() && self.key.is_none() {
             return Ok(None);
         }
@@ -336,7 +337,7 @@ impl ClientTls {
             }
             (None, None) => {}
             _ => {
-                return Err(LearnerError::Usage(
+                return Err(TransportError::Security(
                     "--tls-cert and --tls-key go together".into(),
                 ));
             }

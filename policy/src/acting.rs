@@ -1,0 +1,112 @@
+//! What the acting side (a rollout worker, or the acting thread of `maca train`) needs of a
+//! run's training configuration: the exploration schedule, the actor's update rule (it decides
+//! the noise) and the network sizes. The learner's `TrainConfig` holds these fields under the
+//! same names, so a worker reads them from the registration's config JSON without knowing the
+//! rest of it (the learner's tests check that both readings agree).
+
+use maca_sim::Scenario;
+use serde::{Deserialize, Serialize};
+
+use crate::nets::{CriticArch, NetConfig};
+
+/// How the actor is updated from the critic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActorUpdate {
+    /// Score function (paper Eq. 3): fresh Gaussian joint actions from the current policy,
+    /// `-mean(sum_i log pi(a_i|o_i) * stopgrad(A_i))`.
+    Pg,
+    /// Deterministic gradient through the critic (the authors' code): maximise
+    /// `sum_i A_i` evaluated at `a = mu(o)`.
+    Dpg,
+}
+
+/// How the acting side explores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExploreKind {
+    /// TD3: uniform random actions for `warmup_steps`, then Gaussian noise of `sigma` on every
+    /// action (`dpg`).
+    #[default]
+    Gaussian,
+    /// The paper's: with probability epsilon (linear from `eps_start` to `eps_end` over
+    /// `eps_steps`) add Gaussian noise of `sigma` (`dpg`).
+    Epsilon,
+}
+
+/// Exploration of the acting side.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExploreConfig {
+    /// Gaussian after a uniform warm-up (TD3), or epsilon-noise (the paper's).
+    pub kind: ExploreKind,
+    /// Environment (swarm) steps of uniform random actions at the start of a run (both
+    /// kinds, and `pg`).
+    pub warmup_steps: u64,
+    /// Probability of adding noise at the start (`dpg`, `epsilon`).
+    pub eps_start: f64,
+    /// Probability after the schedule (`dpg`).
+    pub eps_end: f64,
+    /// Environment steps of the linear schedule.
+    pub eps_steps: u64,
+    /// Standard deviation of the added noise (`dpg`).
+    pub sigma: f64,
+}
+
+impl Default for ExploreConfig {
+    fn default() -> Self {
+        Self {
+            kind: ExploreKind::Gaussian,
+            warmup_steps: 10_000,
+            eps_start: 1.0,
+            eps_end: 0.1,
+            eps_steps: 50_000,
+            sigma: 0.1,
+        }
+    }
+}
+
+impl ExploreConfig {
+    /// Noise probability after `env_steps` environment steps (1 for `gaussian`).
+    pub fn epsilon(&self, env_steps: u64) -> f64 {
+        if self.kind == ExploreKind::Gaussian {
+            return 1.0;
+        }
+        let f = (env_steps as f64 / self.eps_steps.max(1) as f64).min(1.0);
+        self.eps_start + (self.eps_end - self.eps_start) * f
+    }
+}
+
+/// The acting side's part of a training configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ActingConfig {
+    /// The run's master seed (the exploration noise of each worker derives from it).
+    pub seed: u64,
+    /// Actor update rule: `pg` acts with Gaussian noise of `pg_sigma`, `dpg` explores by
+    /// `explore`.
+    pub actor_update: ActorUpdate,
+    /// Exploration of `dpg`.
+    pub explore: ExploreConfig,
+    /// Standard deviation of the Gaussian policy (`pg`).
+    pub pg_sigma: f64,
+    /// Filter the behaviour policy's actions with EAS.
+    pub eas_in_training: bool,
+    /// Width of the actor's hidden layers.
+    pub actor_hidden: usize,
+    /// Width of the critic's hidden layers.
+    pub critic_hidden: usize,
+    /// Critic architecture.
+    pub critic_arch: CriticArch,
+}
+
+impl ActingConfig {
+    /// The networks of a run with this configuration on `scenario`.
+    pub fn net_config(&self, scenario: &Scenario) -> NetConfig {
+        NetConfig {
+            actor_hidden: self.actor_hidden,
+            critic_hidden: self.critic_hidden,
+            critic_arch: self.critic_arch,
+            ..NetConfig::paper(scenario.layout().dim, scenario.n_uavs)
+        }
+    }
+}
