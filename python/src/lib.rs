@@ -568,6 +568,11 @@ fn xy_array(py: Python<'_>, flat: Vec<f64>) -> PyResult<Bound<'_, PyArray2<f64>>
     Ok(a.into_pyarray(py))
 }
 
+/// Most environments one [`VecEnv`] holds (as `maca bench env --envs`).
+const MAX_ENVS: usize = 65_536;
+/// Most bytes of observation buffers one [`VecEnv`] may need.
+const MAX_OBS_BYTES: f64 = 8.0 * (1u64 << 30) as f64;
+
 /// Many MacaEnvs of one scenario stepped together (the simulator's `EnvPool`).
 ///
 /// `step(actions [num_envs, n_uavs])` returns `(obs [E, N, D], rewards [E], terminated [E],
@@ -592,9 +597,26 @@ impl VecEnv {
     #[pyo3(signature = (scenario, num_envs, seed=0, eas=false))]
     fn new(scenario: &str, num_envs: usize, seed: u64, eas: bool) -> PyResult<Self> {
         let scenario = scenario_from_json(scenario)?;
-        if num_envs == 0 || num_envs > 1 << 20 {
+        if num_envs == 0 || num_envs > MAX_ENVS {
             return Err(PyValueError::new_err(format!(
-                "num_envs must be in 1..=1048576, got {num_envs}"
+                "num_envs must be in 1..={MAX_ENVS}, got {num_envs}"
+            )));
+        }
+        // The pool's observation and next-observation buffers and one output copy: refuse a
+        // size that would abort the interpreter on a failed allocation instead.
+        let bytes = num_envs as f64
+            * scenario.n_uavs as f64
+            * scenario.layout().dim as f64
+            * std::mem::size_of::<f32>() as f64
+            * 3.0;
+        if bytes > MAX_OBS_BYTES {
+            return Err(PyValueError::new_err(format!(
+                "{num_envs} environments of {} UAVs x {} observation values need {:.1} GiB of \
+                 observation buffers (at most {:.0} GiB): lower num_envs",
+                scenario.n_uavs,
+                scenario.layout().dim,
+                bytes / f64::from(1u32 << 30),
+                MAX_OBS_BYTES / f64::from(1u32 << 30)
             )));
         }
         let pool = EnvPool::new(scenario.clone(), num_envs, seed).map_err(scenario_err)?;

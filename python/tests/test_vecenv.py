@@ -115,3 +115,9 @@ def test_bad_construction():
         maca.VecEnv("3u1o", num_envs=2, seed=-3)
     with pytest.raises(ValueError, match="unknown scenario"):
         maca.VecEnv("3u1x", num_envs=2)
+    with pytest.raises(ValueError, match=r"num_envs must be in 1..=65536"):
+        maca.VecEnv("3u1o", num_envs=1 << 20)
+    # Absurd but finite: 65,536 swarms of 256 UAVs would need hundreds of GiB of observations.
+    big = {"n_uavs": 256, "spawn_radius": 400.0, "sensing": {"k_neighbors": 256, "k_obstacles": 4}}
+    with pytest.raises(ValueError, match="GiB of observation buffers"):
+        maca.VecEnv(big, num_envs=65_536)
