@@ -1016,14 +1016,11 @@ impl ExperienceReceiver {
     }
 }
 
-/// A worker's end of the experience service: sends payloads to the learner.
-///
-/// Lives on the thread that opened it (not `Send`).
-pub struct ExperienceSender {
+/// One publisher of a service and the notifier of its `/ready` event, with the node and factories
+/// that keep them alive: what [`ExperienceSender`] and [`PolicyPublisher`] share.
+struct Publication {
     publisher: Publisher<Ipc, [u8], ()>,
     notifier: Notifier<Ipc>,
-    /// Deadline of the current send in nanoseconds, read by the backpressure handler.
-    wait_limit: Arc<AtomicU64>,
     service: BytesService,
     _events: EventFactory<Ipc>,
     _node: Node<Ipc>,
@@ -1031,10 +1028,67 @@ pub struct ExperienceSender {
     ready_name: String,
 }
 
+impl Publication {
+    /// Opens (or creates) service `name` and its event with the given settings and creates the
+    /// publisher (first slice length `initial_len`, `wait_limit` for a blocking backpressure
+    /// handler) and the notifier; `hint` says what a full port table means.
+    fn open(
+        name: &str,
+        role: &str,
+        pubsub: PubSubSettings,
+        event: EventSettings,
+        initial_len: usize,
+        wait_limit: Option<Arc<AtomicU64>>,
+        hint: &'static str,
+    ) -> Result<Self, ShmError> {
+        let ready = ready_name(name);
+        let node = open_node(role)?;
+        let service = open_pubsub(&node, name, pubsub)?;
+        let events = open_event(&node, &ready, event)?;
+        let notifier = create_notifier(&events, &ready, hint)?;
+        let publisher = create_publisher(&service, name, initial_len, wait_limit, hint)?;
+        Ok(Self {
+            publisher,
+            notifier,
+            service,
+            _events: events,
+            _node: node,
+            name: name.to_owned(),
+            ready_name: ready,
+        })
+    }
+
+    /// Wakes the readers.
+    fn notify(&self) {
+        notify(&self.notifier, &self.ready_name);
+    }
+
+    /// Subscribers of the service now.
+    fn subscribers(&self) -> usize {
+        self.service.dynamic_config().number_of_subscribers()
+    }
+
+    fn send_error(&self, e: impl fmt::Debug) -> ShmError {
+        ShmError::Send {
+            service: self.name.clone(),
+            detail: format!("{e:?}"),
+        }
+    }
+}
+
+/// A worker's end of the experience service: sends payloads to the learner.
+///
+/// Lives on the thread that opened it (not `Send`).
+pub struct ExperienceSender {
+    publ: Publication,
+    /// Deadline of the current send in nanoseconds, read by the backpressure handler.
+    wait_limit: Arc<AtomicU64>,
+}
+
 impl fmt::Debug for ExperienceSender {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("ExperienceSender")
-            .field("service", &self.name)
+            .field("service", &self.publ.name)
             .finish_non_exhaustive()
     }
 }
@@ -1043,30 +1097,17 @@ impl ExperienceSender {
     /// Opens (or creates) the experience service of a run for up to `max_workers` workers and
     /// creates this worker's publisher.
     pub fn open(names: &ShmNames, max_workers: usize) -> Result<Self, ShmError> {
-        let name = names.experience.clone();
-        let ready = ready_name(&name);
-        let node = open_node("maca-experience-tx")?;
-        let service = open_pubsub(&node, &name, PubSubSettings::experience(max_workers))?;
-        let events = open_event(&node, &ready, EventSettings::experience(max_workers))?;
-        let notifier = create_notifier(&events, &ready, TOO_MANY_WORKERS)?;
         let wait_limit = Arc::new(AtomicU64::new(0));
-        let publisher = create_publisher(
-            &service,
-            &name,
+        let publ = Publication::open(
+            &names.experience,
+            "maca-experience-tx",
+            PubSubSettings::experience(max_workers),
+            EventSettings::experience(max_workers),
             EXPERIENCE_INITIAL_MAX_SLICE_LEN,
             Some(Arc::clone(&wait_limit)),
             TOO_MANY_WORKERS,
         )?;
-        Ok(Self {
-            publisher,
-            notifier,
-            wait_limit,
-            service,
-            _events: events,
-            _node: node,
-            name,
-            ready_name: ready,
-        })
+        Ok(Self { publ, wait_limit })
     }
 
     /// Sends one payload. Ok(true): delivered to the learner; Ok(false): no learner subscribed
@@ -1090,18 +1131,19 @@ impl ExperienceSender {
             let limit = u64::try_from(left.as_nanos()).unwrap_or(u64::MAX);
             self.wait_limit.store(limit, Ordering::Relaxed);
             let sample = self
+                .publ
                 .publisher
                 .loan_slice_uninit(payload.len())
-                .map_err(|e| loan_error(&self.name, payload.len(), e))?;
+                .map_err(|e| loan_error(&self.publ.name, payload.len(), e))?;
             match sample.write_from_slice(payload).send() {
                 Ok(0) => {
-                    if self.service.dynamic_config().number_of_subscribers() == 0 {
+                    if self.publ.subscribers() == 0 {
                         return Ok(false);
                     }
                     // A learner is subscribed but has not attached its end of this connection
                     // yet, and the buffer is full: iceoryx2 refuses to wait for such a reader,
                     // so wait here (waking the learner) as for a full buffer, then send again.
-                    notify(&self.notifier, &self.ready_name);
+                    self.publ.notify();
                     if left.is_zero() {
                         return Err(self.timed_out(timeout));
                     }
@@ -1109,16 +1151,11 @@ impl ExperienceSender {
                     pause = (pause * 2).min(RETRY_PAUSE_MAX);
                 }
                 Ok(_) => {
-                    notify(&self.notifier, &self.ready_name);
+                    self.publ.notify();
                     return Ok(true);
                 }
                 Err(SendError::UnableToDeliver) => return Err(self.timed_out(timeout)),
-                Err(e) => {
-                    return Err(ShmError::Send {
-                        service: self.name.clone(),
-                        detail: format!("{e:?}"),
-                    });
-                }
+                Err(e) => return Err(self.publ.send_error(e)),
             }
         }
     }
@@ -1127,7 +1164,7 @@ impl ExperienceSender {
     fn timed_out(&self, timeout: Duration) -> ShmError {
         cleanup_best_effort();
         ShmError::Timeout {
-            service: self.name.clone(),
+            service: self.publ.name.clone(),
             timeout,
         }
     }
@@ -1137,13 +1174,7 @@ impl ExperienceSender {
 ///
 /// Lives on the thread that opened it (not `Send`).
 pub struct PolicyPublisher {
-    publisher: Publisher<Ipc, [u8], ()>,
-    notifier: Notifier<Ipc>,
-    service: BytesService,
-    _events: EventFactory<Ipc>,
-    _node: Node<Ipc>,
-    name: String,
-    ready_name: String,
+    publ: Publication,
     /// Number of subscribers seen by the last `update_connections`.
     subscribers: usize,
 }
@@ -1151,7 +1182,7 @@ pub struct PolicyPublisher {
 impl fmt::Debug for PolicyPublisher {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("PolicyPublisher")
-            .field("service", &self.name)
+            .field("service", &self.publ.name)
             .finish_non_exhaustive()
     }
 }
@@ -1161,30 +1192,17 @@ impl PolicyPublisher {
     /// creates the learner's publisher. Only one publisher can exist at a time: a second live
     /// learner with the same run id gets [`ShmError::Full`]; a dead one is cleaned up first.
     pub fn open(names: &ShmNames, max_workers: usize) -> Result<Self, ShmError> {
-        let name = names.policy.clone();
-        let ready = ready_name(&name);
-        let node = open_node("maca-policy-tx")?;
-        let service = open_pubsub(&node, &name, PubSubSettings::policy(max_workers))?;
-        let events = open_event(&node, &ready, EventSettings::policy(max_workers))?;
-        let notifier = create_notifier(&events, &ready, ANOTHER_LEARNER)?;
-        let publisher = create_publisher(
-            &service,
-            &name,
+        let publ = Publication::open(
+            &names.policy,
+            "maca-policy-tx",
+            PubSubSettings::policy(max_workers),
+            EventSettings::policy(max_workers),
             POLICY_INITIAL_MAX_SLICE_LEN,
             None,
             ANOTHER_LEARNER,
         )?;
-        let subscribers = service.dynamic_config().number_of_subscribers();
-        Ok(Self {
-            publisher,
-            notifier,
-            service,
-            _events: events,
-            _node: node,
-            name,
-            ready_name: ready,
-            subscribers,
-        })
+        let subscribers = publ.subscribers();
+        Ok(Self { publ, subscribers })
     }
 
     /// Publishes `payload` as the newest weights: every subscribed worker gets it (replacing
@@ -1201,16 +1219,14 @@ impl PolicyPublisher {
         write: impl FnOnce(&mut [u8]),
     ) -> Result<(), ShmError> {
         let mut sample = self
+            .publ
             .publisher
             .loan_slice(len)
-            .map_err(|e| loan_error(&self.name, len, e))?;
+            .map_err(|e| loan_error(&self.publ.name, len, e))?;
         write(sample.payload_mut());
-        sample.send().map_err(|e| ShmError::Send {
-            service: self.name.clone(),
-            detail: format!("{e:?}"),
-        })?;
-        self.subscribers = self.service.dynamic_config().number_of_subscribers();
-        notify(&self.notifier, &self.ready_name);
+        sample.send().map_err(|e| self.publ.send_error(e))?;
+        self.subscribers = self.publ.subscribers();
+        self.publ.notify();
         Ok(())
     }
 
@@ -1222,15 +1238,13 @@ impl PolicyPublisher {
     /// [`publish`](Self::publish). Call it regularly from the learner's loop; it is cheap when
     /// nothing changed.
     pub fn update_connections(&mut self) -> Result<(), ShmError> {
-        self.publisher
+        self.publ
+            .publisher
             .update_connections()
-            .map_err(|e| ShmError::Send {
-                service: self.name.clone(),
-                detail: format!("{e:?}"),
-            })?;
-        let now = self.service.dynamic_config().number_of_subscribers();
+            .map_err(|e| self.publ.send_error(e))?;
+        let now = self.publ.subscribers();
         if now > self.subscribers {
-            notify(&self.notifier, &self.ready_name);
+            self.publ.notify();
         }
         self.subscribers = now;
         Ok(())
