@@ -137,6 +137,37 @@ fn train_leaves_a_complete_run_directory_and_resumes() {
     .unwrap();
     assert_eq!(r["scenario"], "4u2o");
     assert_eq!(r["eas"], true);
+    // The actor exports as one safetensors file whose header names its shapes and scenario
+    // (python/tests/test_export.py checks its actions against `maca rollout`).
+    let actor = dir.path().join("actor.safetensors");
+    let r: Value = serde_json::from_str(&maca_ok(&[
+        "export",
+        "--checkpoint",
+        out.to_str().unwrap(),
+        "--out",
+        actor.to_str().unwrap(),
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(
+        (r["scenario"].as_str(), r["obs_dim"].as_u64()),
+        (Some("2u1o"), Some(38))
+    );
+    let bytes = std::fs::read(&actor).unwrap();
+    let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: Value = serde_json::from_slice(&bytes[8..8 + header_len]).unwrap();
+    assert_eq!(header["__metadata__"]["format"], "maca-actor");
+    assert_eq!(header["l1.weight"]["shape"][1], 38);
+    assert_eq!(header["out.bias"]["shape"], serde_json::json!([1]));
+    let err = maca_err(&[
+        "export",
+        "--checkpoint",
+        dir.path().join("nope").to_str().unwrap(),
+        "--out",
+        dir.path().join("x.safetensors").to_str().unwrap(),
+    ]);
+    assert!(err.contains("no such checkpoint"), "{err}");
+    assert!(!dir.path().join("x.safetensors").exists());
     // A scenario whose layout differs is refused, and so is resuming on it.
     let err = maca_err(&[
         "eval",
