@@ -23,6 +23,8 @@ import os
 from typing import Any, Mapping, Optional, Union
 
 import numpy as np
+from gymnasium.spaces import Box
+from pettingzoo import ParallelEnv
 
 from ._maca import Env as _Env
 from ._maca import VecEnv as _VecEnv
@@ -82,9 +84,7 @@ def eas(view: Mapping[str, Any], action: float, seed: int, scenario: ScenarioSpe
     return _eas(dict(view), float(action), int(seed), _scenario_json(scenario, {}))
 
 
-def _obs_box(high: np.ndarray):
-    from gymnasium.spaces import Box
-
+def _obs_box(high: np.ndarray) -> Box:
     high = np.asarray(high, dtype=np.float32)
     return Box(low=-high, high=high, dtype=np.float32)
 
@@ -124,8 +124,6 @@ class VecEnv(_VecEnv):
         return super().__new__(cls, text, int(num_envs), int(seed), bool(eas))
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
-        from gymnasium.spaces import Box
-
         self.scenario = json.loads(self.scenario_json)
         #: One UAV's observation space.
         self.single_observation_space = _obs_box(self.obs_high)
@@ -156,13 +154,7 @@ def parallel_env(
     return MacaParallelEnv(scenario, eas=eas, render_mode=render_mode, **overrides)
 
 
-def _make_parallel_base():
-    from pettingzoo import ParallelEnv
-
-    return ParallelEnv
-
-
-class MacaParallelEnv(_make_parallel_base()):
+class MacaParallelEnv(ParallelEnv):
     """MACAEnv as a PettingZoo ``ParallelEnv``.
 
     Agents are ``uav_0 .. uav_{N-1}``; each observes a ``float32`` vector (its own state, then
@@ -191,8 +183,6 @@ class MacaParallelEnv(_make_parallel_base()):
         render_mode: Optional[str] = None,
         **overrides: Any,
     ) -> None:
-        from gymnasium.spaces import Box
-
         if render_mode is not None:
             raise ValueError(
                 f"render_mode {render_mode!r} is not supported: MACAEnv draws episodes with "
@@ -220,14 +210,6 @@ class MacaParallelEnv(_make_parallel_base()):
 
     def action_space(self, agent: str):
         return self.action_spaces[agent]
-
-    @property
-    def max_num_agents(self) -> int:
-        return len(self.possible_agents)
-
-    @property
-    def num_agents(self) -> int:
-        return len(self.agents)
 
     def _obs_dict(self, obs: np.ndarray) -> dict:
         return {a: obs[i] for i, a in enumerate(self.possible_agents)}
@@ -338,7 +320,4 @@ class MacaParallelEnv(_make_parallel_base()):
         }
 
     def render(self) -> None:
-        return None
-
-    def close(self) -> None:
         return None

@@ -167,9 +167,11 @@ fn obs_high<'py>(py: Python<'py>, scenario: &Scenario) -> Bound<'py, PyArray1<f3
     scenario.value_bounds().obs_abs_max.into_pyarray(py)
 }
 
-/// Reads `actions` as a C-contiguous float32 array (converting other dtypes and sequences
-/// once through numpy) and copies it out, checking its shape against `shape`.
-fn read_actions(obj: &Bound<'_, PyAny>, shape: &[usize]) -> PyResult<Vec<f32>> {
+/// Reads `actions` as a float32 array of `shape` (a C-contiguous float32 array as it is, other
+/// dtypes and sequences converted once through numpy) into `out`, checked by the simulator's
+/// own rule (`maca_sim::env::check_actions`) here, before EAS runs, so that a refused step
+/// changes nothing.
+fn read_actions(obj: &Bound<'_, PyAny>, shape: &[usize], out: &mut Vec<f32>) -> PyResult<()> {
     let array: PyReadonlyArrayDyn<'_, f32> = match obj.extract() {
         Ok(a) => a,
         Err(_) => {
@@ -188,25 +190,12 @@ fn read_actions(obj: &Bound<'_, PyAny>, shape: &[usize]) -> PyResult<Vec<f32>> {
             array.shape()
         )));
     }
-    let values = match array.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => array.as_array().iter().copied().collect(),
-    };
-    check_actions(&values)?;
-    Ok(values)
-}
-
-/// Every action finite and in [-1, 1] (the simulator's own rule, checked here before EAS runs
-/// so that a refused step changes nothing).
-fn check_actions(actions: &[f32]) -> PyResult<()> {
-    match actions
-        .iter()
-        .enumerate()
-        .find(|(_, a)| !(a.is_finite() && a.abs() <= 1.0))
-    {
-        Some((agent, &value)) => Err(sim_err(SimError::InvalidAction { agent, value })),
-        None => Ok(()),
+    out.clear();
+    match array.as_slice() {
+        Ok(s) => out.extend_from_slice(s),
+        Err(_) => out.extend(array.as_array().iter().copied()),
     }
+    maca_sim::env::check_actions(out, shape.iter().product()).map_err(sim_err)
 }
 
 fn metrics_dict<'py>(py: Python<'py>, m: &EpisodeMetrics) -> PyResult<Bound<'py, PyDict>> {
@@ -320,7 +309,7 @@ fn eas<'py>(
     scenario: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
     let scenario = scenario_from_json(scenario)?;
-    check_actions(&[action])?;
+    maca_sim::env::check_actions(&[action], 1).map_err(sim_err)?;
     let view = view_from_dict(view)?;
     let d = maca_sim::eas::eas(&view, action, &EasParams::from_scenario(&scenario), seed);
     let out = PyDict::new(py);
@@ -447,12 +436,13 @@ impl Env {
             return Err(sim_err(SimError::EpisodeOver));
         }
         let n = self.env.n_uavs();
-        let mut actions = read_actions(actions, &[n])?;
+        let mut joint = Vec::with_capacity(n);
+        read_actions(actions, &[n], &mut joint)?;
         let mut changed = vec![false; n];
         if eas {
-            self.env.apply_eas(&mut actions, &mut changed);
+            self.env.apply_eas(&mut joint, &mut changed);
         }
-        let step = self.env.step(&actions).map_err(sim_err)?;
+        let step = self.env.step(&joint).map_err(sim_err)?;
         let (reward, terminated, truncated) = (step.reward, step.terminated, step.truncated);
         let outcome = step.outcome.map(outcome_name);
         let collisions = PyList::empty(py);
@@ -467,7 +457,7 @@ impl Env {
             truncated,
             outcome,
             collisions,
-            actions.into_pyarray(py),
+            joint.into_pyarray(py),
             changed.into_pyarray(py),
         ))
     }
@@ -702,7 +692,7 @@ impl VecEnv {
     )> {
         let e = self.pool.len();
         let n = self.pool.n_uavs();
-        self.actions = read_actions(actions, &[e, n])?;
+        read_actions(actions, &[e, n], &mut self.actions)?;
         let eas = self.eas;
         let Self {
             pool,

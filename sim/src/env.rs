@@ -149,6 +149,25 @@ pub struct MacaEnv {
     stats: Stats,
 }
 
+/// Checks a joint action before anything moves: `want` entries, each finite and in [-1, 1]
+/// (actions are never clipped silently). `agent` in the error is the index into `actions`.
+pub fn check_actions(actions: &[f32], want: usize) -> Result<(), SimError> {
+    if actions.len() != want {
+        return Err(SimError::ActionLength {
+            got: actions.len(),
+            want,
+        });
+    }
+    match actions
+        .iter()
+        .enumerate()
+        .find(|(_, a)| !(a.is_finite() && a.abs() <= 1.0))
+    {
+        Some((agent, &value)) => Err(SimError::InvalidAction { agent, value }),
+        None => Ok(()),
+    }
+}
+
 /// Wraps an angle to (-pi, pi].
 fn wrap_angle(a: f64) -> f64 {
     use std::f64::consts::{PI, TAU};
@@ -431,20 +450,7 @@ impl MacaEnv {
         if self.done {
             return Err(SimError::EpisodeOver);
         }
-        let n = self.sc.n_uavs;
-        if actions.len() != n {
-            return Err(SimError::ActionLength {
-                got: actions.len(),
-                want: n,
-            });
-        }
-        if let Some((agent, &value)) = actions
-            .iter()
-            .enumerate()
-            .find(|(_, a)| !(a.is_finite() && a.abs() <= 1.0))
-        {
-            return Err(SimError::InvalidAction { agent, value });
-        }
+        check_actions(actions, self.sc.n_uavs)?;
         let dt = self.sc.dt;
         let speed = self.sc.uav_speed;
         for (k, ob) in self.obstacles.iter_mut().enumerate() {

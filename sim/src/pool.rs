@@ -127,20 +127,7 @@ impl EnvPool {
     /// All actions are checked before any environment moves, so an error leaves the pool as
     /// it was.
     pub fn step(&mut self, actions: &[f32]) -> Result<PoolStep<'_>, SimError> {
-        let want = self.envs.len() * self.n;
-        if actions.len() != want {
-            return Err(SimError::ActionLength {
-                got: actions.len(),
-                want,
-            });
-        }
-        if let Some((agent, &value)) = actions
-            .iter()
-            .enumerate()
-            .find(|(_, a)| !(a.is_finite() && a.abs() <= 1.0))
-        {
-            return Err(SimError::InvalidAction { agent, value });
-        }
+        crate::env::check_actions(actions, self.envs.len() * self.n)?;
         self.finished.clear();
         let block = self.n * self.dim;
         for (k, env) in self.envs.iter_mut().enumerate() {
