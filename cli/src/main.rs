@@ -24,6 +24,7 @@ mod distributed;
 mod eval;
 mod export;
 mod plot;
+mod progress;
 mod reproduce;
 mod rollout;
 mod status;

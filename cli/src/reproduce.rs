@@ -353,7 +353,7 @@ fn train_cell(
     let start = Instant::now();
     let r = crate::train::run_one(&args, &flags, stop, false)
         .with_context(|| format!("training {scenario} {} seed {seed}", method.name()))?;
-    if r.reason == "interrupted" {
+    if r.reason == maca_learner::driver::StopReason::Interrupted {
         bail!("interrupted");
     }
     let no_eas = read_eval(&dir.join("eval.json"))

@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Result, anyhow};
-use maca_learner::driver::{Driver, EpisodeSummary, Experience, FinalReport, Summary};
+use maca_learner::driver::{Driver, EpisodeSummary, Experience, FinalReport, StopReason, Summary};
 use maca_learner::run::{Prepared, prepare};
 use maca_learner::{PolicySnapshot, TrainConfig, TransitionChunk};
 use maca_policy::{NetConfig, PlainActor, weights};
@@ -122,7 +122,7 @@ fn acting_loop(a: ActingThread) -> Result<()> {
 pub(crate) struct SeedResult {
     seed: u64,
     out: String,
-    pub(crate) reason: &'static str,
+    pub(crate) reason: StopReason,
     pub(crate) updates: u64,
     pub(crate) env_steps: u64,
     wall_s: f64,
@@ -152,9 +152,10 @@ pub(crate) fn run_one(
     print: bool,
 ) -> Result<SeedResult> {
     let mut prepared = prepare(flags)?;
-    if !print {
-        // Embedded in a command with its own progress (reproduce): only log events.
-        prepared.opts.progress = maca_learner::driver::Progress::Log;
+    // Embedded in a command with its own progress (reproduce), the run only logs (prepare's
+    // default); else the bar or the lines.
+    if print {
+        prepared.progress = crate::progress::for_run(flags.quiet, flags.time_limit, flags.steps);
     }
     let out = prepared.opts.out.clone();
     if !flags.json && print {
@@ -282,7 +283,7 @@ fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
         flags.seed = Some(seed);
         flags.out = Some(base.join(format!("seed-{seed}")));
         let r = run_one(args, &flags, stop, true)?;
-        let interrupted = r.reason == "interrupted";
+        let interrupted = r.reason == StopReason::Interrupted;
         results.push(r);
         if interrupted {
             eprintln!("interrupted: the summary covers the seeds run so far");
@@ -367,6 +368,7 @@ fn in_process(
         mut opts,
         resume,
         first_seed,
+        progress,
     } = p;
     opts.stop_when_disconnected = true;
     let snap = core.snapshot()?;
@@ -385,7 +387,8 @@ fn in_process(
         resume,
         Arc::clone(&next_seed),
         publish,
-    );
+    )
+    .with_progress(progress);
     let (tx, rx) = sync_channel::<Experience>(8);
     let acting = spawn_acting(ActingThread {
         scenario,

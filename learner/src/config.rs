@@ -283,6 +283,13 @@ impl TrainConfig {
                 format!("must be >= 0, got {}", self.explore.sigma),
             );
         }
+        let rho = self.explore.correlation;
+        if !(rho.is_finite() && (0.0..1.0).contains(&rho)) {
+            return bad(
+                "explore.correlation",
+                format!("must be in [0, 1) (0 = fresh noise every step), got {rho}"),
+            );
+        }
         if self.actor_every == 0 {
             return bad("actor_every", "must be at least 1".to_owned());
         }
@@ -380,6 +387,7 @@ mod tests {
                 kind: ExploreKind::Epsilon,
                 warmup_steps: 123,
                 sigma: 0.25,
+                correlation: 0.5,
                 ..ExploreConfig::default()
             },
             pg_sigma: 0.3,
@@ -392,5 +400,21 @@ mod tests {
         let json = serde_json::to_string(&cfg).unwrap_or_default();
         let acting: Result<ActingConfig, _> = serde_json::from_str(&json);
         assert_eq!(acting.ok(), Some(ActingConfig::from(&cfg)));
+    }
+
+    #[test]
+    fn the_noise_correlation_must_be_in_the_unit_interval() {
+        for bad in [-0.1, 1.0, 1.5, f64::NAN] {
+            let mut cfg = TrainConfig::default();
+            cfg.explore.correlation = bad;
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(
+                e.contains("explore.correlation") && e.contains("[0, 1)"),
+                "{e}"
+            );
+        }
+        let mut cfg = TrainConfig::default();
+        cfg.explore.correlation = 0.9;
+        assert!(cfg.validate().is_ok());
     }
 }

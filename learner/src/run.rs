@@ -336,7 +336,6 @@ pub fn build_config(
 }
 
 /// A run ready to start.
-#[derive(Debug)]
 pub struct Prepared {
     /// The core, restored on `--resume`.
     pub core: LearnerCore,
@@ -352,6 +351,18 @@ pub struct Prepared {
     pub resume: Resume,
     /// Seed of the next training episode.
     pub first_seed: u64,
+    /// Where the driver reports progress: the log, unless the front end sets its own.
+    pub progress: Box<dyn crate::driver::ProgressSink>,
+}
+
+impl std::fmt::Debug for Prepared {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Prepared")
+            .field("scenario", &self.scenario.name)
+            .field("out", &self.opts.out)
+            .field("first_seed", &self.first_seed)
+            .finish_non_exhaustive()
+    }
 }
 
 /// Resolves the flags into a run: refuses an existing run without `--resume`, and on
@@ -499,11 +510,6 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
         time_limit: flags.time_limit,
         steps: flags.steps,
         stop_at_failure: flags.stop_at_failure,
-        progress: if flags.quiet {
-            crate::driver::Progress::Lines
-        } else {
-            crate::driver::Progress::Bar
-        },
         stop_when_disconnected: false,
         run_lock: Some(std::sync::Arc::new(lock)),
         test_episodes: flags.test_episodes as usize,
@@ -516,6 +522,7 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
         opts,
         resume,
         first_seed,
+        progress: Box::new(crate::driver::LogProgress),
     })
 }
 

@@ -431,7 +431,7 @@ impl State {
                 sample_wait_s: c.limiter.sample_wait_s,
             }),
             transport: self.local_transport.to_owned(),
-            state: d.state.to_owned(),
+            state: d.state.as_str().to_owned(),
             workers_lost: self.workers_lost.load(Ordering::Relaxed),
             chunks_accepted: self.chunks_accepted.load(Ordering::Relaxed),
             warning: d.warning.clone(),
@@ -914,6 +914,7 @@ pub fn serve(
         opts: dopts,
         resume,
         first_seed,
+        progress,
         ..
     } = prepared;
     // Claim the run's shared-memory services before anything else, so a learner whose run id
@@ -956,7 +957,8 @@ pub fn serve(
         resume,
         Arc::clone(&next_env_seed),
         publish,
-    );
+    )
+    .with_progress(progress);
     // Small: experience waits in the workers (and their sockets), not here.
     let (tx, rx) = sync_channel::<Experience>(4);
     let state = Arc::new(State {

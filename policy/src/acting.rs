@@ -51,6 +51,11 @@ pub struct ExploreConfig {
     pub eps_steps: u64,
     /// Standard deviation of the added noise (`dpg`).
     pub sigma: f64,
+    /// Step-to-step correlation rho of each UAV's noise, in [0, 1): 0 draws fresh noise
+    /// every step (TD3's); rho > 0 is an AR(1) (discretised Ornstein-Uhlenbeck) process
+    /// `n <- rho n + sqrt(1 - rho^2) sigma eps` with the same stationary sigma, whose pushes
+    /// last about 1 / (1 - rho) steps (a sustained turn instead of a jitter).
+    pub correlation: f64,
 }
 
 impl Default for ExploreConfig {
@@ -62,6 +67,7 @@ impl Default for ExploreConfig {
             eps_end: 0.1,
             eps_steps: 50_000,
             sigma: 0.1,
+            correlation: 0.0,
         }
     }
 }
@@ -74,6 +80,14 @@ impl ExploreConfig {
         }
         let f = (env_steps as f64 / self.eps_steps.max(1) as f64).min(1.0);
         self.eps_start + (self.eps_end - self.eps_start) * f
+    }
+
+    /// The next value of a UAV's noise `n` given a standard normal draw `e`: the AR(1) step
+    /// `correlation * n + sqrt(1 - correlation^2) * sigma * e`, whose stationary standard
+    /// deviation is `sigma` (with `correlation = 0`, simply `sigma * e`).
+    pub fn next_noise(&self, n: f64, e: f64) -> f64 {
+        let rho = self.correlation;
+        rho * n + (1.0 - rho * rho).sqrt() * self.sigma * e
     }
 }
 
@@ -108,5 +122,55 @@ impl ActingConfig {
             critic_arch: self.critic_arch,
             ..NetConfig::paper(scenario.layout().dim, scenario.n_uavs)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn correlated_noise_keeps_sigma_and_lasts() {
+        let white = ExploreConfig::default();
+        assert_eq!(
+            white.next_noise(0.7, 2.0),
+            0.2,
+            "rho 0: sigma * e, the past forgotten"
+        );
+        let cfg = ExploreConfig {
+            correlation: 0.9,
+            sigma: 0.2,
+            ..ExploreConfig::default()
+        };
+        // By hand: 0.9 * 0.1 + sqrt(0.19) * 0.2 * 1.0.
+        assert!((cfg.next_noise(0.1, 1.0) - (0.09 + 0.19f64.sqrt() * 0.2)).abs() < 1e-12);
+        // Empirically: stationary std sigma, lag-1 autocorrelation rho.
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut normal = move || {
+            // Box-Muller on a xorshift stream (deterministic).
+            let mut u = || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state >> 11) as f64 / (1u64 << 53) as f64
+            };
+            let (a, b) = (u().max(1e-300), u());
+            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+        };
+        let (mut n, mut xs) = (0.0, Vec::new());
+        for k in 0..200_000 {
+            n = cfg.next_noise(n, normal());
+            if k >= 1000 {
+                xs.push(n);
+            }
+        }
+        let var = xs.iter().map(|x| x * x).sum::<f64>() / xs.len() as f64;
+        let lag1 = xs.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / (xs.len() - 1) as f64;
+        assert!((var.sqrt() - 0.2).abs() < 0.01, "std {}", var.sqrt());
+        assert!(
+            (lag1 / var - 0.9).abs() < 0.01,
+            "autocorrelation {}",
+            lag1 / var
+        );
     }
 }

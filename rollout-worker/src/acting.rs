@@ -10,7 +10,7 @@
 //! steps and auto-resets finished episodes.
 
 use maca_policy::PlainActor;
-use maca_policy::acting::{ActingConfig, ActorUpdate};
+use maca_policy::acting::{ActingConfig, ActorUpdate, ExploreKind};
 use maca_policy::plain::Scratch;
 use maca_sim::{EnvPool, PoolStep, Scenario, ScenarioError, SimError};
 use rand::rngs::SmallRng;
@@ -39,6 +39,8 @@ pub struct Acting {
     obs: Vec<f32>,
     actions: Vec<f32>,
     changed: Vec<bool>,
+    /// Each UAV's current exploration noise (`explore.correlation` > 0).
+    noise: Vec<f64>,
 }
 
 impl Acting {
@@ -59,6 +61,7 @@ impl Acting {
             obs: Vec::new(),
             actions: vec![0.0; rows],
             changed: vec![false; rows],
+            noise: vec![0.0; rows],
         })
     }
 
@@ -73,10 +76,12 @@ impl Acting {
         let dim = self.pool.dim();
         let eps = cfg.explore.epsilon(env_steps);
         let warmup = env_steps < cfg.explore.warmup_steps;
-        for (a, o) in self
+        let rho = cfg.explore.correlation;
+        for ((a, o), n) in self
             .actions
             .iter_mut()
             .zip(self.pool.obs().chunks_exact(dim))
+            .zip(self.noise.iter_mut())
         {
             if warmup {
                 *a = self.rng.random_range(-1.0f32..=1.0);
@@ -86,6 +91,12 @@ impl Acting {
             let noisy = match cfg.actor_update {
                 ActorUpdate::Pg => {
                     mu + (cfg.pg_sigma * maca_sim::rng::standard_normal(&mut self.rng)) as f32
+                }
+                ActorUpdate::Dpg if rho > 0.0 && cfg.explore.kind == ExploreKind::Gaussian => {
+                    *n = cfg
+                        .explore
+                        .next_noise(*n, maca_sim::rng::standard_normal(&mut self.rng));
+                    mu + *n as f32
                 }
                 ActorUpdate::Dpg if self.rng.random::<f64>() < eps => {
                     mu + (cfg.explore.sigma * maca_sim::rng::standard_normal(&mut self.rng)) as f32

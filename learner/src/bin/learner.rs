@@ -87,9 +87,8 @@ fn main() -> Result<()> {
     let mut flags = args.flags.clone();
     // A service has no terminal to draw a bar on.
     flags.quiet = true;
-    let mut prepared = prepare(&flags)?;
-    // Each evaluation is an info event in the service's log.
-    prepared.opts.progress = maca_learner::driver::Progress::Log;
+    // Each evaluation is an info event in the service's log (prepare's default sink).
+    let prepared = prepare(&flags)?;
     let run_id = args
         .run_id
         .clone()
