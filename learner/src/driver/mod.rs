@@ -14,7 +14,6 @@ mod schedule;
 mod types;
 mod validate;
 
-use std::fs;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
@@ -44,7 +43,6 @@ use crate::checkpoint::{self, CheckpointMeta};
 use crate::config::TrainConfig;
 use crate::core::{CoreCounters, Ingest, LearnerCore, PolicySnapshot};
 use crate::error::LearnerError;
-use crate::replay::TransitionChunk;
 
 /// Seeds of the periodic (validation) evaluation: disjoint from the test seeds 0..99 of
 /// `eval.json` and `maca eval`, and from the training episodes (which start at 1,000,000), so
@@ -552,8 +550,11 @@ mod tests {
 
     use maca_sim::EnvPool;
 
+    use std::fs;
+
     use super::*;
     use crate::limiter::LimiterConfig;
+    use crate::replay::TransitionChunk;
 
     /// A clock that moves one second each time it is read: the loop's decisions then depend
     /// on how often it asks, not on how fast this machine is.
