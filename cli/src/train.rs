@@ -152,6 +152,9 @@ pub(crate) fn run_one(
     print: bool,
 ) -> Result<SeedResult> {
     let mut prepared = prepare(flags)?;
+    for n in prepared.notices.drain(..) {
+        eprintln!("{n}");
+    }
     // Embedded in a command with its own progress (reproduce), the run only logs (prepare's
     // default); else the bar or the lines.
     if print {
@@ -369,6 +372,7 @@ fn in_process(
         resume,
         first_seed,
         progress,
+        ..
     } = p;
     opts.stop_when_disconnected = true;
     let snap = core.snapshot()?;

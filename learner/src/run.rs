@@ -353,6 +353,9 @@ pub struct Prepared {
     pub first_seed: u64,
     /// Where the driver reports progress: the log, unless the front end sets its own.
     pub progress: Box<dyn crate::driver::ProgressSink>,
+    /// What the user should be told before the run starts (a resume, a skipped damaged
+    /// checkpoint): the front end prints or logs them.
+    pub notices: Vec<String>,
 }
 
 impl std::fmt::Debug for Prepared {
@@ -394,6 +397,8 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
     };
     let resume_flag =
         flags.resume || (flags.resume_if_any && out.join("checkpoint").join("LATEST").is_file());
+    // What the front end should tell the user (the library prints nothing).
+    let mut notices = Vec::new();
     let resumed = if resume_flag {
         let l = checkpoint::load_latest(&out).map_err(|e| {
             usage(format!(
@@ -402,7 +407,7 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
             ))
         })?;
         for s in &l.skipped {
-            eprintln!("warning: skipped a damaged checkpoint: {s}");
+            notices.push(format!("warning: skipped a damaged checkpoint: {s}"));
         }
         if let Some(scenario_arg) = &scenario_arg
             && (l.meta.layout != scenario_arg.layout()
@@ -496,12 +501,12 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
             best,
         };
         first_seed = l.meta.next_env_seed;
-        eprintln!(
+        notices.push(format!(
             "resumed from {} (update {}, {} env steps)",
             l.dir.display(),
             l.meta.counters.updates,
             l.meta.env_steps
-        );
+        ));
     }
     let opts = DriverOptions {
         out,
@@ -523,6 +528,7 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
         resume,
         first_seed,
         progress: Box::new(crate::driver::LogProgress),
+        notices,
     })
 }
 

@@ -89,6 +89,9 @@ fn main() -> Result<()> {
     flags.quiet = true;
     // Each evaluation is an info event in the service's log (prepare's default sink).
     let prepared = prepare(&flags)?;
+    for n in &prepared.notices {
+        tracing::info!("{n}");
+    }
     let run_id = args
         .run_id
         .clone()
