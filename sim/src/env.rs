@@ -391,16 +391,30 @@ impl MacaEnv {
         };
         self.obstacles.clear();
         let o = &sc.obstacles;
+        // Drawn only when the option is on, so the default episodes keep their seeds.
+        let paired = o.pair_prob > 0.0 && rng.random::<f64>() < o.pair_prob;
+        let mut first: Option<(u8, f64)> = None;
         for _ in 0..count {
-            let side = match o.sides {
-                Sides::Right => 0,
-                Sides::Any => rng.random_range(0..3u8),
+            let (side, jitter) = match first {
+                Some((side, j0)) if paired => {
+                    let w = 2.0 * sc.safety.d_obs;
+                    let j = j0 + rng.random_range(-w..=w);
+                    (side, j.clamp(-o.jitter, o.jitter))
+                }
+                _ => {
+                    let side = match o.sides {
+                        Sides::Right => 0,
+                        Sides::Any => rng.random_range(0..3u8),
+                    };
+                    let jitter = if o.jitter > 0.0 {
+                        rng.random_range(-o.jitter..=o.jitter)
+                    } else {
+                        0.0
+                    };
+                    (side, jitter)
+                }
             };
-            let jitter = if o.jitter > 0.0 {
-                rng.random_range(-o.jitter..=o.jitter)
-            } else {
-                0.0
-            };
+            first.get_or_insert((side, jitter));
             let (pos, heading) = match side {
                 0 => (
                     Vector2::new(o.right[0], o.right[1] + jitter),

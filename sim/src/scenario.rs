@@ -84,6 +84,11 @@ pub struct ObstacleSpawn {
     pub bottom: [f64; 2],
     /// Half-width of the uniform jitter along the side, in metres (the paper's U[-50, 50]).
     pub jitter: f64,
+    /// Probability that an episode's obstacles after the first spawn on the first one's side
+    /// within `2 d_obs` of it along the side (clamped to the jitter), so their safeguard bands
+    /// overlap into a wall. 0 (the default) draws every obstacle independently. A training
+    /// option: walls are one episode in six of 4U2O, and the hardest (docs/training.md).
+    pub pair_prob: f64,
 }
 
 impl Default for ObstacleSpawn {
@@ -97,6 +102,7 @@ impl Default for ObstacleSpawn {
             top: [150.0, 250.0],
             bottom: [150.0, 50.0],
             jitter: 50.0,
+            pair_prob: 0.0,
         }
     }
 }
@@ -467,6 +473,12 @@ impl Scenario {
         finite2("obstacles.top", o.top)?;
         finite2("obstacles.bottom", o.bottom)?;
         non_negative("obstacles.jitter", o.jitter)?;
+        if !(o.pair_prob.is_finite() && (0.0..=1.0).contains(&o.pair_prob)) {
+            return bad(
+                "obstacles.pair_prob",
+                format!("must be a probability in [0, 1], got {}", o.pair_prob),
+            );
+        }
         non_negative("safety.d_obs", self.safety.d_obs)?;
         non_negative("safety.d_v2v", self.safety.d_v2v)?;
         positive("sensing.radius", self.sensing.radius)?;

@@ -310,6 +310,44 @@ fn spawn_is_far_from_obstacles_and_metrics_start_there() {
     assert_eq!(m.length, 0);
 }
 
+#[test]
+fn paired_obstacles_make_walls_and_the_default_is_unchanged() {
+    let sc = Scenario::named("4u2o").unwrap();
+    let mut walls = sc.clone();
+    walls.obstacles.pair_prob = 1.0;
+    let mut off = sc.clone();
+    off.obstacles.pair_prob = 0.0;
+    let (mut e, mut w, mut z) = (
+        MacaEnv::new(sc).unwrap(),
+        MacaEnv::new(walls).unwrap(),
+        MacaEnv::new(off).unwrap(),
+    );
+    let mut spread = 0.0f64;
+    for seed in 0..200 {
+        e.reset(seed);
+        z.reset(seed);
+        w.reset(seed);
+        // pair_prob = 0 draws nothing more: the same obstacles as the named scenario.
+        let ys = |env: &MacaEnv| env.obstacles().iter().map(|o| o.pos.y).collect::<Vec<_>>();
+        assert_eq!(ys(&e), ys(&z));
+        let wy = ys(&w);
+        assert!((wy[0] - wy[1]).abs() <= 40.0, "seed {seed}: {wy:?}");
+        assert!(
+            wy.iter().all(|y| (100.0..=200.0).contains(y)),
+            "within the jitter"
+        );
+        spread = spread.max((wy[0] - wy[1]).abs());
+    }
+    assert!(
+        spread > 30.0,
+        "the second is drawn around the first, not on it"
+    );
+    let mut bad = Scenario::named("4u2o").unwrap();
+    bad.obstacles.pair_prob = 1.5;
+    let err = MacaEnv::new(bad).unwrap_err().to_string();
+    assert!(err.contains("obstacles.pair_prob"), "{err}");
+}
+
 fn run_actions(name: &str, seed: u64, actions: &[f32]) -> Vec<Vec<f32>> {
     let mut e = env(name);
     let n = e.n_uavs();
