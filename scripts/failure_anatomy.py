@@ -42,6 +42,7 @@ def main():
     ap.add_argument("--maca", default="target/release/maca", help="the maca binary")
     ap.add_argument("--checkpoint", required=True, help="a run's best/ or checkpoint/ folder")
     ap.add_argument("--episodes", type=int, default=100, help="test seeds 0..N-1")
+    ap.add_argument("--scenario", help="fly this scenario instead of the checkpoint's")
     ap.add_argument("--eas", action="store_true", help="fly with EAS")
     ap.add_argument("--json", action="store_true", help="one JSON object instead of a table")
     a = ap.parse_args()
@@ -55,6 +56,8 @@ def main():
         for seed in range(a.episodes):
             cmd = [a.maca, "rollout", "--checkpoint", a.checkpoint, "--seed", str(seed),
                    "--trace", trace, "--json"] + (["--eas", "on"] if a.eas else [])
+            if a.scenario:
+                cmd += ["--scenario", a.scenario]
             run = subprocess.run(cmd, capture_output=True, text=True)
             if run.returncode != 0:
                 raise SystemExit(f"{' '.join(cmd)} failed:\n{run.stderr.strip()}")
