@@ -270,13 +270,11 @@ fn bad_training_input_is_refused() {
     assert!(err.contains("stop-at-failure"), "{err}");
 }
 
-/// Environment steps of the short run at most: the budget of a quiet five-minute 3U1O run with
-/// the candle backend, where every measured seed met the 5 % target with the defaults
-/// (BENCHMARKS.md, "Training quality"). 200k steps with a faster actor (3e-4) passed in most
-/// runs but once, in a debug build beside the other training tests, kept a policy at 15 % /
-/// +95.4 against straight flight's 54 % / +96.0. The run stops earlier when a validation (its
-/// own seeds, not the test's) reaches 5 %: the fused default gets there in a median 106 s
-/// (BENCHMARKS.md, "Five minutes of wall time"), so CI does not pay for the rest.
+/// Environment steps of the short run: the budget of a quiet five-minute 3U1O run with the
+/// candle backend, where every measured seed met the 5 % target with the defaults (BENCHMARKS.md,
+/// "Training quality"). 200k steps with a faster actor (3e-4) passed in most runs but once, in
+/// a debug build beside the other training tests, kept a policy at 15 % / +95.4 against
+/// straight flight's 54 % / +96.0.
 const SHORT_RUN_STEPS: &str = "300000";
 
 fn json_of(text: &str) -> Value {
@@ -297,8 +295,6 @@ fn a_short_training_run_beats_flying_straight_on_held_out_seeds() {
         "3u1o",
         "--steps",
         SHORT_RUN_STEPS,
-        "--stop-at-failure",
-        "0.05",
         "--eval-every",
         "5s",
         "--quiet",
