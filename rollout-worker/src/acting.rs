@@ -39,7 +39,9 @@ pub struct Acting {
     obs: Vec<f32>,
     actions: Vec<f32>,
     changed: Vec<bool>,
-    /// Each UAV's current exploration noise (`explore.correlation` > 0).
+    /// Each UAV slot's current exploration noise (`explore.correlation` > 0). It is not reset
+    /// when the pool starts a new episode in the slot: it fades in ~1 / (1 - rho) steps, and
+    /// the first steps of an episode are far from any obstacle.
     noise: Vec<f64>,
 }
 

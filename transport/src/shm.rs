@@ -882,16 +882,45 @@ fn loan_error(name: &str, len: usize, e: LoanError) -> ShmError {
     }
 }
 
+/// One publish-subscribe service and its `/ready` event, opened (or created) on a node of
+/// their own: what every sending and receiving end is built on. Declared after the ports that
+/// use it in [`Subscription`] and [`Publication`], so it is dropped after them.
+struct Endpoints {
+    service: BytesService,
+    events: EventFactory<Ipc>,
+    _node: Node<Ipc>,
+    name: String,
+    ready_name: String,
+}
+
+impl Endpoints {
+    /// Opens node `role`, service `name` and its event `name/ready` with the given settings.
+    fn open(
+        name: &str,
+        role: &str,
+        pubsub: PubSubSettings,
+        event: EventSettings,
+    ) -> Result<Self, ShmError> {
+        let ready_name = ready_name(name);
+        let node = open_node(role)?;
+        let service = open_pubsub(&node, name, pubsub)?;
+        let events = open_event(&node, &ready_name, event)?;
+        Ok(Self {
+            service,
+            events,
+            _node: node,
+            name: name.to_owned(),
+            ready_name,
+        })
+    }
+}
+
 /// A subscriber of one publish-subscribe service with the listener of its wake-up event: what
 /// both receiving ends are made of. Lives on the thread that opened it (not `Send`).
 struct Subscription {
     subscriber: Subscriber<Ipc, [u8], ()>,
     listener: Listener<Ipc>,
-    _service: BytesService,
-    _events: EventFactory<Ipc>,
-    _node: Node<Ipc>,
-    name: String,
-    ready_name: String,
+    ends: Endpoints,
 }
 
 impl Subscription {
@@ -905,20 +934,13 @@ impl Subscription {
         buffer: usize,
         hint: &'static str,
     ) -> Result<Self, ShmError> {
-        let ready = ready_name(name);
-        let node = open_node(role)?;
-        let service = open_pubsub(&node, name, pubsub)?;
-        let events = open_event(&node, &ready, event)?;
-        let listener = create_listener(&events, &ready, hint)?;
-        let subscriber = create_subscriber(&service, name, buffer, hint)?;
+        let ends = Endpoints::open(name, role, pubsub, event)?;
+        let listener = create_listener(&ends.events, &ends.ready_name, hint)?;
+        let subscriber = create_subscriber(&ends.service, name, buffer, hint)?;
         Ok(Self {
             subscriber,
             listener,
-            _service: service,
-            _events: events,
-            _node: node,
-            name: name.to_owned(),
-            ready_name: ready,
+            ends,
         })
     }
 
@@ -926,7 +948,7 @@ impl Subscription {
     fn next(&self) -> Result<Option<iceoryx2::sample::Sample<Ipc, [u8], ()>>, ShmError> {
         self.subscriber
             .receive()
-            .map_err(|e| receive_error(&self.name, e))
+            .map_err(|e| receive_error(&self.ends.name, e))
     }
 
     /// Calls `take` until it returns something, waiting on the event between tries, for up to
@@ -946,7 +968,7 @@ impl Subscription {
             if left.is_zero() {
                 return Ok(None);
             }
-            wait_event(&self.listener, left, &self.ready_name)?;
+            wait_event(&self.listener, left, &self.ends.ready_name)?;
         }
     }
 }
@@ -963,7 +985,7 @@ pub struct ExperienceReceiver {
 impl fmt::Debug for ExperienceReceiver {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("ExperienceReceiver")
-            .field("service", &self.sub.name)
+            .field("service", &self.sub.ends.name)
             .finish_non_exhaustive()
     }
 }
@@ -1021,11 +1043,7 @@ impl ExperienceReceiver {
 struct Publication {
     publisher: Publisher<Ipc, [u8], ()>,
     notifier: Notifier<Ipc>,
-    service: BytesService,
-    _events: EventFactory<Ipc>,
-    _node: Node<Ipc>,
-    name: String,
-    ready_name: String,
+    ends: Endpoints,
 }
 
 impl Publication {
@@ -1041,36 +1059,29 @@ impl Publication {
         wait_limit: Option<Arc<AtomicU64>>,
         hint: &'static str,
     ) -> Result<Self, ShmError> {
-        let ready = ready_name(name);
-        let node = open_node(role)?;
-        let service = open_pubsub(&node, name, pubsub)?;
-        let events = open_event(&node, &ready, event)?;
-        let notifier = create_notifier(&events, &ready, hint)?;
-        let publisher = create_publisher(&service, name, initial_len, wait_limit, hint)?;
+        let ends = Endpoints::open(name, role, pubsub, event)?;
+        let notifier = create_notifier(&ends.events, &ends.ready_name, hint)?;
+        let publisher = create_publisher(&ends.service, name, initial_len, wait_limit, hint)?;
         Ok(Self {
             publisher,
             notifier,
-            service,
-            _events: events,
-            _node: node,
-            name: name.to_owned(),
-            ready_name: ready,
+            ends,
         })
     }
 
     /// Wakes the readers.
     fn notify(&self) {
-        notify(&self.notifier, &self.ready_name);
+        notify(&self.notifier, &self.ends.ready_name);
     }
 
     /// Subscribers of the service now.
     fn subscribers(&self) -> usize {
-        self.service.dynamic_config().number_of_subscribers()
+        self.ends.service.dynamic_config().number_of_subscribers()
     }
 
     fn send_error(&self, e: impl fmt::Debug) -> ShmError {
         ShmError::Send {
-            service: self.name.clone(),
+            service: self.ends.name.clone(),
             detail: format!("{e:?}"),
         }
     }
@@ -1088,7 +1099,7 @@ pub struct ExperienceSender {
 impl fmt::Debug for ExperienceSender {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("ExperienceSender")
-            .field("service", &self.publ.name)
+            .field("service", &self.publ.ends.name)
             .finish_non_exhaustive()
     }
 }
@@ -1134,7 +1145,7 @@ impl ExperienceSender {
                 .publ
                 .publisher
                 .loan_slice_uninit(payload.len())
-                .map_err(|e| loan_error(&self.publ.name, payload.len(), e))?;
+                .map_err(|e| loan_error(&self.publ.ends.name, payload.len(), e))?;
             match sample.write_from_slice(payload).send() {
                 Ok(0) => {
                     if self.publ.subscribers() == 0 {
@@ -1164,7 +1175,7 @@ impl ExperienceSender {
     fn timed_out(&self, timeout: Duration) -> ShmError {
         cleanup_best_effort();
         ShmError::Timeout {
-            service: self.publ.name.clone(),
+            service: self.publ.ends.name.clone(),
             timeout,
         }
     }
@@ -1182,7 +1193,7 @@ pub struct PolicyPublisher {
 impl fmt::Debug for PolicyPublisher {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("PolicyPublisher")
-            .field("service", &self.publ.name)
+            .field("service", &self.publ.ends.name)
             .finish_non_exhaustive()
     }
 }
@@ -1222,7 +1233,7 @@ impl PolicyPublisher {
             .publ
             .publisher
             .loan_slice(len)
-            .map_err(|e| loan_error(&self.publ.name, len, e))?;
+            .map_err(|e| loan_error(&self.publ.ends.name, len, e))?;
         write(sample.payload_mut());
         sample.send().map_err(|e| self.publ.send_error(e))?;
         self.subscribers = self.publ.subscribers();
@@ -1261,7 +1272,7 @@ pub struct PolicyReceiver {
 impl fmt::Debug for PolicyReceiver {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("PolicyReceiver")
-            .field("service", &self.sub.name)
+            .field("service", &self.sub.ends.name)
             .finish_non_exhaustive()
     }
 }

@@ -108,11 +108,6 @@ impl Schedule {
         }
     }
 
-    /// The limits it was made with.
-    pub fn limits(&self) -> &Limits {
-        &self.limits
-    }
-
     /// Whether the loop must stop now, and why: the stop flag first, then the time limit,
     /// then the step limit.
     pub fn stop(&self, now: Duration, env_steps: u64, interrupted: bool) -> Option<StopReason> {
