@@ -107,6 +107,14 @@ pub struct TrainConfig {
     pub pg_samples: usize,
     /// `pg`: normalise the advantages of a batch to zero mean and unit variance.
     pub pg_normalize: bool,
+    /// `dpg`: the actor also looks at this many actions spread evenly over [-1, 1] for each
+    /// agent (the others' replayed actions kept); where the first critic rates one higher
+    /// than `mu(o_i)`, agent i's action gradient is the secant slope towards it instead of
+    /// the local derivative (0 = off, the textbook update; otherwise 2..=33; fused backend
+    /// only). A deterministic policy gradient only climbs the critic's local slope, so a
+    /// policy that turns the wrong way around an obstacle pair stays there (docs/training.md
+    /// "Where a policy fails").
+    pub actor_search: usize,
     /// The implementation of the updates: `auto` (fused where supported), `fused` or
     /// `candle`.
     pub backend: Backend,
@@ -160,6 +168,7 @@ impl Default for TrainConfig {
             reward_scale: 1.0,
             pg_samples: 4,
             pg_normalize: true,
+            actor_search: 0,
             backend: Backend::Auto,
         }
     }
@@ -322,6 +331,40 @@ impl TrainConfig {
                 "target_noise",
                 format!("must be in [0, 1], got {}", self.target_noise),
             );
+        }
+        if self.actor_search == 1 || self.actor_search > 33 {
+            return bad(
+                "actor_search",
+                format!(
+                    "must be 0 (off) or in 2..=33 (actions spread over [-1, 1]), got {}",
+                    self.actor_search
+                ),
+            );
+        }
+        if self.actor_search > 0 {
+            let mut what = Vec::new();
+            if self.actor_update != ActorUpdate::Dpg {
+                what.push("actor_update = \"dpg\"");
+            }
+            if self.critic_arch != CriticArch::Mlp {
+                what.push("critic_arch = \"mlp\"");
+            }
+            if self.dpg_others != DpgOthers::Replay {
+                what.push("dpg_others = \"replay\"");
+            }
+            if self.backend == Backend::Candle {
+                what.push("backend = \"fused\" or \"auto\"");
+            }
+            if !what.is_empty() {
+                return bad(
+                    "actor_search",
+                    format!(
+                        "is built for the fused backend's deterministic update only: it needs {} \
+                         (or set actor_search = 0)",
+                        what.join(" and ")
+                    ),
+                );
+            }
         }
         if self.backend == Backend::Fused
             && let Some(what) = self.fused_unsupported()

@@ -49,7 +49,7 @@ pub struct FusedTrainer {
     opt_critic: FlatAdam,
     rng: StdRng,
     updates: u64,
-    last_actor: (f32, f32, f32),
+    last_actor: (f32, f32, f32, f32),
     ws: Workspace,
 }
 
@@ -87,6 +87,11 @@ struct Workspace {
     /// The critic's first-layer weight columns of each agent's action, `[n, hidden]`.
     cols: Vec<f32>,
     dmu: Vec<f32>,
+    /// `actor_search`: the critic at the searched actions, and per row the best value and
+    /// action found.
+    search: Activations,
+    best_q: Vec<f32>,
+    best_a: Vec<f32>,
 }
 
 fn grow(v: &mut Vec<f32>, len: usize) {
@@ -173,7 +178,7 @@ impl FusedTrainer {
             opt_critic,
             rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
             updates: 0,
-            last_actor: (0.0, 0.0, 0.0),
+            last_actor: (0.0, 0.0, 0.0, 0.0),
             ws: Workspace::default(),
         })
     }
@@ -427,7 +432,7 @@ impl FusedTrainer {
             soft_update(&mut self.target_actor, &self.actor, tau);
         }
         self.updates += 1;
-        let (actor, actor_grad_norm, saturated) = self.last_actor;
+        let (actor, actor_grad_norm, saturated, search_share) = self.last_actor;
         Ok(Losses {
             critic: critic_l,
             actor,
@@ -436,25 +441,27 @@ impl FusedTrainer {
             critic_grad_norm,
             actor_grad_norm,
             saturated,
+            search_share,
         })
     }
 
     /// The deterministic actor step on the gradient of [`FusedTrainer::actor_gradient`].
     fn actor_step(&mut self, batch: &Batch) -> Result<(), LearnerError> {
-        let (actor_l, saturated) = self.actor_gradient(batch)?;
+        let (actor_l, saturated, share) = self.actor_gradient(batch)?;
         let (len, clip) = (self.actor_net.len(), self.grad_clip());
         let norm =
             self.opt_actor
                 .step(&mut [&mut self.actor], &[&self.ws.g_actor[..len]], clip) as f32;
-        self.last_actor = (actor_l, norm, saturated);
+        self.last_actor = (actor_l, norm, saturated, share);
         Ok(())
     }
 
     /// The deterministic actor loss `-sum_i Q_1(s, a^(i)) / b` (`replay`: the replayed
     /// actions with slot i replaced by `mu(o_i)`) or `-mean Q_1(s, mu(o))` (`policy`), and
-    /// its gradient through `mu` only into `ws.g_actor`; returns the loss and the fraction of
-    /// saturated greedy actions. Refreshes `ws.x`, the critic input at the replayed actions.
-    fn actor_gradient(&mut self, batch: &Batch) -> Result<(f32, f32), LearnerError> {
+    /// its gradient through `mu` only into `ws.g_actor`; returns the loss, the fraction of
+    /// saturated greedy actions and the share of rows the action search moved (see
+    /// [`secant_search`]). Refreshes `ws.x`, the critic input at the replayed actions.
+    fn actor_gradient(&mut self, batch: &Batch) -> Result<(f32, f32, f32), LearnerError> {
         let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
         let ws = &mut self.ws;
         encode_joint(&batch.obs, &batch.actions, b, n, d, &mut ws.x);
@@ -547,6 +554,38 @@ impl FusedTrainer {
                 }
             }
         }
+        // Validation allows the search with the replayed others only (rows i * b + s).
+        let share = if self.cfg.actor_search > 0 && self.cfg.dpg_others == DpgOthers::Replay {
+            let k = self.cfg.actor_search;
+            let rows_k = k * n * b;
+            let h1 = ws.search.h1_mut(cn, rows_k);
+            for (r, row) in h1.chunks_exact_mut(h).enumerate() {
+                let (c, rest) = (r / (n * b), r % (n * b));
+                let (i, s) = (rest / b, rest % b);
+                let delta = grid_action(c, k) - act[s * n + i];
+                let col = &cols[i * h..(i + 1) * h];
+                for ((z, z0), w) in row.iter_mut().zip(&base[s * h..(s + 1) * h]).zip(col) {
+                    *z = (z0 + w * delta).max(0.0);
+                }
+            }
+            cn.forward_from_h1(&self.critic, rows_k, &mut ws.search);
+            grow(&mut ws.best_q, n * b);
+            grow(&mut ws.best_a, n * b);
+            let moved = secant_search(
+                &ws.critic.out()[..n * b],
+                &ws.search.out()[..rows_k],
+                k,
+                b,
+                n,
+                mu,
+                &mut ws.best_q[..n * b],
+                &mut ws.best_a[..n * b],
+                dmu,
+            );
+            moved as f32 / (n * b) as f32
+        } else {
+            0.0
+        };
         tanh_backward(dmu, mu);
         let len = an.len();
         grow(&mut ws.g_actor, len);
@@ -558,8 +597,61 @@ impl FusedTrainer {
             &mut ws.g_actor[..len],
             &mut ws.deltas,
         );
-        Ok((actor_l, saturated))
+        Ok((actor_l, saturated, share))
     }
+}
+
+/// The `c`-th of `k` actions spread evenly over [-1, 1] (`k >= 2`).
+fn grid_action(c: usize, k: usize) -> f32 {
+    -1.0 + 2.0 * c as f32 / (k - 1) as f32
+}
+
+/// The action search of `actor_search = k`: `q_mu[i * b + s]` is the first critic at sample s
+/// with agent i's action `mu[s * n + i]`, `q_grid[(c * n + i) * b + s]` the same with the
+/// `c`-th grid action instead. Where a grid action is rated higher than `mu` (and lies more
+/// than 1e-3 from it), agent i's action gradient `dmu[s * n + i]` (of the loss `-sum Q / b`)
+/// becomes minus the secant slope `(Q(best) - Q(mu)) / (best - mu) / b`: a step of the size a
+/// local gradient of that slope would take, towards the better action, where the local
+/// derivative may point the other way. Leaves each row's best value and action in `best_q`,
+/// `best_a` and returns how many rows moved.
+#[allow(clippy::too_many_arguments)]
+fn secant_search(
+    q_mu: &[f32],
+    q_grid: &[f32],
+    k: usize,
+    b: usize,
+    n: usize,
+    mu: &[f32],
+    best_q: &mut [f32],
+    best_a: &mut [f32],
+    dmu: &mut [f32],
+) -> usize {
+    for r in 0..n * b {
+        let (i, s) = (r / b, r % b);
+        best_q[r] = q_mu[r];
+        best_a[r] = mu[s * n + i];
+    }
+    for c in 0..k {
+        let a = grid_action(c, k);
+        for r in 0..n * b {
+            let q = q_grid[c * n * b + r];
+            let (i, s) = (r / b, r % b);
+            if q > best_q[r] && (a - mu[s * n + i]).abs() > 1e-3 {
+                best_q[r] = q;
+                best_a[r] = a;
+            }
+        }
+    }
+    let mut moved = 0;
+    for r in 0..n * b {
+        let (i, s) = (r / b, r % b);
+        let m = mu[s * n + i];
+        if best_q[r] > q_mu[r] {
+            dmu[s * n + i] = -(best_q[r] - q_mu[r]) / (best_a[r] - m) / b as f32;
+            moved += 1;
+        }
+    }
+    moved
 }
 
 #[cfg(test)]
@@ -698,7 +790,7 @@ mod tests {
                 .unwrap();
             theirs[t.range.clone()].copy_from_slice(&g);
         }
-        let (our_loss, _) = fused.actor_gradient(&batch).unwrap();
+        let (our_loss, _, _) = fused.actor_gradient(&batch).unwrap();
         let ours = fused.ws.g_actor[..fused.actor_net.len()].to_vec();
         (ours, theirs, our_loss, their_loss)
     }
@@ -961,6 +1053,130 @@ mod tests {
                 l = t.update(&b).unwrap();
             }
             assert!((l.q_mean - want).abs() < 0.1, "w {w}: Q = {}", l.q_mean);
+        }
+    }
+
+    #[test]
+    fn secant_search_by_hand() {
+        // b = 1, n = 3, grid {-1, 0, 1}; rows i * b + s, grid rows (c * n + i) * b + s.
+        let mu = [0.5, -0.2, 0.3];
+        let q_mu = [10.0, 5.0, 7.0];
+        let q_grid = [
+            12.0, 4.0, 6.0, // a = -1
+            11.0, 6.0, 6.5, // a = 0
+            9.0, 5.5, 6.9, // a = 1
+        ];
+        let (mut best_q, mut best_a) = ([0.0; 3], [0.0; 3]);
+        let mut dmu = [0.25; 3];
+        let moved = secant_search(
+            &q_mu,
+            &q_grid,
+            3,
+            1,
+            3,
+            &mu,
+            &mut best_q,
+            &mut best_a,
+            &mut dmu,
+        );
+        assert_eq!(moved, 2);
+        assert_eq!((best_q, best_a), ([12.0, 6.0, 7.0], [-1.0, 0.0, 0.3]));
+        // Agent 0: -(12 - 10) / (-1 - 0.5) = 4/3; agent 1: -(6 - 5) / (0 + 0.2) = -5; agent 2
+        // keeps its local gradient (no grid action beats mu).
+        close("dmu", &dmu, &[4.0 / 3.0, -5.0, 0.25], 1e-6, 1e-6);
+        assert_eq!(grid_action(0, 5), -1.0);
+        assert_eq!(grid_action(2, 5), 0.0);
+        assert_eq!(grid_action(4, 5), 1.0);
+    }
+
+    /// The searched values are the first critic's full forward pass at the joint actions with
+    /// one slot replaced (not only the first-layer shortcut), and the search changes the
+    /// actor's gradient only where a grid action is better.
+    #[test]
+    fn actor_search_agrees_with_full_critic_passes() {
+        let k = 5;
+        let cfg = TrainConfig {
+            actor_search: k,
+            ..cfg()
+        };
+        let mut t = FusedTrainer::new(&cfg, N, D).unwrap();
+        let mut rng = StdRng::seed_from_u64(7);
+        let batch = random_batch(&mut rng, 16);
+        let b = batch.b;
+        // Larger critic outputs, so the values differ visibly across actions.
+        let out = t.critic_net.tensors()[4].range.clone();
+        for w in &mut t.critic[out] {
+            *w *= 30.0;
+        }
+        let (_, _, share) = t.actor_gradient(&batch).unwrap();
+        let mu: Vec<f32> = t.ws.act[..b * N].to_vec();
+        let (best_q, best_a) = (t.ws.best_q[..N * b].to_vec(), t.ws.best_a[..N * b].to_vec());
+        let q_at = |s: usize, i: usize, a: f32| -> f32 {
+            let mut acts = batch.actions[s * N..(s + 1) * N].to_vec();
+            acts[i] = a;
+            let mut x = Vec::new();
+            encode_joint(
+                &batch.obs[s * N * D..(s + 1) * N * D],
+                &acts,
+                1,
+                N,
+                D,
+                &mut x,
+            );
+            let mut act = Activations::default();
+            t.critic_net.forward(&t.critic, &x, 1, &mut act);
+            act.out()[0]
+        };
+        let mut moved = 0;
+        for i in 0..N {
+            for s in 0..b {
+                let m = mu[s * N + i];
+                let (mut bq, mut ba) = (q_at(s, i, m), m);
+                for c in 0..k {
+                    let a = grid_action(c, k);
+                    let q = q_at(s, i, a);
+                    if q > bq && (a - m).abs() > 1e-3 {
+                        (bq, ba) = (q, a);
+                    }
+                }
+                let r = i * b + s;
+                assert!((best_q[r] - bq).abs() <= 1e-4 * bq.abs().max(1.0), "{r}");
+                assert_eq!(best_a[r], ba, "row {r}");
+                moved += usize::from(ba != m);
+            }
+        }
+        assert!(moved > 0 && moved < N * b, "moved {moved} of {}", N * b);
+        assert_eq!(share, moved as f32 / (N * b) as f32);
+        // Without the search the same trainer's gradient differs (some rows moved).
+        let g_search = t.ws.g_actor[..t.actor_net.len()].to_vec();
+        t.cfg.actor_search = 0;
+        let (_, _, none) = t.actor_gradient(&batch).unwrap();
+        assert_eq!(none, 0.0);
+        assert_ne!(g_search, t.ws.g_actor[..t.actor_net.len()].to_vec());
+    }
+
+    #[test]
+    fn actor_search_is_refused_where_it_is_not_built() {
+        let on = |f: fn(&mut TrainConfig)| {
+            let mut c = TrainConfig {
+                actor_search: 3,
+                ..TrainConfig::default()
+            };
+            f(&mut c);
+            c.validate()
+        };
+        assert!(on(|_| {}).is_ok());
+        let cases: [(&str, fn(&mut TrainConfig)); 6] = [
+            ("dpg", |c| c.actor_update = ActorUpdate::Pg),
+            ("mlp", |c| c.critic_arch = maca_policy::CriticArch::Paper),
+            ("replay", |c| c.dpg_others = DpgOthers::Policy),
+            ("fused", |c| c.backend = Backend::Candle),
+            ("2..=33", |c| c.actor_search = 1),
+            ("2..=33", |c| c.actor_search = 34),
+        ];
+        for (what, f) in cases {
+            let e = on(f).unwrap_err().to_string();
+            assert!(e.contains("actor_search") && e.contains(what), "{e}");
         }
     }
 }

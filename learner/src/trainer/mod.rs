@@ -57,6 +57,9 @@ pub struct Losses {
     pub actor_grad_norm: f32,
     /// Fraction of the batch's greedy actions with |mu| > 0.95 (of the last actor step).
     pub saturated: f32,
+    /// `actor_search`: fraction of the (sample, agent) rows of the last actor step where a
+    /// searched action beat `mu(o_i)` under the first critic (0 when the search is off).
+    pub search_share: f32,
 }
 
 /// Prefixes of the optimisers' state in a checkpoint buffer.
