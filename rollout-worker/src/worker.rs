@@ -46,6 +46,17 @@ pub enum WorkerError {
     /// The learner changed what it trains under a running worker.
     #[error("{0}")]
     Incompatible(String),
+    /// A thread or the async runtime could not be started.
+    #[error("starting {what}: {source}")]
+    Start {
+        /// What was being started.
+        what: &'static str,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// A thread of the worker panicked.
+    #[error("{0} panicked")]
+    Panicked(&'static str),
     /// The simulator failed.
     #[error(transparent)]
     Sim(#[from] maca_sim::SimError),
@@ -386,7 +397,10 @@ fn spawn_acting(
     std::thread::Builder::new()
         .name("acting".into())
         .spawn(move || acting_loop(acting, chunk_steps, &shared, &out, &stop))
-        .map_err(|e| WorkerError::Usage(format!("starting the acting thread: {e}")))
+        .map_err(|source| WorkerError::Start {
+            what: "the acting thread",
+            source,
+        })
 }
 
 /// Runs the worker until `stop`.
@@ -411,7 +425,10 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
         .worker_threads(1)
         .enable_all()
         .build()
-        .map_err(|e| WorkerError::Usage(format!("starting the async runtime: {e}")))?;
+        .map_err(|source| WorkerError::Start {
+            what: "the async runtime",
+            source,
+        })?;
     let shared = Arc::new(Shared::default());
     let (chunk_tx, chunk_rx) = mpsc::channel::<ExperienceChunk>(4);
     let mut chunk_tx = Some(chunk_tx);
@@ -509,7 +526,10 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
                     std::thread::Builder::new()
                         .name("shm".into())
                         .spawn(move || shm_loop(&names, max, &net, &shared, &mut rx, &stop))
-                        .map_err(|e| WorkerError::Usage(format!("starting the shm thread: {e}")))?,
+                        .map_err(|source| WorkerError::Start {
+                            what: "the shm thread",
+                            source,
+                        })?,
                 );
             }
         }
@@ -549,7 +569,7 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
     if let Some(t) = acting_thread {
         match t.join() {
             Ok(r) => r?,
-            Err(_) => return Err(WorkerError::Usage("the acting thread panicked".to_owned())),
+            Err(_) => return Err(WorkerError::Panicked("the acting thread")),
         }
     }
     if let Some(t) = shm_thread {

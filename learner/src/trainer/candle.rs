@@ -57,7 +57,7 @@ fn named_vars(
     let data = vars
         .data()
         .lock()
-        .map_err(|_| LearnerError::Usage("variable map poisoned".to_owned()))?;
+        .map_err(|_| LearnerError::Poisoned("the variable map"))?;
     let mut v: Vec<(String, candle_core::Var)> = data
         .iter()
         .map(|(k, var)| (format!("{prefix}{k}"), var.clone()))

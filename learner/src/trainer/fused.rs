@@ -121,7 +121,7 @@ fn mse_grad(q: &[f32], y: &[f32], dq: &mut [f32]) {
 }
 
 fn bad_batch(what: String) -> LearnerError {
-    LearnerError::Usage(format!("malformed batch: {what}"))
+    LearnerError::BadBatch(what)
 }
 
 impl FusedTrainer {
@@ -1166,7 +1166,8 @@ mod tests {
             c.validate()
         };
         assert!(on(|_| {}).is_ok());
-        let cases: [(&str, fn(&mut TrainConfig)); 6] = [
+        type Edit = fn(&mut TrainConfig);
+        let cases: [(&str, Edit); 6] = [
             ("dpg", |c| c.actor_update = ActorUpdate::Pg),
             ("mlp", |c| c.critic_arch = maca_policy::CriticArch::Paper),
             ("replay", |c| c.dpg_others = DpgOthers::Policy),

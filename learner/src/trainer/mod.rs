@@ -78,9 +78,9 @@ pub(crate) fn noise(rng: &mut StdRng, sigma: f64, clip: f64, out: &mut [f32]) {
 #[derive(Debug)]
 pub enum Trainer {
     /// candle's autograd.
-    Candle(CandleTrainer),
+    Candle(Box<CandleTrainer>),
     /// The fused CPU backend.
-    Fused(FusedTrainer),
+    Fused(Box<FusedTrainer>),
 }
 
 macro_rules! dispatch {
@@ -106,17 +106,21 @@ impl Trainer {
         cfg.validate()?;
         let cpu = matches!(device, Device::Cpu);
         match cfg.backend {
-            Backend::Candle => Ok(Self::Candle(CandleTrainer::new(cfg, n, obs_dim, device)?)),
+            Backend::Candle => Ok(Self::Candle(Box::new(CandleTrainer::new(
+                cfg, n, obs_dim, device,
+            )?))),
             Backend::Fused if !cpu => Err(LearnerError::Config {
                 field: "backend".to_owned(),
                 reason: "the fused backend runs on the CPU only; use backend = \"candle\" for \
                          another device"
                     .to_owned(),
             }),
-            Backend::Auto if !cpu || cfg.fused_unsupported().is_some() => {
-                Ok(Self::Candle(CandleTrainer::new(cfg, n, obs_dim, device)?))
+            Backend::Auto if !cpu || cfg.fused_unsupported().is_some() => Ok(Self::Candle(
+                Box::new(CandleTrainer::new(cfg, n, obs_dim, device)?),
+            )),
+            Backend::Fused | Backend::Auto => {
+                Ok(Self::Fused(Box::new(FusedTrainer::new(cfg, n, obs_dim)?)))
             }
-            Backend::Fused | Backend::Auto => Ok(Self::Fused(FusedTrainer::new(cfg, n, obs_dim)?)),
         }
     }
 

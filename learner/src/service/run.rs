@@ -1,0 +1,318 @@
+//! [`serve`]: binds, starts the gRPC server ([`Grpc`]), the iceoryx2 threads, the metrics
+//! endpoint and the reaper of silent workers, runs the driver on the caller's thread, then
+//! shuts them down in order. Every background task ends on the same shutdown signal.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::sync_channel;
+use std::time::Duration;
+
+use maca_proto::v1::PolicyUpdate;
+use maca_proto::v1::learner_server::LearnerServer;
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::server::Router;
+
+use super::rpc::LearnerService;
+use super::state::{State, Wiring};
+use super::{
+    LocalPorts, MAX_MESSAGE_BYTES, ServiceOptions, now_unix_ns, server_builder, shm_loops,
+};
+use crate::driver::{Driver, Experience, FinalReport, Summary};
+use crate::error::LearnerError;
+use crate::guard::{ConnectionStats, GuardedConn};
+use crate::run::Prepared;
+
+/// The gRPC side of a learner: `maca.v1.Learner` behind the run token with its message
+/// limits, plus health and reflection, ready to serve.
+pub struct Grpc {
+    router: Router,
+    health: tonic_health::server::HealthReporter,
+}
+
+impl std::fmt::Debug for Grpc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Grpc").finish_non_exhaustive()
+    }
+}
+
+impl Grpc {
+    /// The services over `state`, with `opts`' token and TLS (a TLS file that cannot be used
+    /// is refused here, before anything listens).
+    pub fn new(state: &Arc<State>, opts: &ServiceOptions) -> Result<Self, LearnerError> {
+        let check = crate::auth::TokenCheck::new(opts.token.as_deref());
+        let svc = InterceptedService::new(
+            LearnerServer::new(LearnerService::new(Arc::clone(state)))
+                .max_decoding_message_size(MAX_MESSAGE_BYTES)
+                .max_encoding_message_size(MAX_MESSAGE_BYTES),
+            check.clone(),
+        );
+        let reflection = tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(maca_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .build_v1()
+            .map_err(|e| LearnerError::Server {
+                what: "reflection service",
+                reason: e.to_string(),
+            })?;
+        let reflection = InterceptedService::new(reflection, check);
+        let mut builder = server_builder();
+        if let Some(tls) = opts.tls.config()? {
+            builder = builder.tls_config(tls).map_err(|e| LearnerError::Server {
+                what: "TLS",
+                reason: e.to_string(),
+            })?;
+        }
+        let (health, health_svc) = tonic_health::server::health_reporter();
+        let router = builder
+            .add_service(health_svc)
+            .add_service(reflection)
+            .add_service(svc);
+        Ok(Self { router, health })
+    }
+
+    /// Serves the guarded connections of `incoming` until `shutdown` completes (mini-redis's
+    /// shape: the caller owns the listener and decides when it ends).
+    pub async fn serve(
+        self,
+        incoming: ReceiverStream<Result<GuardedConn, std::io::Error>>,
+        shutdown: impl Future<Output = ()>,
+    ) -> Result<(), LearnerError> {
+        self.health
+            .set_serving::<LearnerServer<LearnerService>>()
+            .await;
+        self.router
+            .serve_with_incoming_shutdown(incoming, shutdown)
+            .await
+            .map_err(|e| LearnerError::Server {
+                what: "gRPC server",
+                reason: e.to_string(),
+            })
+    }
+}
+
+/// Completes when the shutdown signal turns true (or its sender is gone).
+async fn signalled(mut shutdown: watch::Receiver<bool>) {
+    let _ = shutdown.wait_for(|stop| *stop).await;
+}
+
+fn bind(
+    rt: &tokio::runtime::Runtime,
+    addr: SocketAddr,
+    flag: &str,
+    hint: &'static str,
+) -> Result<(TcpListener, SocketAddr), LearnerError> {
+    let listen = |source| LearnerError::Listen {
+        addr: format!("{flag}{addr}"),
+        hint,
+        source,
+    };
+    let l = rt.block_on(TcpListener::bind(addr)).map_err(listen)?;
+    let bound = l.local_addr().map_err(listen)?;
+    Ok((l, bound))
+}
+
+fn write_addr(path: &Path, addr: SocketAddr) -> Result<(), LearnerError> {
+    std::fs::write(path, format!("{addr}\n")).map_err(|e| LearnerError::Io {
+        path: path.display().to_string(),
+        source: e,
+    })
+}
+
+/// Prometheus metrics at `maddr`, refreshed every second from the status.
+fn spawn_metrics(
+    rt: &tokio::runtime::Runtime,
+    opts: &ServiceOptions,
+    maddr: SocketAddr,
+    state: &Arc<State>,
+    conn_stats: &Arc<ConnectionStats>,
+) -> Result<(), LearnerError> {
+    let (l, bound) = bind(rt, maddr, "--metrics-listen ", "")?;
+    if let Some(path) = &opts.metrics_addr_file {
+        write_addr(path, bound)?;
+    }
+    let exporter = Arc::new(crate::prom::Exporter::new());
+    rt.spawn(crate::prom::serve(l, Arc::clone(&exporter)));
+    let (state, conn_stats) = (Arc::clone(state), Arc::clone(conn_stats));
+    let mut stop = Box::pin(signalled(state.shutdown.clone()));
+    rt.spawn(async move {
+        let mut tick = tokio::time::interval(Duration::from_secs(1));
+        loop {
+            tokio::select! {
+                _ = tick.tick() => {}
+                () = &mut stop => break,
+            }
+            exporter.update(&state.status(), &state.refusals.counts(), Some(&conn_stats));
+        }
+    });
+    tracing::info!(addr = %bound, "Prometheus metrics at http://{bound}/metrics");
+    Ok(())
+}
+
+/// Workers that registered but never opened their policy stream are dropped after 10 s.
+fn spawn_reaper(rt: &tokio::runtime::Runtime, state: &Arc<State>) {
+    let state = Arc::clone(state);
+    let mut stop = Box::pin(signalled(state.shutdown.clone()));
+    rt.spawn(async move {
+        let mut tick = tokio::time::interval(Duration::from_secs(1));
+        loop {
+            tokio::select! {
+                _ = tick.tick() => {}
+                () = &mut stop => break,
+            }
+            for id in state.silent_workers(Duration::from_secs(10)) {
+                state.drop_worker(id, "it never opened its policy stream");
+            }
+        }
+    });
+}
+
+/// Serves `prepared` until the driver stops (a limit, `stop`, Ctrl-C/SIGTERM in the caller),
+/// then writes the final checkpoint and evaluation and shuts the server down. `on_listening`
+/// gets the bound address once the server accepts connections (and [`LocalPorts`] for acting in
+/// this process); `on_trained` runs when the training loop has ended, before the final test
+/// (`maca train --workers` stops its workers).
+pub fn serve(
+    prepared: Prepared,
+    opts: &ServiceOptions,
+    stop: &Arc<AtomicBool>,
+    on_listening: impl FnOnce(SocketAddr, LocalPorts) -> Result<(), LearnerError>,
+    on_trained: impl FnOnce(),
+) -> Result<(Driver, Summary, FinalReport), LearnerError> {
+    let Prepared {
+        core,
+        scenario,
+        cfg,
+        opts: dopts,
+        resume,
+        first_seed,
+        progress,
+        ..
+    } = prepared;
+    // Claim the run's shared-memory services before anything else, so a learner whose run id
+    // collides with a live one stops here instead of mixing the two runs' data.
+    let _run_lock = if opts.shm {
+        Some(crate::shm::RunLock::acquire(&opts.run_id)?)
+    } else {
+        None
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("grpc")
+        .enable_all()
+        .build()
+        .map_err(|source| LearnerError::Start {
+            what: "the async runtime",
+            source,
+        })?;
+    let snap = core.snapshot()?;
+    let (policy_tx, policy_rx) = watch::channel(Arc::new(PolicyUpdate {
+        version: snap.version,
+        actor_safetensors: snap.actor,
+        env_steps: resume.env_steps,
+        published_unix_ns: now_unix_ns(),
+    }));
+    let (shutdown_tx, shutdown_rx) = watch::channel(false);
+    let next_env_seed = Arc::new(AtomicU64::new(first_seed));
+    let publish = Box::new(move |s: &crate::core::PolicySnapshot, env_steps: u64| {
+        policy_tx.send_replace(Arc::new(PolicyUpdate {
+            version: s.version,
+            actor_safetensors: s.actor.clone(),
+            env_steps,
+            published_unix_ns: now_unix_ns(),
+        }));
+    });
+    let mut driver = Driver::new(
+        core,
+        scenario.clone(),
+        dopts,
+        resume,
+        Arc::clone(&next_env_seed),
+        publish,
+    )
+    .with_progress(progress);
+    // Small: experience waits in the workers (and their sockets), not here.
+    let (tx, rx) = sync_channel::<Experience>(4);
+    let state = Arc::new(State::new(
+        opts,
+        scenario,
+        &cfg,
+        Wiring {
+            driver: driver.status(),
+            next_env_seed,
+            policy: policy_rx,
+            shutdown: shutdown_rx.clone(),
+            tx,
+        },
+    )?);
+
+    let (listener, addr) = bind(
+        &rt,
+        opts.listen,
+        "",
+        " (is another learner running? pick another --listen port)",
+    )?;
+    let grpc = Grpc::new(&state, opts)?;
+    let (incoming, conn_stats) = {
+        let _rt = rt.enter();
+        crate::guard::guarded_incoming(listener, opts.limits)
+    };
+    let server = rt.spawn(async move {
+        if let Err(e) = grpc.serve(incoming, signalled(shutdown_rx)).await {
+            tracing::error!("{e}");
+        }
+    });
+    if let Some(path) = &opts.addr_file {
+        write_addr(path, addr)?;
+    }
+    tracing::info!(%addr, run = %opts.run_id, shm = opts.shm, "learner listening");
+    if let Some(maddr) = opts.metrics_listen {
+        spawn_metrics(&rt, opts, maddr, &state, &conn_stats)?;
+    }
+    spawn_reaper(&rt, &state);
+    let shm_stop = Arc::new(AtomicBool::new(false));
+    let shm_threads = if opts.shm {
+        shm_loops::spawn(
+            &state,
+            &opts.run_id,
+            opts.max_workers,
+            &shm_stop,
+            rt.handle(),
+        )?
+    } else {
+        Vec::new()
+    };
+    // The driver's channel closes only when every sender is gone; the state holds one.
+    let ports = LocalPorts {
+        experience: state.tx.clone(),
+        policy: state.policy.clone(),
+        seeds: Arc::clone(&state.next_env_seed),
+    };
+    let finished = on_listening(addr, ports)
+        .and_then(|()| {
+            let trained = driver.run(&rx, stop);
+            // Before the final test and the shutdown: local workers stop now, quietly,
+            // instead of finding their learner gone.
+            on_trained();
+            trained
+        })
+        .and_then(|summary| {
+            let report = driver.finish(&summary)?;
+            Ok((summary, report))
+        });
+    shm_stop.store(true, Ordering::SeqCst);
+    let _ = shutdown_tx.send(true);
+    drop(rx);
+    for t in shm_threads {
+        let _ = t.join();
+    }
+    let _ = rt.block_on(async { tokio::time::timeout(Duration::from_secs(3), server).await });
+    rt.shutdown_timeout(Duration::from_secs(1));
+    let (summary, report) = finished?;
+    Ok((driver, summary, report))
+}

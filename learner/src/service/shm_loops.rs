@@ -1,0 +1,152 @@
+//! The iceoryx2 side of the service: one thread reads experience into the driver's channel,
+//! one publishes each new policy version (iceoryx2 has no async API).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use maca_proto::v1::{ExperienceChunk, PolicyUpdate};
+use prost::Message;
+
+use super::now_unix_ns;
+use super::state::{Refusal, State};
+use crate::error::LearnerError;
+use crate::shm::{ExperienceReceiver, PolicyPublisher, ShmNames};
+
+/// Cleans up what dead processes left in shared memory, then starts the reader and the
+/// publisher of run `run_id`; both stop when `stop` turns true.
+pub(super) fn spawn(
+    state: &Arc<State>,
+    run_id: &str,
+    max_workers: usize,
+    stop: &Arc<AtomicBool>,
+    rt: &tokio::runtime::Handle,
+) -> Result<Vec<JoinHandle<()>>, LearnerError> {
+    let names = ShmNames::for_run(run_id);
+    crate::shm::quiet_iceoryx2_logs();
+    match crate::shm::cleanup_dead_nodes() {
+        Ok(0) => {}
+        Ok(k) => tracing::warn!("removed the shared-memory resources of {k} dead processes"),
+        Err(e) => tracing::warn!("could not clean up dead shared-memory nodes: {e}"),
+    }
+    let stale = crate::shm::remove_stale_run_locks();
+    if stale > 0 {
+        tracing::info!("removed {stale} run-lock files of stopped learners");
+    }
+    let mut threads = Vec::new();
+    for experience in [true, false] {
+        let (state, names, stop, handle) = (
+            Arc::clone(state),
+            names.clone(),
+            Arc::clone(stop),
+            rt.clone(),
+        );
+        let t = std::thread::Builder::new()
+            .name(
+                if experience {
+                    "shm-experience"
+                } else {
+                    "shm-policy"
+                }
+                .to_owned(),
+            )
+            .spawn(move || {
+                if experience {
+                    experience_loop(&state, &names, max_workers, &stop);
+                } else {
+                    policy_loop(&state, &names, max_workers, &stop, &handle);
+                }
+            })
+            .map_err(|source| LearnerError::Start {
+                what: "the shm thread",
+                source,
+            })?;
+        threads.push(t);
+    }
+    Ok(threads)
+}
+
+/// The shm reader: experience from iceoryx2 into the driver's channel.
+fn experience_loop(state: &State, names: &ShmNames, max_workers: usize, stop: &AtomicBool) {
+    let mut rx = match ExperienceReceiver::open(names, max_workers) {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::error!("shared-memory experience service: {e}");
+            return;
+        }
+    };
+    let mut batch = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        let got = rx.receive(
+            Duration::from_millis(50),
+            |bytes| match ExperienceChunk::decode(bytes) {
+                Ok(c) => {
+                    if let Ok(e) = state.accept(&c) {
+                        batch.push(e);
+                    }
+                }
+                Err(e) => {
+                    state.refusals.note(
+                        Refusal::NotAChunk,
+                        0,
+                        &format!("a shared-memory sample: {e}"),
+                    );
+                }
+            },
+        );
+        if let Err(e) = got {
+            tracing::error!("shared-memory experience service: {e}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        for e in batch.drain(..) {
+            if !state.forward_blocking(e) {
+                return;
+            }
+        }
+    }
+}
+
+/// The shm weight publisher: each new policy version into iceoryx2 (history 1).
+fn policy_loop(
+    state: &State,
+    names: &ShmNames,
+    max_workers: usize,
+    stop: &AtomicBool,
+    rt: &tokio::runtime::Handle,
+) {
+    let mut publisher = match PolicyPublisher::open(names, max_workers) {
+        Ok(p) => p,
+        Err(e) => {
+            tracing::error!("shared-memory policy service: {e}");
+            return;
+        }
+    };
+    let mut policy = state.policy.clone();
+    let mut last = u64::MAX;
+    while !stop.load(Ordering::Relaxed) {
+        let u = policy.borrow_and_update().clone();
+        if u.version != last {
+            last = u.version;
+            let fresh = PolicyUpdate {
+                published_unix_ns: now_unix_ns(),
+                ..(*u).clone()
+            };
+            // Encoded straight into the shared-memory sample.
+            let written = publisher.publish_with(fresh.encoded_len(), |mut buf| {
+                let _ = fresh.encode(&mut buf);
+            });
+            if let Err(e) = written {
+                tracing::error!("publishing weights over shared memory: {e}");
+            }
+        }
+        // A late subscriber gets the newest weights (history 1) when the publisher updates
+        // its connections.
+        if let Err(e) = publisher.update_connections() {
+            tracing::warn!("shared-memory policy service: {e}");
+        }
+        let _ = rt.block_on(async {
+            tokio::time::timeout(Duration::from_millis(20), policy.changed()).await
+        });
+    }
+}
