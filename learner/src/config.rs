@@ -110,8 +110,8 @@ pub struct TrainConfig {
     /// `dpg`: the actor also looks at this many actions spread evenly over [-1, 1] for each
     /// agent (the others' replayed actions kept); where the first critic rates one higher
     /// than `mu(o_i)`, agent i's action gradient is the secant slope towards it instead of
-    /// the local derivative (0 = off, the textbook update; otherwise 2..=33; fused backend
-    /// only). A deterministic policy gradient only climbs the critic's local slope, so a
+    /// the local derivative (0 = off, the textbook update; otherwise 2..=33; applied in the
+    /// fused backend's `dpg` update only, a notice says so elsewhere). A deterministic policy gradient only climbs the critic's local slope, so a
     /// policy that turns the wrong way around an obstacle pair stays there (docs/training.md
     /// "Where a policy fails").
     pub actor_search: usize,
@@ -188,6 +188,33 @@ impl TrainConfig {
             ActorUpdate::Pg => self.pg_sigma,
             ActorUpdate::Dpg => self.explore.sigma * self.explore.epsilon(env_steps).sqrt(),
         }
+    }
+
+    /// Why `actor_search` is not applied on `backend` (the one the trainer chose), if it is
+    /// set and not applied: the search is built into the fused backend's `dpg` update with
+    /// the replayed others only; elsewhere the update is the textbook one.
+    pub fn actor_search_unused(&self, backend: Backend) -> Option<String> {
+        if self.actor_search == 0 {
+            return None;
+        }
+        let mut why = Vec::new();
+        if backend != Backend::Fused {
+            why.push(format!("the {} backend", backend.name()));
+        }
+        if self.actor_update != ActorUpdate::Dpg {
+            why.push("actor_update = \"pg\"".to_owned());
+        }
+        if self.dpg_others != DpgOthers::Replay {
+            why.push("dpg_others = \"policy\"".to_owned());
+        }
+        (!why.is_empty()).then(|| {
+            format!(
+                "actor_search = {} is not applied with {}: it is built for the fused backend's \
+                 dpg update with replayed others (set actor_search = 0 to silence this)",
+                self.actor_search,
+                why.join(" and ")
+            )
+        })
     }
 
     /// What of this configuration the fused backend does not support (`None`: it supports
@@ -340,31 +367,6 @@ impl TrainConfig {
                     self.actor_search
                 ),
             );
-        }
-        if self.actor_search > 0 {
-            let mut what = Vec::new();
-            if self.actor_update != ActorUpdate::Dpg {
-                what.push("actor_update = \"dpg\"");
-            }
-            if self.critic_arch != CriticArch::Mlp {
-                what.push("critic_arch = \"mlp\"");
-            }
-            if self.dpg_others != DpgOthers::Replay {
-                what.push("dpg_others = \"replay\"");
-            }
-            if self.backend == Backend::Candle {
-                what.push("backend = \"fused\" or \"auto\"");
-            }
-            if !what.is_empty() {
-                return bad(
-                    "actor_search",
-                    format!(
-                        "is built for the fused backend's deterministic update only: it needs {} \
-                         (or set actor_search = 0)",
-                        what.join(" and ")
-                    ),
-                );
-            }
         }
         if self.backend == Backend::Fused
             && let Some(what) = self.fused_unsupported()

@@ -484,6 +484,9 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
 
     let mut core = LearnerCore::new(cfg.clone(), n, dim)?;
     core.set_value_bounds(scenario.value_bounds());
+    if let Some(why) = cfg.actor_search_unused(core.trainer().backend()) {
+        notices.push(format!("note: {why}"));
+    }
     let mut resume = Resume::default();
     let mut first_seed = FIRST_TRAINING_SEED;
     if let Some(l) = &resumed {

@@ -76,14 +76,6 @@ impl CandleTrainer {
         device: Device,
     ) -> Result<Self, LearnerError> {
         cfg.validate()?;
-        if cfg.actor_search > 0 {
-            return Err(LearnerError::Config {
-                field: "actor_search".to_owned(),
-                reason: "is built for the fused backend (CPU) only; set actor_search = 0 for \
-                         the candle backend or a GPU"
-                    .to_owned(),
-            });
-        }
         let net = NetConfig {
             actor_hidden: cfg.actor_hidden,
             critic_hidden: cfg.critic_hidden,

@@ -1156,28 +1156,52 @@ mod tests {
     }
 
     #[test]
-    fn actor_search_is_refused_where_it_is_not_built() {
-        let on = |f: fn(&mut TrainConfig)| {
-            let mut c = TrainConfig {
-                actor_search: 3,
+    fn actor_search_range_and_where_it_is_not_applied() {
+        for k in [1, 34] {
+            let c = TrainConfig {
+                actor_search: k,
                 ..TrainConfig::default()
             };
-            f(&mut c);
-            c.validate()
-        };
-        assert!(on(|_| {}).is_ok());
-        type Edit = fn(&mut TrainConfig);
-        let cases: [(&str, Edit); 6] = [
-            ("dpg", |c| c.actor_update = ActorUpdate::Pg),
-            ("mlp", |c| c.critic_arch = maca_policy::CriticArch::Paper),
-            ("replay", |c| c.dpg_others = DpgOthers::Policy),
-            ("fused", |c| c.backend = Backend::Candle),
-            ("2..=33", |c| c.actor_search = 1),
-            ("2..=33", |c| c.actor_search = 34),
-        ];
-        for (what, f) in cases {
-            let e = on(f).unwrap_err().to_string();
-            assert!(e.contains("actor_search") && e.contains(what), "{e}");
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains("actor_search") && e.contains("2..=33"), "{e}");
         }
+        let on = TrainConfig {
+            actor_search: 5,
+            ..TrainConfig::default()
+        };
+        assert_eq!(on.actor_search_unused(Backend::Fused), None);
+        let say = |c: &TrainConfig, b| c.actor_search_unused(b).unwrap();
+        assert!(say(&on, Backend::Candle).contains("the candle backend"));
+        let pg = TrainConfig {
+            actor_update: ActorUpdate::Pg,
+            ..on.clone()
+        };
+        assert!(say(&pg, Backend::Candle).contains("candle backend and actor_update = \"pg\""));
+        let policy = TrainConfig {
+            dpg_others: DpgOthers::Policy,
+            ..on.clone()
+        };
+        assert!(say(&policy, Backend::Fused).contains("dpg_others"));
+        // Off: never a notice; candle and pg configurations validate with the search set.
+        let off = TrainConfig::default();
+        assert_eq!(off.actor_search_unused(Backend::Candle), None);
+        assert!(pg.validate().is_ok());
+        // The trainer built for a candle config does not search.
+        let candle = TrainConfig {
+            backend: Backend::Candle,
+            ..cfg()
+        };
+        assert!(
+            Trainer::new(
+                &TrainConfig {
+                    actor_search: 5,
+                    ..candle
+                },
+                N,
+                D,
+                Device::Cpu
+            )
+            .is_ok()
+        );
     }
 }
