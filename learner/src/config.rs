@@ -168,7 +168,11 @@ impl Default for TrainConfig {
             reward_scale: 1.0,
             pg_samples: 4,
             pg_normalize: true,
-            actor_search: 0,
+            // BENCHMARKS.md, "4U2O: searching the action": with 5 actions searched the 4U2O
+            // best policies failed in 9-13 % over four seeds (the default's 6-21 %), every seed
+            // learning the escape from two overlapping obstacles that a local gradient misses;
+            // 3U1O and 2U1O met their goals as before. 3 was cheaper and less steady (7-18 %).
+            actor_search: 5,
             backend: Backend::Auto,
         }
     }

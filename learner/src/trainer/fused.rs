@@ -676,6 +676,9 @@ mod tests {
             // Larger steps than the defaults, so 20 updates move the weights visibly.
             lr_actor: 1e-3,
             lr_critic: 1e-3,
+            // candle has no action search: the comparisons are of the textbook update (the
+            // search has its own tests below).
+            actor_search: 0,
             ..TrainConfig::default()
         }
     }
@@ -1183,7 +1186,10 @@ mod tests {
         };
         assert!(say(&policy, Backend::Fused).contains("dpg_others"));
         // Off: never a notice; candle and pg configurations validate with the search set.
-        let off = TrainConfig::default();
+        let off = TrainConfig {
+            actor_search: 0,
+            ..TrainConfig::default()
+        };
         assert_eq!(off.actor_search_unused(Backend::Candle), None);
         assert!(pg.validate().is_ok());
         // The trainer built for a candle config does not search.
