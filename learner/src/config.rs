@@ -169,9 +169,9 @@ impl Default for TrainConfig {
             pg_samples: 4,
             pg_normalize: true,
             // BENCHMARKS.md, "4U2O: searching the action": with 5 actions searched the 4U2O
-            // best policies failed in 9-13 % over four seeds (the default's 6-21 %), every seed
-            // learning the escape from two overlapping obstacles that a local gradient misses;
-            // 3U1O and 2U1O met their goals as before. 3 was cheaper and less steady (7-18 %).
+            // best policies failed in a median 12.5 % over six seeds (19 % without, five
+            // seeds), learning the escape from two overlapping obstacles that a local gradient
+            // misses on 4 of 6 seeds (1 of 5 without); 3U1O and 2U1O met their goals as before.
             actor_search: 5,
             backend: Backend::Auto,
         }
