@@ -138,36 +138,34 @@ fn spawn_metrics(
     }
     let exporter = Arc::new(crate::prom::Exporter::new());
     rt.spawn(crate::prom::serve(l, Arc::clone(&exporter)));
-    let (state, conn_stats) = (Arc::clone(state), Arc::clone(conn_stats));
-    let mut stop = Box::pin(signalled(state.shutdown.clone()));
-    rt.spawn(async move {
-        let mut tick = tokio::time::interval(Duration::from_secs(1));
-        loop {
-            tokio::select! {
-                _ = tick.tick() => {}
-                () = &mut stop => break,
-            }
-            exporter.update(&state.status(), &state.refusals.counts(), Some(&conn_stats));
-        }
+    let (s, conn_stats) = (Arc::clone(state), Arc::clone(conn_stats));
+    every_second(rt, state, move || {
+        exporter.update(&s.status(), &s.refusals.counts(), Some(&conn_stats));
     });
     tracing::info!(addr = %bound, "Prometheus metrics at http://{bound}/metrics");
     Ok(())
 }
 
-/// Workers that registered but never opened their policy stream are dropped after 10 s.
-fn spawn_reaper(rt: &tokio::runtime::Runtime, state: &Arc<State>) {
-    let state = Arc::clone(state);
+/// Runs `f` once a second on `rt` until `state`'s shutdown signal.
+fn every_second(rt: &tokio::runtime::Runtime, state: &State, mut f: impl FnMut() + Send + 'static) {
     let mut stop = Box::pin(signalled(state.shutdown.clone()));
     rt.spawn(async move {
         let mut tick = tokio::time::interval(Duration::from_secs(1));
         loop {
             tokio::select! {
-                _ = tick.tick() => {}
+                _ = tick.tick() => f(),
                 () = &mut stop => break,
             }
-            for id in state.silent_workers(Duration::from_secs(10)) {
-                state.drop_worker(id, "it never opened its policy stream");
-            }
+        }
+    });
+}
+
+/// Workers that registered but never opened their policy stream are dropped after 10 s.
+fn spawn_reaper(rt: &tokio::runtime::Runtime, state: &Arc<State>) {
+    let s = Arc::clone(state);
+    every_second(rt, state, move || {
+        for id in s.silent_workers(Duration::from_secs(10)) {
+            s.drop_worker(id, "it never opened its policy stream");
         }
     });
 }
