@@ -492,14 +492,7 @@ impl FusedTrainer {
             // Row i * b + s: sample s with agent i's action replaced by mu(o_{s,i}).
             DpgOthers::Replay => {
                 let h1 = ws.critic.h1_mut(cn, n * b);
-                for (r, row) in h1.chunks_exact_mut(h).enumerate() {
-                    let (i, s) = (r / b, r % b);
-                    let delta = mu[s * n + i] - act[s * n + i];
-                    let col = &cols[i * h..(i + 1) * h];
-                    for ((z, z0), w) in row.iter_mut().zip(&base[s * h..(s + 1) * h]).zip(col) {
-                        *z = (z0 + w * delta).max(0.0);
-                    }
-                }
+                one_slot_replaced(h1, base, cols, act, (n, b, h), |i, s| mu[s * n + i]);
                 n * b
             }
             // Row s: every agent's action replaced by mu.
@@ -554,19 +547,15 @@ impl FusedTrainer {
                 }
             }
         }
-        // Validation allows the search with the replayed others only (rows i * b + s).
+        // The search is built on the replayed-others rows (i * b + s); with `policy` others
+        // it is not applied (`TrainConfig::actor_search_unused` says so at the start).
         let share = if self.cfg.actor_search > 0 && self.cfg.dpg_others == DpgOthers::Replay {
             let k = self.cfg.actor_search;
             let rows_k = k * n * b;
             let h1 = ws.search.h1_mut(cn, rows_k);
-            for (r, row) in h1.chunks_exact_mut(h).enumerate() {
-                let (c, rest) = (r / (n * b), r % (n * b));
-                let (i, s) = (rest / b, rest % b);
-                let delta = grid_action(c, k) - act[s * n + i];
-                let col = &cols[i * h..(i + 1) * h];
-                for ((z, z0), w) in row.iter_mut().zip(&base[s * h..(s + 1) * h]).zip(col) {
-                    *z = (z0 + w * delta).max(0.0);
-                }
+            for (c, rows) in h1.chunks_exact_mut(n * b * h).enumerate() {
+                let a = grid_action(c, k);
+                one_slot_replaced(rows, base, cols, act, (n, b, h), |_, _| a);
             }
             cn.forward_from_h1(&self.critic, rows_k, &mut ws.search);
             grow(&mut ws.best_q, n * b);
@@ -598,6 +587,28 @@ impl FusedTrainer {
             &mut ws.deltas,
         );
         Ok((actor_l, saturated, share))
+    }
+}
+
+/// The critic's first hidden layer for `n * b` rows, row `i * b + s` being sample s with
+/// agent i's replayed action replaced by `action(i, s)`: the replayed pre-activations `base`
+/// (`[b, h]`) plus agent i's action column (`cols`, `[n, h]`) times the change, through ReLU.
+/// The action enters the first layer linearly, so no row needs a full first-layer pass.
+fn one_slot_replaced(
+    h1: &mut [f32],
+    base: &[f32],
+    cols: &[f32],
+    act: &[f32],
+    (n, b, h): (usize, usize, usize),
+    action: impl Fn(usize, usize) -> f32,
+) {
+    for (r, row) in h1.chunks_exact_mut(h).enumerate() {
+        let (i, s) = (r / b, r % b);
+        let delta = action(i, s) - act[s * n + i];
+        let col = &cols[i * h..(i + 1) * h];
+        for ((z, z0), w) in row.iter_mut().zip(&base[s * h..(s + 1) * h]).zip(col) {
+            *z = (z0 + w * delta).max(0.0);
+        }
     }
 }
 
