@@ -3,8 +3,11 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-pub(crate) use maca_learner::run::{ActorMode, Algo, Toggle, TrainFlags};
-pub(crate) use maca_learner::service::Transport;
+pub(crate) use maca_cli::flags::{Toggle, TrainFlags};
+use maca_cli::flags::{actor_update_parser, backend_parser, credit_parser};
+use maca_learner::{ActorUpdate, Backend};
+use maca_policy::Credit;
+pub(crate) use maca_transport::grpc::Transport;
 
 /// Train, evaluate and benchmark cooperative collision avoidance for UAV swarms (MACA).
 ///
@@ -242,8 +245,8 @@ pub(crate) struct ReproduceArgs {
     pub(crate) budget: Option<std::time::Duration>,
     /// Actor update of maca, coma, shapley and none: pg (the paper's score-function update,
     /// where credit assignment matters) or dpg.
-    #[arg(long, value_enum, default_value_t = ActorMode::Pg)]
-    pub(crate) actor_update: ActorMode,
+    #[arg(long, value_parser = actor_update_parser(), default_value = "pg")]
+    pub(crate) actor_update: ActorUpdate,
     /// Test episodes per evaluation (seeds 0..episodes-1; the paper uses 100).
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     pub(crate) episodes: u32,
@@ -273,7 +276,7 @@ pub(crate) struct StatusArgs {
     #[arg(long)]
     pub(crate) json: bool,
     #[command(flatten)]
-    pub(crate) security: maca_learner::auth::ClientFlags,
+    pub(crate) security: maca_transport::auth::ClientFlags,
 }
 
 #[derive(Debug, Args)]
@@ -420,8 +423,8 @@ pub(crate) struct BenchE2eArgs {
     #[arg(long, default_value = "3u1o")]
     pub(crate) scenario: String,
     /// Credit assignment.
-    #[arg(long, value_enum, default_value_t = Algo::Maca)]
-    pub(crate) algo: Algo,
+    #[arg(long, value_parser = credit_parser(), default_value = "maca")]
+    pub(crate) algo: Credit,
     /// Target failure rate.
     #[arg(long, default_value_t = 0.05)]
     pub(crate) target: f64,
@@ -451,15 +454,15 @@ pub(crate) struct BenchLearnerArgs {
     #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u32).range(1..=65_536))]
     pub(crate) batch: u32,
     /// Credit assignment.
-    #[arg(long, value_enum, default_value_t = Algo::Maca)]
-    pub(crate) algo: Algo,
+    #[arg(long, value_parser = credit_parser(), default_value = "maca")]
+    pub(crate) algo: Credit,
     /// Actor update mode.
-    #[arg(long, value_enum, default_value_t = ActorMode::Dpg)]
-    pub(crate) actor_update: ActorMode,
+    #[arg(long, value_parser = actor_update_parser(), default_value = "dpg")]
+    pub(crate) actor_update: ActorUpdate,
     /// Implementation of the updates: auto (fused where it supports the configuration, candle
     /// otherwise), fused or candle.
-    #[arg(long, value_enum, default_value_t = maca_learner::Backend::Auto)]
-    pub(crate) backend: maca_learner::Backend,
+    #[arg(long, value_parser = backend_parser(), default_value = "auto")]
+    pub(crate) backend: Backend,
     /// Timed updates (after 5 warm-up ones).
     #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub(crate) updates: u32,

@@ -214,12 +214,8 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
     let scenario = Scenario::resolve(&args.scenario)?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
     let cfg = TrainConfig {
-        credit: maca_policy::Credit::by_name(args.algo.name())
-            .ok_or_else(|| anyhow::anyhow!("unknown algo"))?,
-        actor_update: match args.actor_update {
-            crate::args::ActorMode::Pg => maca_learner::ActorUpdate::Pg,
-            crate::args::ActorMode::Dpg => maca_learner::ActorUpdate::Dpg,
-        },
+        credit: args.algo,
+        actor_update: args.actor_update,
         batch: args.batch as usize,
         replay_capacity: (args.batch as usize).max(20_000),
         limiter: maca_learner::limiter::LimiterConfig {
@@ -261,10 +257,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
         scenario: scenario.name.clone(),
         batch: args.batch,
         algo: args.algo.name(),
-        actor_update: match args.actor_update {
-            crate::args::ActorMode::Pg => "pg",
-            crate::args::ActorMode::Dpg => "dpg",
-        },
+        actor_update: args.actor_update.name(),
         backend: trainer.backend().name(),
         tensor_threads: std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
         profile: if cfg!(debug_assertions) {

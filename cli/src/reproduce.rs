@@ -30,7 +30,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::ValueEnum;
-use maca_learner::run::{ActorMode, Algo, TrainFlags};
+use maca_learner::ActorUpdate;
+use maca_policy::Credit;
 use maca_sim::Scenario;
 use maca_sim::e2coop::{self, E2Coop, E2CoopConfig, Preset};
 use maca_sim::metrics::EvalReport;
@@ -74,13 +75,13 @@ impl Method {
     }
 
     /// Credit and actor update of a learned method (`None` for E2Coop).
-    fn training(self, update: ActorMode) -> Option<(Algo, ActorMode)> {
+    fn training(self, update: ActorUpdate) -> Option<(Credit, ActorUpdate)> {
         match self {
-            Method::Maca => Some((Algo::Maca, update)),
-            Method::Coma => Some((Algo::Coma, update)),
-            Method::Shapley => Some((Algo::Shapley, update)),
-            Method::None => Some((Algo::None, update)),
-            Method::Dpg => Some((Algo::Maca, ActorMode::Dpg)),
+            Method::Maca => Some((Credit::Maca, update)),
+            Method::Coma => Some((Credit::COMA, update)),
+            Method::Shapley => Some((Credit::SHAPLEY, update)),
+            Method::None => Some((Credit::None, update)),
+            Method::Dpg => Some((Credit::Maca, ActorUpdate::Dpg)),
             Method::E2coop => None,
         }
     }
@@ -241,10 +242,7 @@ fn settings(args: &ReproduceArgs) -> Result<(Settings, Vec<Scenario>)> {
             bail!("--scenarios names {s} twice");
         }
     }
-    let actor_update = match args.actor_update {
-        ActorMode::Pg => "pg",
-        ActorMode::Dpg => "dpg",
-    };
+    let actor_update = args.actor_update.name();
     Ok((
         Settings {
             scenarios: args.scenarios.clone(),
@@ -322,7 +320,7 @@ fn train_cell(
     dir: &Path,
     scenario: &str,
     method: Method,
-    (algo, update): (Algo, ActorMode),
+    (algo, update): (Credit, ActorUpdate),
     seed: u64,
     (budget, episodes): (Duration, u32),
     stop: &Arc<AtomicBool>,
@@ -335,7 +333,7 @@ fn train_cell(
     if let Some(parent) = dir.parent() {
         fs::create_dir_all(parent)?;
     }
-    let flags = TrainFlags {
+    let flags = crate::args::TrainFlags {
         actor_update: Some(update),
         time_limit: Some(budget),
         // At least 5 validation points in a short (--quick) budget.

@@ -12,14 +12,14 @@ use std::time::Duration;
 
 use anyhow::{Result, anyhow};
 use maca_learner::driver::{Driver, EpisodeSummary, Experience, FinalReport, StopReason, Summary};
-use maca_learner::run::{Prepared, prepare};
+use maca_learner::run::{Prepared, RunRequest, prepare};
 use maca_learner::{PolicySnapshot, TrainConfig, TransitionChunk};
-use maca_policy::{NetConfig, PlainActor, weights};
+use maca_policy::{Credit, NetConfig, PlainActor, weights};
 use maca_sim::Scenario;
 use maca_worker::acting::Acting;
 use serde::Serialize;
 
-use crate::args::{Algo, TrainArgs, TrainFlags, Transport};
+use crate::args::{TrainArgs, TrainFlags, Transport};
 
 /// The newest actor, shared with the acting thread.
 #[derive(Debug)]
@@ -151,7 +151,7 @@ pub(crate) fn run_one(
     stop: &Arc<AtomicBool>,
     print: bool,
 ) -> Result<SeedResult> {
-    let mut prepared = prepare(flags)?;
+    let mut prepared = prepare(&flags.request())?;
     for n in prepared.notices.drain(..) {
         eprintln!("{n}");
     }
@@ -578,34 +578,15 @@ struct E2eReport {
 /// The flags of a quiet in-process run with `maca train`'s defaults (no time or step limit,
 /// no config file, 100 test episodes), for the commands that train themselves (`maca bench
 /// e2e`, `maca reproduce`); `MACA_*` variables do not apply.
-pub(crate) fn quiet_flags(scenario: &str, algo: Algo, seed: u64, out: &Path) -> TrainFlags {
-    TrainFlags {
+pub(crate) fn quiet_flags(scenario: &str, credit: Credit, seed: u64, out: &Path) -> TrainFlags {
+    let req = RunRequest {
         scenario: Some(scenario.to_owned()),
-        algo: Some(algo),
-        actor_update: None,
-        time_limit: None,
-        steps: None,
-        stop_at_failure: None,
+        credit: Some(credit),
         out: Some(out.to_path_buf()),
-        resume: false,
-        resume_if_any: false,
         seed: Some(seed),
-        envs: 16,
-        eas: None,
-        config: None,
-        samples_per_insert: None,
-        batch: None,
-        lr_actor: None,
-        lr_critic: None,
-        n_step: None,
-        replay_capacity: None,
-        backend: None,
-        eval_every: Duration::from_secs(15),
-        checkpoint_every: Duration::from_secs(60),
-        test_episodes: 100,
-        quiet: true,
-        json: false,
-    }
+        ..RunRequest::default()
+    };
+    TrainFlags::from_request(req, true)
 }
 
 /// `maca bench e2e`: a `maca train` run with its defaults that stops at the target.
@@ -634,8 +615,23 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
         seeds: Vec::new(),
     })?;
     let csv = fs::read_to_string(out.join("metrics.csv"))?;
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| anyhow::anyhow!("metrics.csv has no column '{name}'"))
+    };
+    let (wall, steps, updates, failure, ret) = (
+        column("wall_s")?,
+        column("env_steps")?,
+        column("updates")?,
+        column("eval_failure_rate")?,
+        column("eval_return")?,
+    );
     let mut curve = Vec::new();
-    for line in csv.lines().skip(1) {
+    for line in lines {
         let f: Vec<&str> = line.split(',').collect();
         let num = |k: usize| {
             f.get(k)
@@ -643,11 +639,11 @@ pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
                 .unwrap_or(f64::NAN)
         };
         curve.push(CurvePoint {
-            wall_s: num(0),
-            env_steps: num(1) as u64,
-            updates: num(3) as u64,
-            eval_failure_rate: num(7),
-            eval_return: num(8),
+            wall_s: num(wall),
+            env_steps: num(steps) as u64,
+            updates: num(updates) as u64,
+            eval_failure_rate: num(failure),
+            eval_return: num(ret),
         });
     }
     let hit = curve.iter().find(|p| p.eval_failure_rate <= args.target);

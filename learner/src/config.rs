@@ -21,7 +21,7 @@ pub enum DpgOthers {
 }
 
 /// Which implementation computes the updates (the same maths; see `learner/src/trainer`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Backend {
     /// `fused` when it supports the configuration (`critic_arch = "mlp"`, `actor_update =
@@ -41,6 +41,27 @@ impl Backend {
             Backend::Auto => "auto",
             Backend::Fused => "fused",
             Backend::Candle => "candle",
+        }
+    }
+
+    /// Every name, as configs and flags write them.
+    pub const NAMES: [&'static str; 3] = ["auto", "fused", "candle"];
+}
+
+impl std::fmt::Display for Backend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Backend {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "auto" => Ok(Backend::Auto),
+            "fused" => Ok(Backend::Fused),
+            "candle" => Ok(Backend::Candle),
+            _ => Err(format!("unknown backend '{s}': auto, fused or candle")),
         }
     }
 }

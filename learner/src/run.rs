@@ -1,6 +1,6 @@
-//! A training run's flags and directory, shared by `maca train` and the `learner` service.
+//! A training run's request and directory, shared by `maca train` and the `learner` service.
 //!
-//! [`TrainFlags`] are the clap flags both take; [`prepare`] resolves them into a
+//! [`RunRequest`] is what both front ends' flags say; [`prepare`] resolves it into a
 //! [`Prepared`] run: the scenario and [`TrainConfig`] (from the flags, a `--config` TOML, or
 //! the checkpoint on `--resume`), `runs/NAME/config.toml` written, and a core restored from
 //! the newest valid checkpoint when resuming.
@@ -9,7 +9,6 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use clap::{Args, ValueEnum};
 use maca_policy::{Credit, NetConfig};
 use maca_sim::Scenario;
 use serde::{Deserialize, Serialize};
@@ -20,162 +19,99 @@ use crate::core::LearnerCore;
 use crate::driver::{DriverOptions, FIRST_TRAINING_SEED, Resume, net_config};
 use crate::error::LearnerError;
 
-/// A switch written `on` or `off`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Toggle {
-    /// Enabled.
-    On,
-    /// Disabled.
-    Off,
-}
-
-impl Toggle {
-    /// Whether it is `on`.
-    pub fn is_on(self) -> bool {
-        self == Toggle::On
-    }
-}
-
-/// The actor update mode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ActorMode {
-    /// Score function with fresh Gaussian joint actions (paper Eq. 3).
-    Pg,
-    /// Deterministic gradient through the critic (the authors' code).
-    Dpg,
-}
-
-/// Credit assignment.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Algo {
-    /// MACA's null-agent counterfactual baseline.
-    Maca,
-    /// COMA's sampled baseline (K = 10).
-    Coma,
-    /// Shapley values (exact for N <= 6).
-    Shapley,
-    /// No baseline (control).
-    None,
-}
-
-impl Algo {
-    /// The name on the command line and in reports.
-    pub fn name(self) -> &'static str {
-        match self {
-            Algo::Maca => "maca",
-            Algo::Coma => "coma",
-            Algo::Shapley => "shapley",
-            Algo::None => "none",
-        }
-    }
-}
-
-/// Flags of a training run (`maca train`, `learner`).
-#[derive(Debug, Clone, Args)]
-pub struct TrainFlags {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file [default: 3u1o; with
-    /// --resume, the checkpoint's].
-    #[arg(long, env = "MACA_SCENARIO")]
+/// What a training run is asked to do: the front ends' flags (`maca train`, `learner`), parsed.
+///
+/// `None` means "not given": the `--config` file's value, the checkpoint's on a resume, else
+/// [`TrainConfig::default()`]. [`RunRequest::default()`] is a run with no flags.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunRequest {
+    /// Scenario name (`<N>u<M>o`) or path to a TOML scenario file.
     pub scenario: Option<String>,
-    /// Credit assignment [default: maca; with --resume, the checkpoint's].
-    #[arg(long, value_enum, env = "MACA_ALGO")]
-    pub algo: Option<Algo>,
-    /// Actor update: dpg (deterministic gradient through the critic, TD3/MADDPG) or pg (the
-    /// paper's score-function update, where the credit method matters) [default: dpg, chosen
-    /// by measurement (BENCHMARKS.md); with --resume, the checkpoint's].
-    #[arg(long, value_enum, env = "MACA_ACTOR_UPDATE")]
-    pub actor_update: Option<ActorMode>,
-    /// Stop after this much wall time (e.g. 90s, 5m, 1h). Without --time-limit, --steps or
-    /// --stop-at-failure, training runs until Ctrl-C (which still writes the final checkpoint
-    /// and test).
-    #[arg(long, value_parser = humantime::parse_duration, env = "MACA_TIME_LIMIT")]
+    /// Credit assignment.
+    pub credit: Option<Credit>,
+    /// Actor update.
+    pub actor_update: Option<ActorUpdate>,
+    /// Stop after this much wall time.
     pub time_limit: Option<Duration>,
     /// Stop after this many environment (swarm) steps.
-    #[arg(long, env = "MACA_STEPS")]
     pub steps: Option<u64>,
-    /// Stop as soon as the periodic validation's failure rate (the share of its 100 episodes
-    /// that end in a collision) is at most this, e.g. 0.05. Also the "target failure rate" of
-    /// the report [default target: 0.05; no early stop].
-    #[arg(long, env = "MACA_STOP_AT_FAILURE")]
+    /// Stop once the validation failure rate is at most this (a fraction in [0, 1]).
     pub stop_at_failure: Option<f64>,
-    /// Run directory [default: runs/SCENARIO-ALGO-UNIXTIME].
-    #[arg(long, env = "MACA_OUT")]
+    /// Run directory [default: `runs/SCENARIO-ALGO-UNIXTIME`].
     pub out: Option<PathBuf>,
-    /// Continue from the newest checkpoint in --out (scenario, algorithm and hyper-parameters
-    /// come from it).
-    #[arg(long, requires = "out", env = "MACA_RESUME")]
+    /// Continue from the newest checkpoint in `out`.
     pub resume: bool,
-    /// Continue when --out holds a checkpoint, start a new run when it holds none: what a
-    /// service restarted by its supervisor (compose, Swarm, Kubernetes) wants.
-    #[arg(
-        long,
-        requires = "out",
-        conflicts_with = "resume",
-        env = "MACA_RESUME_IF_ANY"
-    )]
+    /// Continue when `out` holds a checkpoint, start a new run otherwise.
     pub resume_if_any: bool,
-    /// Master seed (networks, sampling, environment seeds); recorded in config.toml
-    /// [default: the --config file's or the checkpoint's seed, else 0].
-    #[arg(long, env = "MACA_SEED")]
+    /// Master seed.
     pub seed: Option<u64>,
-    /// Environments stepped together by each acting loop (in-process, or per local worker).
-    #[arg(long, default_value_t = 16, env = "MACA_ENVS",
-          value_parser = clap::value_parser!(u32).range(1..=4096))]
+    /// Environments stepped together by each acting loop.
     pub envs: u32,
-    /// Filter actions with EAS during training [default: off, chosen by measurement; the final
-    /// test runs with and without EAS either way].
-    #[arg(long, value_enum, env = "MACA_EAS")]
-    pub eas: Option<Toggle>,
-    /// TOML file with training hyper-parameters: the fields of examples/train.toml, or a run's
-    /// own runs/NAME/config.toml (its scenario too, unless --scenario is given). Flags override
-    /// the file.
-    #[arg(long, env = "MACA_CONFIG")]
+    /// Whether EAS filters the actions during training.
+    pub eas: Option<bool>,
+    /// A `--config` TOML file.
     pub config: Option<PathBuf>,
-    /// Transitions sampled per transition inserted (replay ratio) [default: 8].
-    #[arg(long, env = "MACA_SAMPLES_PER_INSERT")]
+    /// Replay ratio.
     pub samples_per_insert: Option<f64>,
-    /// Transitions per update [default: 64].
-    #[arg(long, env = "MACA_BATCH")]
+    /// Transitions per update.
     pub batch: Option<usize>,
-    /// Actor learning rate (Adam) [default: 1e-4].
-    #[arg(long, env = "MACA_LR_ACTOR")]
+    /// Actor learning rate.
     pub lr_actor: Option<f64>,
-    /// Critic learning rate (Adam) [default: 3e-4].
-    #[arg(long, env = "MACA_LR_CRITIC")]
+    /// Critic learning rate.
     pub lr_critic: Option<f64>,
-    /// Steps of the return in the critic's TD target (1 = one-step TD; cut at episode ends)
-    /// [default: 1].
-    #[arg(long, env = "MACA_N_STEP")]
+    /// Steps of the TD target's return.
     pub n_step: Option<usize>,
-    /// Replay capacity in transitions (FIFO; about 1 KB per transition of 3 UAVs) [default:
-    /// 1000000].
-    #[arg(long, env = "MACA_REPLAY_CAPACITY")]
+    /// Replay capacity in transitions.
     pub replay_capacity: Option<usize>,
-    /// Implementation of the updates: auto (fused where it supports the configuration:
-    /// critic_arch mlp and actor_update dpg; candle otherwise), fused or candle (the same
-    /// maths) [default: auto; with --resume, the checkpoint's].
-    #[arg(long, value_enum, env = "MACA_BACKEND")]
+    /// Implementation of the updates.
     pub backend: Option<Backend>,
-    /// Seconds between periodic evaluations (100 seeded episodes, greedy, no EAS).
-    #[arg(long, default_value = "15s", value_parser = humantime::parse_duration,
-          env = "MACA_EVAL_EVERY")]
+    /// Time between periodic evaluations.
     pub eval_every: Duration,
-    /// Seconds between checkpoints.
-    #[arg(long, default_value = "60s", value_parser = humantime::parse_duration,
-          env = "MACA_CHECKPOINT_EVERY")]
+    /// Time between checkpoints.
     pub checkpoint_every: Duration,
-    /// Episodes of the final test of the best and the last policy (seeds 0..N-1, never
-    /// trained or validated on; the paper's tables use 100).
-    #[arg(long, default_value_t = 100, env = "MACA_TEST_EPISODES",
-          value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    /// Episodes of the final test.
     pub test_episodes: u32,
-    /// No progress bar: one line per evaluation instead (elapsed, ETA, steps, updates,
-    /// validation failure and return), as when stderr is not a terminal.
-    #[arg(long, env = "MACA_QUIET")]
-    pub quiet: bool,
-    /// Print the final eval JSON on stdout.
-    #[arg(long)]
-    pub json: bool,
+}
+
+impl RunRequest {
+    /// Environments per acting loop when not given.
+    pub const ENVS: u32 = 16;
+    /// Time between evaluations when not given.
+    pub const EVAL_EVERY: Duration = Duration::from_secs(15);
+    /// Time between checkpoints when not given.
+    pub const CHECKPOINT_EVERY: Duration = Duration::from_secs(60);
+    /// Final test episodes when not given (the paper's tables use 100).
+    pub const TEST_EPISODES: u32 = 100;
+}
+
+impl Default for RunRequest {
+    fn default() -> Self {
+        RunRequest {
+            scenario: None,
+            credit: None,
+            actor_update: None,
+            time_limit: None,
+            steps: None,
+            stop_at_failure: None,
+            out: None,
+            resume: false,
+            resume_if_any: false,
+            seed: None,
+            envs: Self::ENVS,
+            eas: None,
+            config: None,
+            samples_per_insert: None,
+            batch: None,
+            lr_actor: None,
+            lr_critic: None,
+            n_step: None,
+            replay_capacity: None,
+            backend: None,
+            eval_every: Self::EVAL_EVERY,
+            checkpoint_every: Self::CHECKPOINT_EVERY,
+            test_episodes: Self::TEST_EPISODES,
+        }
+    }
 }
 
 /// What `config.toml` of a run holds.
@@ -290,22 +226,19 @@ pub fn read_config_file(path: &Path) -> Result<(TrainConfig, Option<Scenario>), 
 /// The training configuration: `base` (a checkpoint's or the `--config` file's) or the
 /// defaults, with the flags applied on top.
 pub fn build_config(
-    flags: &TrainFlags,
+    flags: &RunRequest,
     base: Option<TrainConfig>,
 ) -> Result<TrainConfig, LearnerError> {
     // TrainConfig's defaults are the measured ones (BENCHMARKS.md, "Training defaults").
     let mut cfg = base.unwrap_or_default();
-    if let Some(a) = flags.algo {
-        cfg.credit = Credit::by_name(a.name()).unwrap_or(Credit::Maca);
+    if let Some(c) = flags.credit {
+        cfg.credit = c;
     }
     if let Some(m) = flags.actor_update {
-        cfg.actor_update = match m {
-            ActorMode::Pg => ActorUpdate::Pg,
-            ActorMode::Dpg => ActorUpdate::Dpg,
-        };
+        cfg.actor_update = m;
     }
     if let Some(e) = flags.eas {
-        cfg.eas_in_training = e.is_on();
+        cfg.eas_in_training = e;
     }
     if let Some(v) = flags.samples_per_insert {
         cfg.limiter.samples_per_insert = v;
@@ -370,7 +303,7 @@ impl std::fmt::Debug for Prepared {
 
 /// Resolves the flags into a run: refuses an existing run without `--resume`, and on
 /// `--resume` takes scenario and hyper-parameters from the newest valid checkpoint.
-pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
+pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     if let Some(f) = flags.stop_at_failure
         && !(0.0..=1.0).contains(&f)
     {
@@ -391,7 +324,7 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
                 .map(|d| d.as_secs())
                 .unwrap_or(0);
             let name = scenario_arg.as_ref().map_or("3u1o", |s| s.name.as_str());
-            let algo = flags.algo.map_or("maca", |a| a.name());
+            let algo = flags.credit.map_or("maca", |c| c.name());
             PathBuf::from("runs").join(format!("{name}-{algo}-{stamp}"))
         }
     };
@@ -537,53 +470,8 @@ pub fn prepare(flags: &TrainFlags) -> Result<Prepared, LearnerError> {
 
 #[cfg(test)]
 mod tests {
-    use super::{TrainFlags, default_run_id, read_config_file};
+    use super::{default_run_id, read_config_file};
     use crate::config::TrainConfig;
-
-    #[derive(clap::Parser)]
-    struct Wrap {
-        #[command(flatten)]
-        flags: TrainFlags,
-    }
-
-    /// The defaults that `--help` names by hand are `TrainConfig::default()`'s.
-    #[test]
-    fn the_defaults_named_in_help_are_the_real_ones() {
-        use clap::CommandFactory;
-        let d = TrainConfig::default();
-        let cmd = Wrap::command();
-        let help = |id: &str| {
-            cmd.get_arguments()
-                .find(|a| a.get_id() == id)
-                .and_then(|a| a.get_help())
-                .map(|h| h.to_string().replace('\n', " "))
-                .unwrap_or_default()
-        };
-        let want = [
-            ("batch", format!("[default: {}]", d.batch)),
-            ("lr_actor", format!("[default: {:e}]", d.lr_actor)),
-            ("lr_critic", format!("[default: {:e}]", d.lr_critic)),
-            (
-                "samples_per_insert",
-                format!("[default: {}]", d.limiter.samples_per_insert),
-            ),
-            ("n_step", format!("[default: {}]", d.n_step)),
-            (
-                "replay_capacity",
-                format!("[default: {}]", d.replay_capacity),
-            ),
-            (
-                "eas",
-                format!("[default: {}", if d.eas_in_training { "on" } else { "off" }),
-            ),
-            ("actor_update", "[default: dpg".to_owned()),
-        ];
-        assert_eq!(d.actor_update, crate::config::ActorUpdate::Dpg);
-        for (id, text) in want {
-            let h = help(id);
-            assert!(h.contains(&text), "--{id}: help '{h}' lacks '{text}'");
-        }
-    }
 
     /// `--config` takes examples/train.toml (every default) and a run's own config.toml.
     #[test]

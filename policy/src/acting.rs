@@ -21,6 +21,36 @@ pub enum ActorUpdate {
     Dpg,
 }
 
+impl ActorUpdate {
+    /// Both names, as configs and flags write them.
+    pub const NAMES: [&'static str; 2] = ["pg", "dpg"];
+
+    /// The name in configs, flags and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            ActorUpdate::Pg => "pg",
+            ActorUpdate::Dpg => "dpg",
+        }
+    }
+}
+
+impl std::fmt::Display for ActorUpdate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for ActorUpdate {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "pg" => Ok(ActorUpdate::Pg),
+            "dpg" => Ok(ActorUpdate::Dpg),
+            _ => Err(format!("unknown actor update '{s}': pg or dpg")),
+        }
+    }
+}
+
 /// How the acting side explores.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -66,15 +66,20 @@ pub enum Credit {
 }
 
 impl Credit {
+    /// COMA with its defaults: K = 10 samples of sigma 0.1 around the taken action.
+    pub const COMA: Credit = Credit::Coma { k: 10, sigma: 0.1 };
+    /// Shapley values with their defaults: exact up to 6 agents, 16 coalitions per agent above.
+    pub const SHAPLEY: Credit = Credit::Shapley {
+        exact_max_n: 6,
+        samples: 16,
+    };
+
     /// The defaults (docs/model.md, Credit assignment) for the method called `name` (`maca`, `coma`, `shapley`, `none`).
     pub fn by_name(name: &str) -> Option<Self> {
         match name {
             "maca" => Some(Credit::Maca),
-            "coma" => Some(Credit::Coma { k: 10, sigma: 0.1 }),
-            "shapley" => Some(Credit::Shapley {
-                exact_max_n: 6,
-                samples: 16,
-            }),
+            "coma" => Some(Credit::COMA),
+            "shapley" => Some(Credit::SHAPLEY),
             "none" => Some(Credit::None),
             _ => None,
         }
@@ -88,6 +93,28 @@ impl Credit {
             Credit::Shapley { .. } => "shapley",
             Credit::None => "none",
         }
+    }
+
+    /// Every method's name, in the order of the command line's list.
+    pub const NAMES: [&'static str; 4] = ["maca", "coma", "shapley", "none"];
+}
+
+impl std::fmt::Display for Credit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// `maca`, `coma`, `shapley` or `none`, each with its default parameters.
+impl std::str::FromStr for Credit {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        Credit::by_name(s).ok_or_else(|| {
+            format!(
+                "unknown credit assignment '{s}': one of {}",
+                Credit::NAMES.join(", ")
+            )
+        })
     }
 }
 

@@ -223,22 +223,29 @@ impl ServerTls {
 }
 
 /// The security flags of every client (`rollout-worker`, `maca status`).
-#[derive(Debug, Clone, Default, clap::Args)]
+#[derive(Debug, Clone, Default)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct ClientFlags {
     /// File holding the run's token (the learner's --token-file).
-    #[arg(long, env = "MACA_TOKEN_FILE")]
+    #[cfg_attr(feature = "clap", arg(long, env = "MACA_TOKEN_FILE"))]
     pub token_file: Option<PathBuf>,
     /// CA (PEM) that signed the learner's TLS certificate; use an https:// learner URL.
-    #[arg(long, env = "MACA_TLS_CA")]
+    #[cfg_attr(feature = "clap", arg(long, env = "MACA_TLS_CA"))]
     pub tls_ca: Option<PathBuf>,
     /// This client's certificate (PEM), for a learner that requires client certificates.
-    #[arg(long, env = "MACA_TLS_CERT", requires = "tls_key")]
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "MACA_TLS_CERT", requires = "tls_key")
+    )]
     pub tls_cert: Option<PathBuf>,
     /// The key (PEM) of --tls-cert.
-    #[arg(long, env = "MACA_TLS_KEY", requires = "tls_cert")]
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "MACA_TLS_KEY", requires = "tls_cert")
+    )]
     pub tls_key: Option<PathBuf>,
     /// Name the learner's certificate must carry [default: the host of the URL].
-    #[arg(long, env = "MACA_TLS_DOMAIN")]
+    #[cfg_attr(feature = "clap", arg(long, env = "MACA_TLS_DOMAIN"))]
     pub tls_domain: Option<String>,
 }
 

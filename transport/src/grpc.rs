@@ -4,7 +4,6 @@
 
 use std::time::Duration;
 
-use clap::ValueEnum;
 use maca_proto::v1 as pb;
 use maca_sim::ObsLayout;
 
@@ -59,7 +58,8 @@ pub fn endpoint(url: &str) -> Result<tonic::transport::Endpoint, tonic::transpor
 }
 
 /// What carries experience and weights between learner and workers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Transport {
     /// iceoryx2 shared memory (same host).
     Shm,

@@ -12,8 +12,10 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Parser;
-use maca_learner::run::{TrainFlags, prepare};
-use maca_learner::service::{ServiceOptions, Transport, serve};
+use maca_cli::flags::TrainFlags;
+use maca_learner::run::prepare;
+use maca_learner::service::{ServiceOptions, serve};
+use maca_transport::grpc::Transport;
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -84,11 +86,9 @@ fn main() -> Result<()> {
     }
     maca_learner::process::init_logging("info");
     let args = Args::parse();
-    let mut flags = args.flags.clone();
-    // A service has no terminal to draw a bar on.
-    flags.quiet = true;
-    // Each evaluation is an info event in the service's log (prepare's default sink).
-    let prepared = prepare(&flags)?;
+    // Each evaluation is an info event in the service's log (prepare's default sink): a
+    // service has no terminal to draw a bar on, so --quiet changes nothing here.
+    let prepared = prepare(&args.flags.request())?;
     for n in &prepared.notices {
         tracing::info!("{n}");
     }

@@ -1,0 +1,10 @@
+//! `maca-cli`: the front end. Its binaries are `maca` (train, evaluate, roll out, plot,
+//! benchmark, reproduce) and `learner` (the learner service on a machine of its own); the
+//! library holds what both read from the command line, the flags of a training run
+//! ([`flags`]).
+//!
+//! This is the only crate with clap, indicatif or terminal output in it: the libraries below
+//! (`maca-learner`, `maca-worker`, `maca-transport`, `maca-policy`, `maca-sim`) take typed
+//! requests and report through return values, sinks and `tracing`.
+
+pub mod flags;
