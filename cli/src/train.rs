@@ -5,52 +5,21 @@
 
 use std::fs;
 use std::path::Path;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{SyncSender, sync_channel};
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Result, anyhow};
 use maca_learner::driver::{Driver, EpisodeSummary, Experience, FinalReport, StopReason, Summary};
 use maca_learner::run::{Prepared, RunRequest, prepare};
 use maca_learner::{PolicySnapshot, TrainConfig, TransitionChunk};
-use maca_policy::{Credit, NetConfig, PlainActor, weights};
+use maca_policy::{Credit, NetConfig};
 use maca_sim::Scenario;
-use maca_worker::acting::Acting;
+use maca_worker::acting::{Acted, Acting, ActingSink, LatestActor, act_until_stopped};
 use serde::Serialize;
 
 use crate::args::{TrainArgs, TrainFlags, Transport};
-
-/// The newest actor, shared with the acting thread.
-#[derive(Debug)]
-struct SharedPolicy {
-    version: AtomicU64,
-    actor: Mutex<Arc<PlainActor>>,
-}
-
-impl SharedPolicy {
-    /// Starts from the safetensors actor `bytes` of policy `version`.
-    fn new(net: &NetConfig, bytes: &[u8], version: u64) -> Result<Self> {
-        Ok(Self {
-            version: AtomicU64::new(version),
-            actor: Mutex::new(Arc::new(weights::plain_actor_from_bytes(net, bytes)?)),
-        })
-    }
-
-    /// Replaces the actor with a published one (logged and kept as it was if it does not
-    /// load).
-    fn publish(&self, net: &NetConfig, bytes: &[u8], version: u64) {
-        match weights::plain_actor_from_bytes(net, bytes) {
-            Ok(actor) => {
-                if let Ok(mut g) = self.actor.lock() {
-                    *g = Arc::new(actor);
-                }
-                self.version.store(version, Ordering::Release);
-            }
-            Err(e) => tracing::error!("could not load the published actor: {e}"),
-        }
-    }
-}
 
 /// Everything the acting thread owns.
 struct ActingThread {
@@ -60,7 +29,7 @@ struct ActingThread {
     first_seed: u64,
     /// Environment steps of the run so far (exploration schedule).
     first_steps: u64,
-    policy: Arc<SharedPolicy>,
+    policy: Arc<LatestActor>,
     /// Seed of the pool's next episode (for checkpoints).
     next_seed: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
@@ -74,30 +43,25 @@ fn spawn_acting(a: ActingThread) -> std::io::Result<std::thread::JoinHandle<Resu
         .spawn(move || acting_loop(a))
 }
 
-fn acting_loop(a: ActingThread) -> Result<()> {
-    let ActingThread {
-        scenario,
-        cfg,
-        envs,
-        first_seed,
-        first_steps,
-        policy,
-        next_seed,
-        stop,
-        tx,
-    } = a;
-    let mut acting = Acting::new(scenario, (&cfg).into(), envs, first_seed)?;
-    let mut version = u64::MAX;
-    let mut actor = Arc::clone(&*policy.actor.lock().map_err(|_| anyhow!("poisoned"))?);
-    let mut steps = first_steps;
-    while !stop.load(Ordering::Relaxed) {
-        let v = policy.version.load(Ordering::Acquire);
-        if v != version {
-            actor = Arc::clone(&*policy.actor.lock().map_err(|_| anyhow!("poisoned"))?);
-            version = v;
-        }
-        let a = acting.step(&actor, steps)?;
-        let experience = Experience {
+/// The in-process side of the acting loop: every pool step straight to the driver (nothing
+/// encoded), and the pool's next episode seed for the checkpoints.
+struct DriverSink {
+    pending: Option<Experience>,
+    steps: u64,
+    envs: u64,
+    next_seed: Arc<AtomicU64>,
+    tx: SyncSender<Experience>,
+}
+
+impl ActingSink for DriverSink {
+    type Error = maca_sim::SimError;
+
+    fn run_env_steps(&self) -> u64 {
+        self.steps
+    }
+
+    fn step(&mut self, a: &Acted<'_>, version: u64) -> Result<(), Self::Error> {
+        self.pending = Some(Experience {
             chunk: TransitionChunk::from_pool_step(
                 0,
                 version,
@@ -107,14 +71,50 @@ fn acting_loop(a: ActingThread) -> Result<()> {
                 &a.step,
             ),
             episodes: a.step.finished.iter().map(EpisodeSummary::from).collect(),
-        };
-        steps += envs as u64;
-        next_seed.store(acting.pool().next_seed(), Ordering::Relaxed);
-        if tx.send(experience).is_err() {
-            break;
-        }
+        });
+        self.steps += self.envs;
+        Ok(())
     }
+
+    fn segment_end(
+        &mut self,
+        _version: u64,
+        pool: &maca_sim::EnvPool,
+    ) -> Result<bool, Self::Error> {
+        self.next_seed.store(pool.next_seed(), Ordering::Relaxed);
+        Ok(match self.pending.take() {
+            Some(e) => self.tx.send(e).is_ok(),
+            None => true,
+        })
+    }
+}
+
+fn acting_loop(a: ActingThread) -> Result<()> {
+    let mut acting = Acting::new(a.scenario, (&a.cfg).into(), a.envs, a.first_seed)?;
+    let mut sink = DriverSink {
+        pending: None,
+        steps: a.first_steps,
+        envs: a.envs as u64,
+        next_seed: a.next_seed,
+        tx: a.tx,
+    };
+    // One pool step per segment: the driver sees every step as it happens.
+    act_until_stopped(&mut acting, &a.policy, 1, &a.stop, &mut sink)?;
     Ok(())
+}
+
+/// The newest actor of `snapshot`'s safetensors bytes.
+fn latest_actor(net: &NetConfig, bytes: &[u8], version: u64) -> Result<Arc<LatestActor>> {
+    let actor = LatestActor::empty();
+    actor.load(net, bytes, version)?;
+    Ok(Arc::new(actor))
+}
+
+/// Replaces the actor with a published one (logged and kept as it was if it does not load).
+fn publish(actor: &LatestActor, net: &NetConfig, bytes: &[u8], version: u64) {
+    if let Err(e) = actor.load(net, bytes, version) {
+        tracing::error!("could not load the published actor: {e}");
+    }
 }
 
 /// One finished run, as `--seeds` summarises it.
@@ -376,12 +376,12 @@ fn in_process(
     } = p;
     opts.stop_when_disconnected = true;
     let snap = core.snapshot()?;
-    let shared = Arc::new(SharedPolicy::new(&net, &snap.actor, snap.version)?);
+    let shared = latest_actor(&net, &snap.actor, snap.version)?;
     let next_seed = Arc::new(AtomicU64::new(first_seed));
     let publish = {
         let (shared, net) = (Arc::clone(&shared), net);
         Box::new(move |s: &PolicySnapshot, _env_steps: u64| {
-            shared.publish(&net, &s.actor, s.version);
+            publish(&shared, &net, &s.actor, s.version);
         })
     };
     let mut driver = Driver::new(
@@ -440,10 +440,8 @@ fn served_in_process(
         }
         let bad = |e: String| LearnerError::Usage(format!("the published actor: {e}"));
         let first = Arc::clone(&*ports.policy.borrow());
-        let shared = Arc::new(
-            SharedPolicy::new(&net, &first.actor_safetensors, first.version)
-                .map_err(|e| bad(e.to_string()))?,
-        );
+        let shared = latest_actor(&net, &first.actor_safetensors, first.version)
+            .map_err(|e| bad(e.to_string()))?;
         let follower = {
             let (shared, stop, mut rx) = (
                 Arc::clone(&shared),
@@ -456,7 +454,7 @@ fn served_in_process(
                     while !stop.load(Ordering::Relaxed) {
                         if rx.has_changed().unwrap_or(false) {
                             let u = Arc::clone(&*rx.borrow_and_update());
-                            shared.publish(&net, &u.actor_safetensors, u.version);
+                            publish(&shared, &net, &u.actor_safetensors, u.version);
                         }
                         std::thread::sleep(Duration::from_millis(20));
                     }

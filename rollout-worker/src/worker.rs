@@ -13,12 +13,12 @@
 //! produced with a policy version the new learner does not know (a learner restarted from an
 //! older checkpoint) are dropped, and acting waits for the learner's weights.
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use maca_policy::NetConfig;
 use maca_policy::acting::ActingConfig;
-use maca_policy::{NetConfig, PlainActor, weights};
 use maca_proto::v1::{ExperienceChunk, PolicyRequest, PolicyUpdate, WorkerConfig, WorkerHello};
 use maca_sim::Scenario;
 use maca_transport::auth::{Client, ClientTls, Credentials};
@@ -31,7 +31,7 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::Endpoint;
 
-use crate::acting::Acting;
+use crate::acting::{Acted, Acting, ActingSink, LatestActor, act_until_stopped};
 
 /// Largest message the worker sends or accepts.
 const MAX_MESSAGE_BYTES: usize = maca_transport::grpc::MAX_MESSAGE_BYTES;
@@ -104,8 +104,8 @@ pub struct WorkerReport {
 /// State shared by the acting thread and the transports.
 #[derive(Debug, Default)]
 struct Shared {
-    /// Newest weights: (version, actor).
-    actor: Mutex<Option<(u64, Arc<PlainActor>)>>,
+    /// Newest weights.
+    actor: LatestActor,
     /// Environment steps of the run, as the learner last said (exploration schedule).
     run_env_steps: AtomicU64,
     /// Current worker id (0: not registered).
@@ -125,18 +125,9 @@ impl Shared {
         if u.actor_safetensors.is_empty() {
             return;
         }
-        match weights::plain_actor_from_bytes(net, &u.actor_safetensors) {
-            Ok(a) => {
-                if let Ok(mut g) = self.actor.lock() {
-                    *g = Some((u.version, Arc::new(a)));
-                }
-            }
-            Err(e) => tracing::error!(version = u.version, "weights refused: {e}"),
+        if let Err(e) = self.actor.load(net, &u.actor_safetensors, u.version) {
+            tracing::error!(version = u.version, "weights refused: {e}");
         }
-    }
-
-    fn current(&self) -> Option<(u64, Arc<PlainActor>)> {
-        self.actor.lock().ok().and_then(|g| g.clone())
     }
 }
 
@@ -271,6 +262,46 @@ async fn push_session(
 }
 
 /// The acting thread.
+/// The worker's side of the acting loop: a wire chunk every segment, into the transport's
+/// channel.
+struct ChunkSink<'a> {
+    builder: ChunkBuilder,
+    envs: usize,
+    shared: &'a Shared,
+    out: &'a mpsc::Sender<ExperienceChunk>,
+}
+
+impl ActingSink for ChunkSink<'_> {
+    type Error = WorkerError;
+
+    fn run_env_steps(&self) -> u64 {
+        self.shared.run_env_steps.load(Ordering::Relaxed)
+    }
+
+    fn step(&mut self, a: &Acted<'_>, _version: u64) -> Result<(), WorkerError> {
+        self.builder.push(a.obs, a.actions, a.eas, &a.step);
+        Ok(())
+    }
+
+    fn segment_end(
+        &mut self,
+        version: u64,
+        _pool: &maca_sim::EnvPool,
+    ) -> Result<bool, WorkerError> {
+        let steps = self.builder.steps() * self.envs;
+        self.shared
+            .env_steps
+            .fetch_add(steps as u64, Ordering::Relaxed);
+        let chunk = self.builder.take(0, version);
+        // Blocks while the transport is stalled (learner busy or away).
+        if self.out.blocking_send(chunk).is_err() {
+            return Ok(false);
+        }
+        self.shared.chunks.fetch_add(1, Ordering::Relaxed);
+        Ok(true)
+    }
+}
+
 fn acting_loop(
     mut acting: Acting,
     chunk_steps: usize,
@@ -283,28 +314,13 @@ fn acting_loop(
         acting.pool().n_uavs(),
         acting.pool().dim(),
     );
-    let mut builder = ChunkBuilder::new(envs, n, dim);
-    while !stop.load(Ordering::Relaxed) {
-        let Some((version, actor)) = shared.current() else {
-            std::thread::sleep(Duration::from_millis(5));
-            continue;
-        };
-        for _ in 0..chunk_steps {
-            let steps = shared.run_env_steps.load(Ordering::Relaxed);
-            let a = acting.step(&actor, steps)?;
-            builder.push(a.obs, a.actions, a.eas, &a.step);
-        }
-        shared
-            .env_steps
-            .fetch_add((chunk_steps * envs) as u64, Ordering::Relaxed);
-        let chunk = builder.take(0, version);
-        // Blocks while the transport is stalled (learner busy or away).
-        if out.blocking_send(chunk).is_err() {
-            break;
-        }
-        shared.chunks.fetch_add(1, Ordering::Relaxed);
-    }
-    Ok(())
+    let mut sink = ChunkSink {
+        builder: ChunkBuilder::new(envs, n, dim),
+        envs,
+        shared,
+        out,
+    };
+    act_until_stopped(&mut acting, &shared.actor, chunk_steps, stop, &mut sink)
 }
 
 /// The shm thread: chunks out through iceoryx2, weights in.
@@ -495,12 +511,7 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
             opts.learner
         );
         // Weights newer than the learner's are from a learner that is gone.
-        if let Ok(mut g) = shared.actor.lock()
-            && g.as_ref()
-                .is_some_and(|(v, _)| *v > session.cfg.policy_version)
-        {
-            *g = None;
-        }
+        shared.actor.forget_newer_than(session.cfg.policy_version);
         shared
             .known_version
             .store(session.cfg.policy_version, Ordering::SeqCst);
