@@ -276,87 +276,116 @@ fn grpc(
         policy: prx,
     };
     rt.block_on(async {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-            .await
-            .map_err(usage)?;
-        let addr = listener.local_addr().map_err(usage)?;
-        let svc = LearnerServer::new(sink)
-            .max_decoding_message_size(MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(MAX_MESSAGE_BYTES);
-        let mut server = crate::service::server_builder();
-        let mut ep = crate::service::endpoint(&format!(
-            "{}://{addr}",
-            if tls.is_some() { "https" } else { "http" }
-        ))
-        .map_err(usage)?;
-        if let Some(t) = tls {
-            let id = tonic::transport::Identity::from_pem(&t.cert, &t.key);
-            server = server
-                .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
-                .map_err(usage)?;
-            ep = ep
-                .tls_config(
-                    tonic::transport::ClientTlsConfig::new()
-                        .ca_certificate(tonic::transport::Certificate::from_pem(&t.ca)),
-                )
-                .map_err(usage)?;
-        }
-        tokio::spawn(
-            server
-                .add_service(svc)
-                .serve_with_incoming(crate::service::incoming(listener)),
-        );
-        let ch = ep.connect().await.map_err(usage)?;
-        let mut client = LearnerClient::new(ch)
-            .max_decoding_message_size(MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(MAX_MESSAGE_BYTES);
-        let per = chunk.steps as usize * chunk.envs as usize;
-        let mut rates = Vec::new();
-        for _ in 0..opts.repeats {
-            let (tx, rx) = mpsc::channel::<ExperienceChunk>(4);
-            let c2 = chunk.clone();
-            let secs = opts.seconds;
-            let feeder = tokio::spawn(async move {
-                let t = Instant::now();
-                while t.elapsed().as_secs_f64() < secs {
-                    if tx.send(c2.clone()).await.is_err() {
-                        break;
-                    }
-                }
-            });
-            let before = transitions.load(Ordering::SeqCst);
-            let t = Instant::now();
-            client
-                .push_experience(ReceiverStream::new(rx))
-                .await
-                .map_err(|e| usage(e.message()))?;
-            let dt = t.elapsed().as_secs_f64();
-            let _ = feeder.await;
-            let got = transitions.load(Ordering::SeqCst) - before;
-            debug_assert_eq!(got % per as u64, 0);
-            rates.push(got as f64 / dt);
-        }
-        // Broadcast: one subscriber, `broadcasts` updates, one at a time.
-        let mut sub = client
-            .subscribe_policy(PolicyRequest::default())
-            .await
-            .map_err(|e| usage(e.message()))?
-            .into_inner();
-        let mut lat = Vec::new();
-        for v in 1..=opts.broadcasts as u64 {
-            ptx.send_replace(Arc::new(PolicyUpdate {
-                version: v,
-                actor_safetensors: weights.to_vec(),
-                env_steps: 0,
-                published_unix_ns: now_ns(),
-            }));
-            if let Some(u) = sub.message().await.map_err(|e| usage(e.message()))? {
-                lat.push(now_ns().saturating_sub(u.published_unix_ns) as f64 / 1e3);
-            }
-            tokio::time::sleep(Duration::from_millis(2)).await;
-        }
+        let mut client = grpc_client_of(sink, tls).await?;
+        let rates = grpc_push_rates(&mut client, opts, chunk, &transitions).await?;
+        let lat = grpc_broadcast_latencies(&mut client, &ptx, opts.broadcasts, weights).await?;
         Ok((rates, lat))
     })
+}
+
+/// Serves `sink` on a loopback port (TLS with `tls`) and connects a client to it.
+async fn grpc_client_of(
+    sink: Sink,
+    tls: Option<&BenchTls>,
+) -> Result<LearnerClient<tonic::transport::Channel>, LearnerError> {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .map_err(usage)?;
+    let addr = listener.local_addr().map_err(usage)?;
+    let svc = LearnerServer::new(sink)
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let mut server = crate::service::server_builder();
+    let mut ep = crate::service::endpoint(&format!(
+        "{}://{addr}",
+        if tls.is_some() { "https" } else { "http" }
+    ))
+    .map_err(usage)?;
+    if let Some(t) = tls {
+        let id = tonic::transport::Identity::from_pem(&t.cert, &t.key);
+        server = server
+            .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
+            .map_err(usage)?;
+        ep = ep
+            .tls_config(
+                tonic::transport::ClientTlsConfig::new()
+                    .ca_certificate(tonic::transport::Certificate::from_pem(&t.ca)),
+            )
+            .map_err(usage)?;
+    }
+    tokio::spawn(
+        server
+            .add_service(svc)
+            .serve_with_incoming(crate::service::incoming(listener)),
+    );
+    let ch = ep.connect().await.map_err(usage)?;
+    Ok(LearnerClient::new(ch)
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES))
+}
+
+/// Transitions per second through one `PushExperience` stream of `chunk`s, per repeat.
+async fn grpc_push_rates(
+    client: &mut LearnerClient<tonic::transport::Channel>,
+    opts: &TransportOptions,
+    chunk: &ExperienceChunk,
+    transitions: &AtomicU64,
+) -> Result<Vec<f64>, LearnerError> {
+    let per = chunk.steps as usize * chunk.envs as usize;
+    let mut rates = Vec::new();
+    for _ in 0..opts.repeats {
+        let (tx, rx) = mpsc::channel::<ExperienceChunk>(4);
+        let c2 = chunk.clone();
+        let secs = opts.seconds;
+        let feeder = tokio::spawn(async move {
+            let t = Instant::now();
+            while t.elapsed().as_secs_f64() < secs {
+                if tx.send(c2.clone()).await.is_err() {
+                    break;
+                }
+            }
+        });
+        let before = transitions.load(Ordering::SeqCst);
+        let t = Instant::now();
+        client
+            .push_experience(ReceiverStream::new(rx))
+            .await
+            .map_err(|e| usage(e.message()))?;
+        let dt = t.elapsed().as_secs_f64();
+        let _ = feeder.await;
+        let got = transitions.load(Ordering::SeqCst) - before;
+        debug_assert_eq!(got % per as u64, 0);
+        rates.push(got as f64 / dt);
+    }
+    Ok(rates)
+}
+
+/// Broadcast latency (us): one subscriber, `count` updates of `weights`, one at a time.
+async fn grpc_broadcast_latencies(
+    client: &mut LearnerClient<tonic::transport::Channel>,
+    ptx: &watch::Sender<Arc<PolicyUpdate>>,
+    count: usize,
+    weights: &[u8],
+) -> Result<Vec<f64>, LearnerError> {
+    let mut sub = client
+        .subscribe_policy(PolicyRequest::default())
+        .await
+        .map_err(|e| usage(e.message()))?
+        .into_inner();
+    let mut lat = Vec::new();
+    for v in 1..=count as u64 {
+        ptx.send_replace(Arc::new(PolicyUpdate {
+            version: v,
+            actor_safetensors: weights.to_vec(),
+            env_steps: 0,
+            published_unix_ns: now_ns(),
+        }));
+        if let Some(u) = sub.message().await.map_err(|e| usage(e.message()))? {
+            lat.push(now_ns().saturating_sub(u.published_unix_ns) as f64 / 1e3);
+        }
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    Ok(lat)
 }
 
 fn shm(
@@ -366,66 +395,85 @@ fn shm(
 ) -> Result<(Vec<f64>, Vec<f64>), LearnerError> {
     let names = ShmNames::for_run(&format!("bench-{}", std::process::id()));
     crate::shm::quiet_iceoryx2_logs();
+    let mut rates = Vec::new();
+    for _ in 0..opts.repeats {
+        rates.push(shm_push_rate(&names, opts, chunk)?);
+    }
+    let lat = shm_broadcast_latencies(&names, opts.broadcasts, weights)?;
+    Ok((rates, lat))
+}
+
+/// Transitions per second of `chunk`s sent over iceoryx2 for `opts.seconds` to a reader
+/// thread that decodes and checks each.
+fn shm_push_rate(
+    names: &ShmNames,
+    opts: &TransportOptions,
+    chunk: &ExperienceChunk,
+) -> Result<f64, LearnerError> {
     let bytes = chunk.encode_to_vec();
     let (n, dim) = (opts.scenario.n_uavs, opts.scenario.layout().dim);
     let shm_err = |e: crate::shm::ShmError| usage(e);
-    let mut rates = Vec::new();
-    for _ in 0..opts.repeats {
-        let done = Arc::new(AtomicBool::new(false));
-        let received = Arc::new(AtomicU64::new(0));
-        let (d2, r2, names2) = (Arc::clone(&done), Arc::clone(&received), names.clone());
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
-        let reader = std::thread::spawn(move || -> Result<(), String> {
-            let mut rx = ExperienceReceiver::open(&names2, 4).map_err(|e| e.to_string())?;
-            let _ = ready_tx.send(());
-            let mut bad = None;
-            while !d2.load(Ordering::SeqCst) {
-                rx.receive(
-                    Duration::from_millis(20),
-                    |b| match ExperienceChunk::decode(b)
-                        .map_err(|e| e.to_string())
-                        .and_then(|c| decode_chunk(&c, n, dim).map_err(|e| e.to_string()))
-                    {
-                        Ok(t) => {
-                            r2.fetch_add(t.len() as u64, Ordering::Relaxed);
-                        }
-                        Err(e) => bad = Some(e),
-                    },
-                )
-                .map_err(|e| e.to_string())?;
-            }
-            bad.map_or(Ok(()), Err)
-        });
-        let _ = ready_rx.recv_timeout(Duration::from_secs(5));
-        let mut tx = ExperienceSender::open(&names, 4).map_err(shm_err)?;
-        let t = Instant::now();
-        let mut sent = 0u64;
-        while t.elapsed().as_secs_f64() < opts.seconds {
-            if tx.send(&bytes, Duration::from_secs(2)).map_err(shm_err)? {
-                sent += 1;
-            }
+    let done = Arc::new(AtomicBool::new(false));
+    let received = Arc::new(AtomicU64::new(0));
+    let (d2, r2, names2) = (Arc::clone(&done), Arc::clone(&received), names.clone());
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
+    let reader = std::thread::spawn(move || -> Result<(), String> {
+        let mut rx = ExperienceReceiver::open(&names2, 4).map_err(|e| e.to_string())?;
+        let _ = ready_tx.send(());
+        let mut bad = None;
+        while !d2.load(Ordering::SeqCst) {
+            rx.receive(
+                Duration::from_millis(20),
+                |b| match ExperienceChunk::decode(b)
+                    .map_err(|e| e.to_string())
+                    .and_then(|c| decode_chunk(&c, n, dim).map_err(|e| e.to_string()))
+                {
+                    Ok(t) => {
+                        r2.fetch_add(t.len() as u64, Ordering::Relaxed);
+                    }
+                    Err(e) => bad = Some(e),
+                },
+            )
+            .map_err(|e| e.to_string())?;
         }
-        let per = u64::from(chunk.steps) * u64::from(chunk.envs);
-        // Let the reader drain what is queued.
-        let end = Instant::now() + Duration::from_secs(5);
-        while received.load(Ordering::SeqCst) < sent * per && Instant::now() < end {
-            std::thread::sleep(Duration::from_millis(1));
+        bad.map_or(Ok(()), Err)
+    });
+    let _ = ready_rx.recv_timeout(Duration::from_secs(5));
+    let mut tx = ExperienceSender::open(names, 4).map_err(shm_err)?;
+    let t = Instant::now();
+    let mut sent = 0u64;
+    while t.elapsed().as_secs_f64() < opts.seconds {
+        if tx.send(&bytes, Duration::from_secs(2)).map_err(shm_err)? {
+            sent += 1;
         }
-        let dt = t.elapsed().as_secs_f64();
-        done.store(true, Ordering::SeqCst);
-        reader
-            .join()
-            .map_err(|_| usage("shm reader panicked"))?
-            .map_err(usage)?;
-        rates.push(received.load(Ordering::SeqCst) as f64 / dt);
-        drop(tx);
     }
-    // Broadcast latency: publisher here, receiver on another thread.
-    let mut publisher = PolicyPublisher::open(&names, 4).map_err(shm_err)?;
+    let per = u64::from(chunk.steps) * u64::from(chunk.envs);
+    // Let the reader drain what is queued.
+    let end = Instant::now() + Duration::from_secs(5);
+    while received.load(Ordering::SeqCst) < sent * per && Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let dt = t.elapsed().as_secs_f64();
+    done.store(true, Ordering::SeqCst);
+    reader
+        .join()
+        .map_err(|_| usage("shm reader panicked"))?
+        .map_err(usage)?;
+    Ok(received.load(Ordering::SeqCst) as f64 / dt)
+}
+
+/// Broadcast latency (us) over iceoryx2: `count` updates of `weights` published here, received
+/// on another thread.
+fn shm_broadcast_latencies(
+    names: &ShmNames,
+    count: usize,
+    weights: &[u8],
+) -> Result<Vec<f64>, LearnerError> {
+    let shm_err = |e: crate::shm::ShmError| usage(e);
+    let mut publisher = PolicyPublisher::open(names, 4).map_err(shm_err)?;
     let (lat_tx, lat_rx) = std::sync::mpsc::channel::<f64>();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
     let names2 = names.clone();
-    let count = opts.broadcasts;
     let receiver = std::thread::spawn(move || -> Result<(), String> {
         let mut rx = PolicyReceiver::open(&names2, 4).map_err(|e| e.to_string())?;
         let _ = ready_tx.send(());
@@ -449,7 +497,7 @@ fn shm(
     let _ = ready_rx.recv_timeout(Duration::from_secs(5));
     publisher.update_connections().map_err(shm_err)?;
     std::thread::sleep(Duration::from_millis(50));
-    for v in 1..=opts.broadcasts as u64 {
+    for v in 1..=count as u64 {
         let u = PolicyUpdate {
             version: v,
             actor_safetensors: weights.to_vec(),
@@ -468,8 +516,7 @@ fn shm(
         .join()
         .map_err(|_| usage("shm receiver panicked"))?
         .map_err(usage)?;
-    let lat: Vec<f64> = lat_rx.try_iter().collect();
-    Ok((rates, lat))
+    Ok(lat_rx.try_iter().collect())
 }
 
 /// Runs both transports.

@@ -255,28 +255,18 @@ impl TrainConfig {
         (!what.is_empty()).then(|| what.join(" and "))
     }
 
-    /// Checks every field.
+    /// Checks every field (the first bad one is the error).
     pub fn validate(&self) -> Result<(), LearnerError> {
-        let bad = |field: &str, reason: String| {
-            Err(LearnerError::Config {
-                field: field.to_owned(),
-                reason,
-            })
-        };
-        let unit = |field: &str, v: f64, lo_open: bool| -> Result<(), LearnerError> {
-            let ok = v.is_finite() && v <= 1.0 && if lo_open { v > 0.0 } else { v >= 0.0 };
-            if ok {
-                Ok(())
-            } else {
-                bad(
-                    field,
-                    format!(
-                        "must be in {}0, 1], got {v}",
-                        if lo_open { "(" } else { "[" }
-                    ),
-                )
-            }
-        };
+        self.validate_rates()?;
+        self.validate_sizes()?;
+        self.validate_limiter()?;
+        self.validate_explore()?;
+        self.validate_update()?;
+        self.validate_networks()
+    }
+
+    /// Discount, target rate, learning rates and the `pg` policy's width.
+    fn validate_rates(&self) -> Result<(), LearnerError> {
         unit("gamma", self.gamma, false)?;
         unit("tau", self.tau, true)?;
         for (f, v) in [
@@ -288,6 +278,11 @@ impl TrainConfig {
                 return bad(f, format!("must be in (0, 1), got {v}"));
             }
         }
+        Ok(())
+    }
+
+    /// Batch, replay capacity and the return's steps.
+    fn validate_sizes(&self) -> Result<(), LearnerError> {
         if self.batch == 0 || self.batch > 65_536 {
             return bad("batch", format!("must be in 1..=65536, got {}", self.batch));
         }
@@ -305,6 +300,11 @@ impl TrainConfig {
         if !(1..=20).contains(&self.n_step) {
             return bad("n_step", format!("must be in 1..=20, got {}", self.n_step));
         }
+        Ok(())
+    }
+
+    /// The rate limiter, which must not let the learner and the workers wait on each other.
+    fn validate_limiter(&self) -> Result<(), LearnerError> {
         let l = &self.limiter;
         if !(l.samples_per_insert.is_finite() && l.samples_per_insert > 0.0) {
             return bad(
@@ -336,6 +336,11 @@ impl TrainConfig {
                 ),
             );
         }
+        Ok(())
+    }
+
+    /// The acting side's exploration.
+    fn validate_explore(&self) -> Result<(), LearnerError> {
         unit("explore.eps_start", self.explore.eps_start, false)?;
         unit("explore.eps_end", self.explore.eps_end, false)?;
         if !(self.explore.sigma.is_finite() && self.explore.sigma >= 0.0) {
@@ -351,6 +356,11 @@ impl TrainConfig {
                 format!("must be in [0, 1) (0 = fresh noise every step), got {rho}"),
             );
         }
+        Ok(())
+    }
+
+    /// The update's schedule, target smoothing, clipping, scaling and the actor's search.
+    fn validate_update(&self) -> Result<(), LearnerError> {
         if self.actor_every == 0 {
             return bad("actor_every", "must be at least 1".to_owned());
         }
@@ -393,6 +403,11 @@ impl TrainConfig {
                 ),
             );
         }
+        Ok(())
+    }
+
+    /// The backend, the publishing rate, the widths and the credit method's parameters.
+    fn validate_networks(&self) -> Result<(), LearnerError> {
         if self.backend == Backend::Fused
             && let Some(what) = self.fused_unsupported()
         {
@@ -422,6 +437,30 @@ impl TrainConfig {
             }
             _ => Ok(()),
         }
+    }
+}
+
+/// The error for a bad `field`.
+fn bad(field: &str, reason: String) -> Result<(), LearnerError> {
+    Err(LearnerError::Config {
+        field: field.to_owned(),
+        reason,
+    })
+}
+
+/// Checks that `v` is in [0, 1] (`(0, 1]` with `lo_open`).
+fn unit(field: &str, v: f64, lo_open: bool) -> Result<(), LearnerError> {
+    let ok = v.is_finite() && v <= 1.0 && if lo_open { v > 0.0 } else { v >= 0.0 };
+    if ok {
+        Ok(())
+    } else {
+        bad(
+            field,
+            format!(
+                "must be in {}0, 1], got {v}",
+                if lo_open { "(" } else { "[" }
+            ),
+        )
     }
 }
 

@@ -301,7 +301,7 @@ impl std::fmt::Debug for Prepared {
     }
 }
 
-/// Resolves the flags into a run: refuses an existing run without `--resume`, and on
+/// Resolves the request into a run: refuses an existing run without `--resume`, and on
 /// `--resume` takes scenario and hyper-parameters from the newest valid checkpoint.
 pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     if let Some(f) = flags.stop_at_failure
@@ -316,49 +316,16 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
         .as_deref()
         .map(Scenario::resolve)
         .transpose()?;
-    let out = match &flags.out {
-        Some(o) => o.clone(),
-        None => {
-            let stamp = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_secs())
-                .unwrap_or(0);
-            let name = scenario_arg.as_ref().map_or("3u1o", |s| s.name.as_str());
-            let algo = flags.credit.map_or("maca", |c| c.name());
-            PathBuf::from("runs").join(format!("{name}-{algo}-{stamp}"))
-        }
-    };
+    let out = flags
+        .out
+        .clone()
+        .unwrap_or_else(|| default_out(scenario_arg.as_ref(), flags.credit));
     let resume_flag =
         flags.resume || (flags.resume_if_any && out.join("checkpoint").join("LATEST").is_file());
     // What the front end should tell the user (the library prints nothing).
     let mut notices = Vec::new();
     let resumed = if resume_flag {
-        let l = checkpoint::load_latest(&out).map_err(|e| {
-            usage(format!(
-                "--resume: no usable checkpoint under {}: {e}",
-                out.display()
-            ))
-        })?;
-        for s in &l.skipped {
-            notices.push(format!("warning: skipped a damaged checkpoint: {s}"));
-        }
-        if let Some(scenario_arg) = &scenario_arg
-            && (l.meta.layout != scenario_arg.layout()
-                || l.meta.scenario.n_uavs != scenario_arg.n_uavs)
-        {
-            return Err(usage(format!(
-                "--resume: the checkpoint in {} was trained on '{}' ({} UAVs, observation dim {}), \
-                 not '{}' ({} UAVs, dim {})",
-                l.dir.display(),
-                l.meta.scenario.name,
-                l.meta.scenario.n_uavs,
-                l.meta.layout.dim,
-                scenario_arg.name,
-                scenario_arg.n_uavs,
-                scenario_arg.layout().dim
-            )));
-        }
-        Some(l)
+        Some(load_resume(&out, scenario_arg.as_ref(), &mut notices)?)
     } else {
         if out.join("checkpoint").join("LATEST").exists() {
             return Err(usage(format!(
@@ -386,64 +353,27 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
     check_replay_memory(&cfg, n, dim)?;
     let net = net_config(&cfg, &scenario);
-    let io = |p: &std::path::Path| {
-        let p = p.display().to_string();
-        move |e: std::io::Error| LearnerError::Io { path: p, source: e }
-    };
-    fs::create_dir_all(&out).map_err(io(&out))?;
-    // One learner per run folder: a second one (say, `--resume` twice) would interleave
-    // checkpoints and metrics.
-    let lock = crate::process::lock_exclusive(&out.join(".lock"), "learner").map_err(|e| {
-        usage(format!(
-            "{} is in use by another learner ({e}): wait for it to stop, or pick another --out",
-            out.display()
-        ))
-    })?;
-    // What interrupted saves left behind (nobody else writes here now).
-    for dir in ["checkpoint", "best"] {
-        let n = checkpoint::remove_stale_tmp(&out.join(dir));
-        if n > 0 {
-            tracing::info!("removed {n} unfinished checkpoint folder(s) under {dir}/");
-        }
-    }
     let run_cfg = RunConfig {
-        scenario: scenario.clone(),
-        train: cfg.clone(),
+        scenario,
+        train: cfg,
         envs: flags.envs,
     };
-    let text = toml::to_string(&run_cfg).map_err(|e| usage(format!("config.toml: {e}")))?;
-    let cfg_path = out.join("config.toml");
-    fs::write(&cfg_path, text).map_err(io(&cfg_path))?;
+    let lock = claim_run_dir(&out, &run_cfg)?;
+    let RunConfig {
+        scenario,
+        train: cfg,
+        ..
+    } = run_cfg;
 
     let mut core = LearnerCore::new(cfg.clone(), n, dim)?;
     core.set_value_bounds(scenario.value_bounds());
     if let Some(why) = cfg.actor_search_unused(core.trainer().backend()) {
         notices.push(format!("note: {why}"));
     }
-    let mut resume = Resume::default();
-    let mut first_seed = FIRST_TRAINING_SEED;
-    if let Some(l) = &resumed {
-        core.restore(&l.weights, l.meta.counters)?;
-        // best/ keeps the score it was validated with, so the first evaluation after a
-        // restart replaces it only when it is better.
-        let best = checkpoint::load_latest(&out.join("best"))
-            .ok()
-            .and_then(|b| b.meta.validation)
-            .map(|v| (v.failure_rate, v.mean_return));
-        resume = Resume {
-            env_steps: l.meta.env_steps,
-            episodes: l.meta.episodes,
-            wall_s: l.meta.wall_s,
-            best,
-        };
-        first_seed = l.meta.next_env_seed;
-        notices.push(format!(
-            "resumed from {} (update {}, {} env steps)",
-            l.dir.display(),
-            l.meta.counters.updates,
-            l.meta.env_steps
-        ));
-    }
+    let (resume, first_seed) = match &resumed {
+        Some(l) => restore(&mut core, l, &out, &mut notices)?,
+        None => (Resume::default(), FIRST_TRAINING_SEED),
+    };
     let opts = DriverOptions {
         out,
         eval_every: flags.eval_every,
@@ -466,6 +396,109 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
         progress: Box::new(crate::driver::LogProgress),
         notices,
     })
+}
+
+/// `runs/SCENARIO-ALGO-UNIXTIME` for a run given no `--out`.
+fn default_out(scenario: Option<&Scenario>, credit: Option<Credit>) -> PathBuf {
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let name = scenario.map_or("3u1o", |s| s.name.as_str());
+    let algo = credit.map_or("maca", |c| c.name());
+    PathBuf::from("runs").join(format!("{name}-{algo}-{stamp}"))
+}
+
+/// The newest valid checkpoint under `out` for `--resume`, refused when `--scenario` names
+/// another swarm than it was trained on.
+fn load_resume(
+    out: &Path,
+    scenario_arg: Option<&Scenario>,
+    notices: &mut Vec<String>,
+) -> Result<checkpoint::Loaded, LearnerError> {
+    let l = checkpoint::load_latest(out).map_err(|e| {
+        usage(format!(
+            "--resume: no usable checkpoint under {}: {e}",
+            out.display()
+        ))
+    })?;
+    for s in &l.skipped {
+        notices.push(format!("warning: skipped a damaged checkpoint: {s}"));
+    }
+    if let Some(scenario_arg) = scenario_arg
+        && (l.meta.layout != scenario_arg.layout() || l.meta.scenario.n_uavs != scenario_arg.n_uavs)
+    {
+        return Err(usage(format!(
+            "--resume: the checkpoint in {} was trained on '{}' ({} UAVs, observation dim {}), \
+             not '{}' ({} UAVs, dim {})",
+            l.dir.display(),
+            l.meta.scenario.name,
+            l.meta.scenario.n_uavs,
+            l.meta.layout.dim,
+            scenario_arg.name,
+            scenario_arg.n_uavs,
+            scenario_arg.layout().dim
+        )));
+    }
+    Ok(l)
+}
+
+/// Creates `out`, takes its lock (one learner per run folder: a second one, say `--resume`
+/// twice, would interleave checkpoints and metrics), removes what interrupted saves left and
+/// writes `config.toml`.
+fn claim_run_dir(out: &Path, run_cfg: &RunConfig) -> Result<fs::File, LearnerError> {
+    let io = |p: &Path| {
+        let p = p.display().to_string();
+        move |e: std::io::Error| LearnerError::Io { path: p, source: e }
+    };
+    fs::create_dir_all(out).map_err(io(out))?;
+    let lock = crate::process::lock_exclusive(&out.join(".lock"), "learner").map_err(|e| {
+        usage(format!(
+            "{} is in use by another learner ({e}): wait for it to stop, or pick another --out",
+            out.display()
+        ))
+    })?;
+    // Nobody else writes here now.
+    for dir in ["checkpoint", "best"] {
+        let n = checkpoint::remove_stale_tmp(&out.join(dir));
+        if n > 0 {
+            tracing::info!("removed {n} unfinished checkpoint folder(s) under {dir}/");
+        }
+    }
+    let text = toml::to_string(run_cfg).map_err(|e| usage(format!("config.toml: {e}")))?;
+    let cfg_path = out.join("config.toml");
+    fs::write(&cfg_path, text).map_err(io(&cfg_path))?;
+    Ok(lock)
+}
+
+/// Restores `core` from the checkpoint `l`: the counters to continue from and the seed of the
+/// next training episode.
+fn restore(
+    core: &mut LearnerCore,
+    l: &checkpoint::Loaded,
+    out: &Path,
+    notices: &mut Vec<String>,
+) -> Result<(Resume, u64), LearnerError> {
+    core.restore(&l.weights, l.meta.counters)?;
+    // best/ keeps the score it was validated with, so the first evaluation after a restart
+    // replaces it only when it is better.
+    let best = checkpoint::load_latest(&out.join("best"))
+        .ok()
+        .and_then(|b| b.meta.validation)
+        .map(|v| (v.failure_rate, v.mean_return));
+    let resume = Resume {
+        env_steps: l.meta.env_steps,
+        episodes: l.meta.episodes,
+        wall_s: l.meta.wall_s,
+        best,
+    };
+    notices.push(format!(
+        "resumed from {} (update {}, {} env steps)",
+        l.dir.display(),
+        l.meta.counters.updates,
+        l.meta.env_steps
+    ));
+    Ok((resume, l.meta.next_env_seed))
 }
 
 #[cfg(test)]

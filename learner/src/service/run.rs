@@ -182,16 +182,6 @@ pub fn serve(
     on_listening: impl FnOnce(SocketAddr, LocalPorts) -> Result<(), LearnerError>,
     on_trained: impl FnOnce(),
 ) -> Result<(Driver, Summary, FinalReport), LearnerError> {
-    let Prepared {
-        core,
-        scenario,
-        cfg,
-        opts: dopts,
-        resume,
-        first_seed,
-        progress,
-        ..
-    } = prepared;
     // Claim the run's shared-memory services before anything else, so a learner whose run id
     // collides with a live one stops here instead of mixing the two runs' data.
     let _run_lock = if opts.shm {
@@ -208,71 +198,13 @@ pub fn serve(
             what: "the async runtime",
             source,
         })?;
-    let snap = core.snapshot()?;
-    let (policy_tx, policy_rx) = watch::channel(Arc::new(PolicyUpdate {
-        version: snap.version,
-        actor_safetensors: snap.actor,
-        env_steps: resume.env_steps,
-        published_unix_ns: now_unix_ns(),
-    }));
-    let (shutdown_tx, shutdown_rx) = watch::channel(false);
-    let next_env_seed = Arc::new(AtomicU64::new(first_seed));
-    let publish = Box::new(move |s: &crate::core::PolicySnapshot, env_steps: u64| {
-        policy_tx.send_replace(Arc::new(PolicyUpdate {
-            version: s.version,
-            actor_safetensors: s.actor.clone(),
-            env_steps,
-            published_unix_ns: now_unix_ns(),
-        }));
-    });
-    let mut driver = Driver::new(
-        core,
-        scenario.clone(),
-        dopts,
-        resume,
-        Arc::clone(&next_env_seed),
-        publish,
-    )
-    .with_progress(progress);
-    // Small: experience waits in the workers (and their sockets), not here.
-    let (tx, rx) = sync_channel::<Experience>(4);
-    let state = Arc::new(State::new(
-        opts,
-        scenario,
-        &cfg,
-        Wiring {
-            driver: driver.status(),
-            next_env_seed,
-            policy: policy_rx,
-            shutdown: shutdown_rx.clone(),
-            tx,
-        },
-    )?);
-
-    let (listener, addr) = bind(
-        &rt,
-        opts.listen,
-        "",
-        " (is another learner running? pick another --listen port)",
-    )?;
-    let grpc = Grpc::new(&state, opts)?;
-    let (incoming, conn_stats) = {
-        let _rt = rt.enter();
-        crate::guard::guarded_incoming(listener, opts.limits)
-    };
-    let server = rt.spawn(async move {
-        if let Err(e) = grpc.serve(incoming, signalled(shutdown_rx)).await {
-            tracing::error!("{e}");
-        }
-    });
-    if let Some(path) = &opts.addr_file {
-        write_addr(path, addr)?;
-    }
-    tracing::info!(%addr, run = %opts.run_id, shm = opts.shm, "learner listening");
-    if let Some(maddr) = opts.metrics_listen {
-        spawn_metrics(&rt, opts, maddr, &state, &conn_stats)?;
-    }
-    spawn_reaper(&rt, &state);
+    let Wired {
+        mut driver,
+        state,
+        rx,
+        shutdown,
+    } = wire(prepared, opts)?;
+    let (addr, server) = start_server(&rt, &state, opts)?;
     let shm_stop = Arc::new(AtomicBool::new(false));
     let shm_threads = if opts.shm {
         shm_loops::spawn(
@@ -304,7 +236,7 @@ pub fn serve(
             Ok((summary, report))
         });
     shm_stop.store(true, Ordering::SeqCst);
-    let _ = shutdown_tx.send(true);
+    let _ = shutdown.send(true);
     drop(rx);
     for t in shm_threads {
         let _ = t.join();
@@ -313,4 +245,111 @@ pub fn serve(
     rt.shutdown_timeout(Duration::from_secs(1));
     let (summary, report) = finished?;
     Ok((driver, summary, report))
+}
+
+/// The driver and the state the RPCs share, wired together.
+struct Wired {
+    driver: Driver,
+    state: Arc<State>,
+    /// What the RPCs and the shm reader accepted, for the driver.
+    rx: std::sync::mpsc::Receiver<Experience>,
+    /// Raised once to stop the server and every stream.
+    shutdown: watch::Sender<bool>,
+}
+
+/// Builds the driver and the service state around `prepared`: weights the driver publishes go
+/// into the `watch` channel the policy subscribers read, and accepted experience into a small
+/// channel to the driver.
+fn wire(prepared: Prepared, opts: &ServiceOptions) -> Result<Wired, LearnerError> {
+    let Prepared {
+        core,
+        scenario,
+        cfg,
+        opts: dopts,
+        resume,
+        first_seed,
+        progress,
+        ..
+    } = prepared;
+    let snap = core.snapshot()?;
+    let (policy_tx, policy_rx) = watch::channel(Arc::new(PolicyUpdate {
+        version: snap.version,
+        actor_safetensors: snap.actor,
+        env_steps: resume.env_steps,
+        published_unix_ns: now_unix_ns(),
+    }));
+    let (shutdown, shutdown_rx) = watch::channel(false);
+    let next_env_seed = Arc::new(AtomicU64::new(first_seed));
+    let publish = Box::new(move |s: &crate::core::PolicySnapshot, env_steps: u64| {
+        policy_tx.send_replace(Arc::new(PolicyUpdate {
+            version: s.version,
+            actor_safetensors: s.actor.clone(),
+            env_steps,
+            published_unix_ns: now_unix_ns(),
+        }));
+    });
+    let driver = Driver::new(
+        core,
+        scenario.clone(),
+        dopts,
+        resume,
+        Arc::clone(&next_env_seed),
+        publish,
+    )
+    .with_progress(progress);
+    // Small: experience waits in the workers (and their sockets), not here.
+    let (tx, rx) = sync_channel::<Experience>(4);
+    let state = Arc::new(State::new(
+        opts,
+        scenario,
+        &cfg,
+        Wiring {
+            driver: driver.status(),
+            next_env_seed,
+            policy: policy_rx,
+            shutdown: shutdown_rx,
+            tx,
+        },
+    )?);
+    Ok(Wired {
+        driver,
+        state,
+        rx,
+        shutdown,
+    })
+}
+
+/// Binds `--listen` and serves the RPCs until the state's shutdown; writes `--addr-file` and
+/// starts the metrics endpoint and the reaper of silent workers.
+fn start_server(
+    rt: &tokio::runtime::Runtime,
+    state: &Arc<State>,
+    opts: &ServiceOptions,
+) -> Result<(SocketAddr, tokio::task::JoinHandle<()>), LearnerError> {
+    let (listener, addr) = bind(
+        rt,
+        opts.listen,
+        "",
+        " (is another learner running? pick another --listen port)",
+    )?;
+    let grpc = Grpc::new(state, opts)?;
+    let (incoming, conn_stats) = {
+        let _rt = rt.enter();
+        crate::guard::guarded_incoming(listener, opts.limits)
+    };
+    let shutdown = state.shutdown.clone();
+    let server = rt.spawn(async move {
+        if let Err(e) = grpc.serve(incoming, signalled(shutdown)).await {
+            tracing::error!("{e}");
+        }
+    });
+    if let Some(path) = &opts.addr_file {
+        write_addr(path, addr)?;
+    }
+    tracing::info!(%addr, run = %opts.run_id, shm = opts.shm, "learner listening");
+    if let Some(maddr) = opts.metrics_listen {
+        spawn_metrics(rt, opts, maddr, state, &conn_stats)?;
+    }
+    spawn_reaper(rt, state);
+    Ok((addr, server))
 }

@@ -273,26 +273,7 @@ impl State {
         chunk
             .check_values(&self.bounds)
             .map_err(|e| refuse_for(Refusal::OutOfBounds, e.to_string()))?;
-        let ends = chunk
-            .terminated
-            .iter()
-            .zip(&chunk.truncated)
-            .filter(|(t, u)| **t || **u)
-            .count();
-        if c.episodes.len() > ends {
-            return Err(refuse_summary(format!(
-                "{} episode summaries for {ends} episode ends",
-                c.episodes.len()
-            )));
-        }
-        for (k, e) in c.episodes.iter().enumerate() {
-            if let Err(m) = self
-                .bounds
-                .check_episode(f64::from(e.episode_return), e.steps)
-            {
-                return Err(refuse_summary(format!("episodes[{k}]: {m}")));
-            }
-        }
+        self.check_summaries(c, &chunk).map_err(refuse_summary)?;
         if let Ok(mut w) = self.workers.lock()
             && let Some(e) = w.get_mut(&c.worker_id)
         {
@@ -313,6 +294,33 @@ impl State {
                 })
                 .collect(),
         })
+    }
+
+    /// The chunk's episode summaries: at most one per episode end in it, each within what the
+    /// scenario can produce.
+    fn check_summaries(
+        &self,
+        c: &ExperienceChunk,
+        chunk: &crate::replay::TransitionChunk,
+    ) -> Result<(), String> {
+        let ends = chunk
+            .terminated
+            .iter()
+            .zip(&chunk.truncated)
+            .filter(|(t, u)| **t || **u)
+            .count();
+        if c.episodes.len() > ends {
+            return Err(format!(
+                "{} episode summaries for {ends} episode ends",
+                c.episodes.len()
+            ));
+        }
+        for (k, e) in c.episodes.iter().enumerate() {
+            self.bounds
+                .check_episode(f64::from(e.episode_return), e.steps)
+                .map_err(|m| format!("episodes[{k}]: {m}"))?;
+        }
+        Ok(())
     }
 
     /// Hands accepted experience to the driver, waiting while its channel is full (the rate

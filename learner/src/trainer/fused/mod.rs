@@ -1,0 +1,478 @@
+//! The fused backend of [`super::Trainer`]: the same update as [`super::CandleTrainer`] for
+//! `critic_arch = "mlp"` and `actor_update = "dpg"` (either `dpg_others`, one or two critics,
+//! target noise, reward scaling, gradient clipping), over flat `f32` buffers with the
+//! hand-written passes of [`maca_policy::fused`] and workspaces reused across updates.
+//!
+//! It starts from the weights the candle trainer builds for the same seed and draws the target
+//! noise from the same generator in the same order, so both backends compute the same updates
+//! up to float rounding (the tests in this file check that), and their checkpoints carry the
+//! same tensor names and shapes.
+//!
+//! The deterministic actor loss goes through the critic's first layer in factored form: with
+//! `z_b = W1 x_b + b1` the first-layer pre-activations at the replayed joint action, the row in
+//! which agent i's action is replaced by `mu(o_i)` has pre-activations `z_b + W1[:, a_i]
+//! (mu(o_i) - a_i)`, so the `n` rows of a sample cost one matrix product, not `n`, and the
+//! gradient to `mu(o_i)` is the first-layer delta dotted with that one weight column.
+
+use candle_core::Device;
+use maca_policy::NetConfig;
+use maca_policy::fused::adam::StagedAdam;
+use maca_policy::fused::io::{self, StateTensor};
+use maca_policy::fused::{
+    Activations, Deltas, FlatAdam, Mlp3, encode_joint, soft_update, tanh_in_place,
+};
+use maca_policy::nets::{new_actor, new_critic};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+
+use super::{ADAM_ACTOR, ADAM_CRITIC, Losses, noise};
+use crate::config::TrainConfig;
+use crate::error::LearnerError;
+use crate::replay::Batch;
+
+mod actor;
+#[cfg(test)]
+mod tests;
+
+/// The fused CPU backend: parameters, targets and Adam moments as flat buffers.
+pub struct FusedTrainer {
+    cfg: TrainConfig,
+    net: NetConfig,
+    n: usize,
+    actor_net: Mlp3,
+    critic_net: Mlp3,
+    actor: Vec<f32>,
+    target_actor: Vec<f32>,
+    critic: Vec<f32>,
+    target_critic: Vec<f32>,
+    /// The second critic and its target (`twin_critics`).
+    twin: Option<(Vec<f32>, Vec<f32>)>,
+    opt_actor: FlatAdam,
+    opt_critic: FlatAdam,
+    rng: StdRng,
+    updates: u64,
+    last_actor: (f32, f32, f32, f32),
+    ws: Workspace,
+}
+
+impl std::fmt::Debug for FusedTrainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FusedTrainer")
+            .field("net", &self.net)
+            .field("updates", &self.updates)
+            .finish()
+    }
+}
+
+/// Buffers of one update, grown to the largest batch seen and reused.
+#[derive(Debug, Default)]
+struct Workspace {
+    /// Critic input at `(obs, actions)`, `[b, critic input]`.
+    x: Vec<f32>,
+    /// Critic input at `(next_obs, target actions)`.
+    x_next: Vec<f32>,
+    /// Target actions, then the greedy actions `mu(o)`, `[b n]`.
+    act: Vec<f32>,
+    noise: Vec<f32>,
+    y: Vec<f32>,
+    q: Vec<f32>,
+    dq: Vec<f32>,
+    actor: Activations,
+    critic: Activations,
+    critic2: Activations,
+    deltas: Deltas,
+    g_actor: Vec<f32>,
+    g_critic: Vec<f32>,
+    g_critic2: Vec<f32>,
+    /// First-layer pre-activations of the critic at the replayed actions, `[b, hidden]`.
+    base: Vec<f32>,
+    /// The critic's first-layer weight columns of each agent's action, `[n, hidden]`.
+    cols: Vec<f32>,
+    dmu: Vec<f32>,
+    /// `actor_search`: the critic at the searched actions, and per row the best value and
+    /// action found.
+    search: Activations,
+    best_q: Vec<f32>,
+    best_a: Vec<f32>,
+}
+
+fn grow(v: &mut Vec<f32>, len: usize) {
+    if v.len() < len {
+        v.resize(len, 0.0);
+    }
+}
+
+/// `mean((q - y)^2)` and `mean(|q - y|)`, accumulated in `f64`.
+fn mse(q: &[f32], y: &[f32]) -> (f32, f32) {
+    let (mut sq, mut abs) = (0.0f64, 0.0f64);
+    for (q, y) in q.iter().zip(y) {
+        let e = f64::from(q - y);
+        sq += e * e;
+        abs += e.abs();
+    }
+    let b = q.len() as f64;
+    ((sq / b) as f32, (abs / b) as f32)
+}
+
+/// `dq = 2 (q - y) / b`: the gradient of `mean((q - y)^2)`.
+fn mse_grad(q: &[f32], y: &[f32], dq: &mut [f32]) {
+    let k = 2.0 / q.len() as f32;
+    for ((d, q), y) in dq.iter_mut().zip(q).zip(y) {
+        *d = k * (q - y);
+    }
+}
+
+fn bad_batch(what: String) -> LearnerError {
+    LearnerError::BadBatch(what)
+}
+
+impl FusedTrainer {
+    /// Fresh networks for `n` UAVs with `obs_dim` observation values, initialised exactly as
+    /// [`super::CandleTrainer::new`] does for `cfg.seed`; targets start as copies.
+    pub fn new(cfg: &TrainConfig, n: usize, obs_dim: usize) -> Result<Self, LearnerError> {
+        cfg.validate()?;
+        if let Some(what) = cfg.fused_unsupported() {
+            return Err(LearnerError::Config {
+                field: "backend".to_owned(),
+                reason: format!(
+                    "the fused backend does not support {what}; use backend = \"candle\""
+                ),
+            });
+        }
+        let net = NetConfig {
+            actor_hidden: cfg.actor_hidden,
+            critic_hidden: cfg.critic_hidden,
+            critic_arch: cfg.critic_arch,
+            ..NetConfig::paper(obs_dim, n)
+        };
+        let (actor_net, critic_net) = (Mlp3::actor(&net), Mlp3::critic(&net));
+        // The candle trainer's initial weights (seeded per variable), copied.
+        let dev = Device::Cpu;
+        let actor =
+            actor_net.from_varmap(&new_actor(&net, &dev, cfg.seed.wrapping_add(1))?.vars)?;
+        let critic =
+            critic_net.from_varmap(&new_critic(&net, &dev, cfg.seed.wrapping_add(2))?.vars)?;
+        let twin = if cfg.twin_critics {
+            let c2 =
+                critic_net.from_varmap(&new_critic(&net, &dev, cfg.seed.wrapping_add(3))?.vars)?;
+            Some((c2.clone(), c2))
+        } else {
+            None
+        };
+        let opt_actor = FlatAdam::new(vec![("actor.".to_owned(), actor_net.clone())], cfg.lr_actor);
+        let mut critic_groups = vec![("critic.".to_owned(), critic_net.clone())];
+        if twin.is_some() {
+            critic_groups.push(("critic2.".to_owned(), critic_net.clone()));
+        }
+        let opt_critic = FlatAdam::new(critic_groups, cfg.lr_critic);
+        Ok(Self {
+            cfg: cfg.clone(),
+            net,
+            n,
+            target_actor: actor.clone(),
+            target_critic: critic.clone(),
+            actor,
+            critic,
+            twin,
+            actor_net,
+            critic_net,
+            opt_actor,
+            opt_critic,
+            rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
+            updates: 0,
+            last_actor: (0.0, 0.0, 0.0, 0.0),
+            ws: Workspace::default(),
+        })
+    }
+
+    /// Network sizes.
+    pub fn net_config(&self) -> NetConfig {
+        self.net
+    }
+
+    /// Updates done.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// Sets the update counter (when resuming).
+    pub fn set_updates(&mut self, updates: u64) {
+        self.updates = updates;
+    }
+
+    /// The actor's weights as safetensors bytes (what workers receive; the bytes the candle
+    /// trainer writes for the same weights).
+    pub fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        Ok(io::serialize(
+            io::net_tensors("", &self.actor_net, &self.actor).collect(),
+        )?)
+    }
+
+    /// The networks with their checkpoint prefixes.
+    fn groups(&self) -> Vec<(&'static str, &Mlp3, &[f32])> {
+        let (a, c) = (&self.actor_net, &self.critic_net);
+        let mut g = vec![
+            ("actor.", a, self.actor.as_slice()),
+            ("critic.", c, self.critic.as_slice()),
+            ("target_actor.", a, self.target_actor.as_slice()),
+            ("target_critic.", c, self.target_critic.as_slice()),
+        ];
+        if let Some((c2, t2)) = &self.twin {
+            g.push(("critic2.", c, c2.as_slice()));
+            g.push(("target_critic2.", c, t2.as_slice()));
+        }
+        g
+    }
+
+    /// Every network and both optimisers' moments as one safetensors buffer, with the names
+    /// and shapes of [`super::CandleTrainer::all_bytes`].
+    pub fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        let mut tensors: Vec<(String, StateTensor<'_>)> = self.opt_actor.state_tensors(ADAM_ACTOR);
+        tensors.extend(self.opt_critic.state_tensors(ADAM_CRITIC));
+        for (prefix, net, p) in self.groups() {
+            tensors.extend(io::net_tensors(prefix, net, p));
+        }
+        Ok(io::serialize(tensors)?)
+    }
+
+    /// Loads every network from a checkpoint buffer (of either backend): names, shapes, dtypes
+    /// and finiteness of every network and optimiser state are checked before anything
+    /// changes. Optimiser moments are restored when the buffer has them (`Ok(false)` when it
+    /// has none for one of the optimisers: that one keeps its moments).
+    pub fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<bool, LearnerError> {
+        let t = io::parse(bytes)?;
+        let staged: Vec<Vec<f32>> = self
+            .groups()
+            .into_iter()
+            .map(|(prefix, net, _)| io::read_net(&t, prefix, net))
+            .collect::<Result<_, _>>()?;
+        let a: Option<StagedAdam> = self.opt_actor.stage(&t, ADAM_ACTOR)?;
+        let c: Option<StagedAdam> = self.opt_critic.stage(&t, ADAM_CRITIC)?;
+        let mut staged = staged.into_iter();
+        let mut next = |dst: &mut Vec<f32>| {
+            if let Some(v) = staged.next() {
+                *dst = v;
+            }
+        };
+        next(&mut self.actor);
+        next(&mut self.critic);
+        next(&mut self.target_actor);
+        next(&mut self.target_critic);
+        if let Some((c2, t2)) = &mut self.twin {
+            next(c2);
+            next(t2);
+        }
+        let restored = a.is_some() && c.is_some();
+        if let Some(a) = a {
+            self.opt_actor.commit(a);
+        }
+        if let Some(c) = c {
+            self.opt_critic.commit(c);
+        }
+        Ok(restored)
+    }
+
+    /// `Q_1(s, mu(o)) / reward_scale` for joint observations `[rows, n, dim]` (a diagnostic;
+    /// allocates its own buffers).
+    pub fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError> {
+        let (n, d) = (self.n, self.net.obs_dim);
+        if obs.len() != rows * n * d {
+            return Err(bad_batch(format!(
+                "{} observation values for {rows} rows of {n} x {d}",
+                obs.len()
+            )));
+        }
+        let mut acts = Activations::default();
+        self.actor_net
+            .forward(&self.actor, obs, rows * n, &mut acts);
+        let mut mu = acts.out()[..rows * n].to_vec();
+        tanh_in_place(&mut mu);
+        let mut x = Vec::new();
+        encode_joint(obs, &mu, rows, n, d, &mut x);
+        self.critic_net.forward(&self.critic, &x, rows, &mut acts);
+        let k = (1.0 / self.cfg.reward_scale) as f32;
+        Ok(acts.out()[..rows].iter().map(|q| q * k).collect())
+    }
+
+    /// The gradient-norm bound of both optimisers (`None`: no clipping).
+    fn grad_clip(&self) -> Option<f64> {
+        (self.cfg.grad_clip > 0.0).then_some(self.cfg.grad_clip)
+    }
+
+    fn check(&self, batch: &Batch) -> Result<(), LearnerError> {
+        let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
+        if b == 0 {
+            return Err(bad_batch("no transitions".to_owned()));
+        }
+        for (what, len, want) in [
+            ("obs", batch.obs.len(), b * n * d),
+            ("next_obs", batch.next_obs.len(), b * n * d),
+            ("actions", batch.actions.len(), b * n),
+            ("rewards", batch.rewards.len(), b),
+            ("discount", batch.discount.len(), b),
+        ] {
+            if len != want {
+                return Err(bad_batch(format!(
+                    "{what} has {len} values, {b} transitions of {n} UAVs (dimension {d}) need \
+                     {want}"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
+    /// the targets.
+    pub fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
+        self.check(batch)?;
+        let (b, n) = (batch.b, self.n);
+        let ws = &mut self.ws;
+        grow(&mut ws.act, b * n);
+        grow(&mut ws.y, b);
+        grow(&mut ws.q, b);
+        grow(&mut ws.dq, b);
+        self.td_target(batch);
+        let critic = self.critic_step(batch)?;
+
+        if (self.updates + 1).is_multiple_of(self.cfg.actor_every) {
+            self.actor_step(batch)?;
+            let tau = self.cfg.tau;
+            soft_update(&mut self.target_critic, &self.critic, tau);
+            if let Some((c2, t2)) = &mut self.twin {
+                soft_update(t2, c2, tau);
+            }
+            soft_update(&mut self.target_actor, &self.actor, tau);
+        }
+        self.updates += 1;
+        let (actor, actor_grad_norm, saturated, search_share) = self.last_actor;
+        Ok(Losses {
+            critic: critic.loss,
+            actor,
+            q_mean: critic.q_mean,
+            td_abs: critic.td_abs,
+            critic_grad_norm: critic.grad_norm,
+            actor_grad_norm,
+            saturated,
+            search_share,
+        })
+    }
+
+    /// The TD target into `ws.y`: `y = s_r r + w min_k Q'_k(s', a')` with the target actions
+    /// `a' = mu'(o') + clipped noise`, clamped to [-1, 1].
+    fn td_target(&mut self, batch: &Batch) {
+        let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
+        let ws = &mut self.ws;
+        self.actor_net
+            .forward(&self.target_actor, &batch.next_obs, b * n, &mut ws.actor);
+        let next_a = &mut ws.act[..b * n];
+        next_a.copy_from_slice(&ws.actor.out()[..b * n]);
+        tanh_in_place(next_a);
+        if self.cfg.target_noise > 0.0 {
+            grow(&mut ws.noise, b * n);
+            let eps = &mut ws.noise[..b * n];
+            noise(
+                &mut self.rng,
+                self.cfg.target_noise,
+                self.cfg.target_noise_clip,
+                eps,
+            );
+            for (a, e) in next_a.iter_mut().zip(eps.iter()) {
+                *a = (*a + e).clamp(-1.0, 1.0);
+            }
+        }
+        encode_joint(&batch.next_obs, next_a, b, n, d, &mut ws.x_next);
+        self.critic_net
+            .forward(&self.target_critic, &ws.x_next, b, &mut ws.critic);
+        let y = &mut ws.y[..b];
+        y.copy_from_slice(&ws.critic.out()[..b]);
+        if let Some((_, t2)) = &self.twin {
+            self.critic_net.forward(t2, &ws.x_next, b, &mut ws.critic);
+            for (y, q2) in y.iter_mut().zip(ws.critic.out()) {
+                *y = y.min(*q2);
+            }
+        }
+        let scale = self.cfg.reward_scale as f32;
+        for ((y, r), w) in y.iter_mut().zip(&batch.rewards).zip(&batch.discount) {
+            let r = if self.cfg.reward_scale == 1.0 {
+                *r
+            } else {
+                r * scale
+            };
+            *y = r + w * *y;
+        }
+    }
+
+    /// One Adam step of the critic(s) towards `ws.y` at the replayed `(s, a)`.
+    fn critic_step(&mut self, batch: &Batch) -> Result<CriticStep, LearnerError> {
+        let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
+        let clip = self.grad_clip();
+        let ws = &mut self.ws;
+        let y = &ws.y[..b];
+        encode_joint(&batch.obs, &batch.actions, b, n, d, &mut ws.x);
+        self.critic_net
+            .forward(&self.critic, &ws.x, b, &mut ws.critic);
+        let q = &ws.critic.out()[..b];
+        let (loss, td_abs) = mse(q, y);
+        let q_mean = (q.iter().map(|q| f64::from(*q)).sum::<f64>() / b as f64) as f32;
+        let mut total = loss;
+        if let Some((c2, _)) = &self.twin {
+            self.critic_net.forward(c2, &ws.x, b, &mut ws.critic2);
+            total += mse(&ws.critic2.out()[..b], y).0;
+        }
+        if !(loss.is_finite() && total.is_finite()) {
+            return Err(LearnerError::NonFinite {
+                what: "critic loss",
+                update: self.updates,
+            });
+        }
+        let len = self.critic_net.len();
+        grow(&mut ws.g_critic, len);
+        mse_grad(q, y, &mut ws.dq[..b]);
+        self.critic_net.backward(
+            &self.critic,
+            &ws.x,
+            &ws.critic,
+            &ws.dq,
+            &mut ws.g_critic[..len],
+            &mut ws.deltas,
+        );
+        let grad_norm = if let Some((c2, _)) = &mut self.twin {
+            grow(&mut ws.g_critic2, len);
+            mse_grad(&ws.critic2.out()[..b], y, &mut ws.dq[..b]);
+            self.critic_net.backward(
+                c2,
+                &ws.x,
+                &ws.critic2,
+                &ws.dq,
+                &mut ws.g_critic2[..len],
+                &mut ws.deltas,
+            );
+            self.opt_critic.step(
+                &mut [&mut self.critic, c2],
+                &[&ws.g_critic[..len], &ws.g_critic2[..len]],
+                clip,
+            )
+        } else {
+            self.opt_critic
+                .step(&mut [&mut self.critic], &[&ws.g_critic[..len]], clip)
+        } as f32;
+        Ok(CriticStep {
+            loss,
+            td_abs,
+            q_mean,
+            grad_norm,
+        })
+    }
+}
+
+/// What one critic step measured.
+struct CriticStep {
+    /// The first critic's TD loss.
+    loss: f32,
+    /// Its mean absolute TD error.
+    td_abs: f32,
+    /// Its mean Q.
+    q_mean: f32,
+    /// The gradient norm before clipping.
+    grad_norm: f32,
+}

@@ -1,0 +1,559 @@
+//! The fused backend against the candle one (every gradient, twenty updates, checkpoints
+//! across backends), bad input, and the action search by hand.
+
+use super::actor::{grid_action, secant_search};
+use super::*;
+use crate::Backend;
+use crate::config::ActorUpdate;
+use crate::config::DpgOthers;
+use crate::trainer::{CandleTrainer, Trainer, dpg_loss};
+use candle_core::Tensor;
+use candle_nn::VarMap;
+use maca_policy::nets::{Actor, Critic, Owned};
+use rand::Rng;
+
+const N: usize = 3;
+const D: usize = 9;
+
+fn cfg() -> TrainConfig {
+    TrainConfig {
+        actor_hidden: 32,
+        critic_hidden: 24,
+        batch: 16,
+        // Larger steps than the defaults, so 20 updates move the weights visibly.
+        lr_actor: 1e-3,
+        lr_critic: 1e-3,
+        // candle has no action search: the comparisons are of the textbook update (the
+        // search has its own tests below).
+        actor_search: 0,
+        ..TrainConfig::default()
+    }
+}
+
+fn random_batch(rng: &mut StdRng, b: usize) -> Batch {
+    let mut u = |len: usize, lim: f32| -> Vec<f32> {
+        (0..len).map(|_| rng.random_range(-lim..lim)).collect()
+    };
+    let (obs, next_obs, actions, rewards) = (
+        u(b * N * D, 1.0),
+        u(b * N * D, 1.0),
+        u(b * N, 1.0),
+        u(b, 2.0),
+    );
+    let terminated: Vec<f32> = (0..b).map(|k| if k % 5 == 0 { 1.0 } else { 0.0 }).collect();
+    let discount = terminated.iter().map(|t| 0.99 * (1.0 - t)).collect();
+    Batch {
+        b,
+        obs,
+        actions,
+        rewards,
+        next_obs,
+        terminated,
+        discount,
+    }
+}
+
+/// `a` and `b` agree within `rel` of the larger of |b| and a tenth of b's largest value
+/// (or within `abs`).
+fn close(what: &str, a: &[f32], b: &[f32], rel: f32, abs: f32) {
+    assert_eq!(a.len(), b.len(), "{what}");
+    let scale = b.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+    for (k, (x, y)) in a.iter().zip(b).enumerate() {
+        let tol = (rel * y.abs().max(0.1 * scale)).max(abs);
+        assert!((x - y).abs() <= tol, "{what}[{k}]: {x} vs {y}");
+    }
+}
+
+/// Every tensor of two checkpoint buffers: the same names and shapes, values within `rel`.
+fn same_tensors(a: &[u8], b: &[u8], rel: f32) {
+    let (ta, tb) = (io::parse(a).unwrap(), io::parse(b).unwrap());
+    let mut names: Vec<&String> = ta.keys().collect();
+    names.sort();
+    let mut other: Vec<&String> = tb.keys().collect();
+    other.sort();
+    assert_eq!(names, other);
+    for name in names {
+        let (x, y) = (&ta[name], &tb[name]);
+        assert_eq!(x.shape(), y.shape(), "{name}");
+        if let (Some(p), Some(q)) = (x.scalar_f64(), y.scalar_f64())
+            && name.ends_with(".t")
+        {
+            assert_eq!(p, q, "{name}");
+            continue;
+        }
+        let len = x.shape().iter().product();
+        let (mut u, mut v) = (vec![0.0; len], vec![0.0; len]);
+        x.read_f32_into(name, len, &mut u).unwrap();
+        y.read_f32_into(name, len, &mut v).unwrap();
+        close(name, &u, &v, rel, 1e-7);
+    }
+}
+
+fn scale_out(vars: &VarMap, k: f64) {
+    let data = vars.data().lock().unwrap();
+    for (name, v) in data.iter() {
+        if name.starts_with("out.") {
+            v.set(&(v.as_tensor() * k).unwrap()).unwrap();
+        }
+    }
+}
+
+/// candle's actor gradient of `dpg_loss` and the fused one, on an actor and critic whose
+/// output layers are scaled up (so the gradients are far from 0).
+fn dpg_gradients(others: DpgOthers) -> (Vec<f32>, Vec<f32>, f32, f32) {
+    let cfg = TrainConfig {
+        dpg_others: others,
+        ..cfg()
+    };
+    let mut fused = FusedTrainer::new(&cfg, N, D).unwrap();
+    let net = fused.net;
+    let dev = Device::Cpu;
+    let actor: Owned<Actor> = new_actor(&net, &dev, 11).unwrap();
+    let critic: Owned<Critic> = new_critic(&net, &dev, 12).unwrap();
+    scale_out(&actor.vars, 200.0);
+    scale_out(&critic.vars, 200.0);
+    fused.actor = fused.actor_net.from_varmap(&actor.vars).unwrap();
+    fused.critic = fused.critic_net.from_varmap(&critic.vars).unwrap();
+    let mut rng = StdRng::seed_from_u64(21);
+    let batch = random_batch(&mut rng, 13);
+    let b = batch.b;
+    let obs = Tensor::from_slice(&batch.obs, (b, N, D), &dev).unwrap();
+    let act = Tensor::from_slice(&batch.actions, (b, N), &dev).unwrap();
+    let mu = actor
+        .net
+        .forward(&obs.reshape((b * N, D)).unwrap())
+        .unwrap()
+        .reshape((b, N))
+        .unwrap();
+    let loss = dpg_loss(&critic.net.detached(), &obs, &mu, &act, others).unwrap();
+    let their_loss: f32 = loss.to_scalar().unwrap();
+    let grads = loss.backward().unwrap();
+    let data = actor.vars.data().lock().unwrap();
+    let mut theirs = vec![0.0; fused.actor_net.len()];
+    for t in fused.actor_net.tensors() {
+        let g: Vec<f32> = grads
+            .get(&data[&t.name])
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        theirs[t.range.clone()].copy_from_slice(&g);
+    }
+    let (our_loss, _, _) = fused.actor_gradient(&batch).unwrap();
+    let ours = fused.ws.g_actor[..fused.actor_net.len()].to_vec();
+    (ours, theirs, our_loss, their_loss)
+}
+
+#[test]
+fn dpg_actor_gradients_match_candle() {
+    for others in [DpgOthers::Replay, DpgOthers::Policy] {
+        let (ours, theirs, l1, l2) = dpg_gradients(others);
+        assert!(
+            (l1 - l2).abs() <= 1e-4 * l2.abs().max(1e-2),
+            "{others:?}: {l1} vs {l2}"
+        );
+        assert!(
+            theirs.iter().any(|g| g.abs() > 1e-3),
+            "{others:?}: a gradient"
+        );
+        close(&format!("{others:?}"), &ours, &theirs, 1e-4, 1e-5);
+    }
+}
+
+fn twenty_updates(cfg: &TrainConfig) {
+    let mut fused = FusedTrainer::new(cfg, N, D).unwrap();
+    let mut candle = CandleTrainer::new(cfg, N, D, Device::Cpu).unwrap();
+    assert_eq!(
+        fused.all_bytes().unwrap(),
+        candle.all_bytes().unwrap(),
+        "the same initial weights"
+    );
+    let mut rng = StdRng::seed_from_u64(5);
+    for k in 0..20 {
+        let batch = random_batch(&mut rng, cfg.batch);
+        let (a, b) = (
+            fused.update(&batch).unwrap(),
+            candle.update(&batch).unwrap(),
+        );
+        let fields = |l: &Losses| {
+            [
+                l.critic,
+                l.actor,
+                l.q_mean,
+                l.td_abs,
+                l.critic_grad_norm,
+                l.actor_grad_norm,
+                l.saturated,
+            ]
+        };
+        close(
+            &format!("losses of update {k}"),
+            &fields(&a),
+            &fields(&b),
+            1e-3,
+            1e-6,
+        );
+    }
+    same_tensors(
+        &fused.all_bytes().unwrap(),
+        &candle.all_bytes().unwrap(),
+        1e-3,
+    );
+    assert_eq!(fused.updates(), 20);
+}
+
+#[test]
+fn twenty_updates_match_candle_with_the_defaults() {
+    // Twin critics, target noise, replayed others, actor every second update.
+    twenty_updates(&cfg());
+}
+
+#[test]
+fn twenty_updates_match_candle_single_critic_policy_others_clipped_scaled() {
+    twenty_updates(&TrainConfig {
+        twin_critics: false,
+        dpg_others: DpgOthers::Policy,
+        grad_clip: 0.5,
+        reward_scale: 0.1,
+        actor_every: 1,
+        target_noise: 0.0,
+        ..cfg()
+    });
+}
+
+#[test]
+fn checkpoints_load_across_backends() {
+    let cfg = cfg();
+    let mut rng = StdRng::seed_from_u64(6);
+    let batches: Vec<Batch> = (0..3).map(|_| random_batch(&mut rng, 16)).collect();
+    let obs = batches[0].obs.clone();
+    // Fused -> candle.
+    let mut fused = FusedTrainer::new(&cfg, N, D).unwrap();
+    for b in &batches {
+        fused.update(b).unwrap();
+    }
+    let bytes = fused.all_bytes().unwrap();
+    let mut candle = CandleTrainer::new(
+        &TrainConfig {
+            seed: 3,
+            ..cfg.clone()
+        },
+        N,
+        D,
+        Device::Cpu,
+    )
+    .unwrap();
+    assert!(candle.load_all_bytes(&bytes).unwrap());
+    assert_eq!(candle.all_bytes().unwrap(), bytes);
+    assert_eq!(candle.actor_bytes().unwrap(), fused.actor_bytes().unwrap());
+    let (qf, qc) = (
+        fused.q_greedy(&obs, 16).unwrap(),
+        candle.q_greedy(&obs, 16).unwrap(),
+    );
+    close("q_greedy", &qf, &qc, 1e-4, 1e-6);
+    // Candle -> fused.
+    for b in &batches {
+        candle.update(b).unwrap();
+    }
+    let bytes = candle.all_bytes().unwrap();
+    let mut other = FusedTrainer::new(&cfg, N, D).unwrap();
+    assert!(other.load_all_bytes(&bytes).unwrap());
+    assert_eq!(other.all_bytes().unwrap(), bytes);
+    assert_eq!(other.actor_bytes().unwrap(), candle.actor_bytes().unwrap());
+    // The plain actor the workers build gives the same actions.
+    let plain = maca_policy::weights::plain_actor_from_bytes(
+        &other.net_config(),
+        &other.actor_bytes().unwrap(),
+    )
+    .unwrap();
+    let mut scratch = maca_policy::plain::Scratch::default();
+    let mut acts = Activations::default();
+    other
+        .actor_net
+        .forward(&other.actor, &obs, 16 * N, &mut acts);
+    for (row, u) in obs.chunks(D).zip(acts.out()) {
+        assert!((plain.forward(row, &mut scratch) - u.tanh()).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn bad_checkpoints_and_batches_change_nothing() {
+    let cfg = cfg();
+    let mut t = FusedTrainer::new(&cfg, N, D).unwrap();
+    let before = t.all_bytes().unwrap();
+    // Another scenario's checkpoint, a truncated one, a single-critic one.
+    let other = FusedTrainer::new(&cfg, N + 1, D)
+        .unwrap()
+        .all_bytes()
+        .unwrap();
+    let err = t.load_all_bytes(&other).unwrap_err();
+    assert!(err.to_string().contains("another scenario"), "{err}");
+    assert!(t.load_all_bytes(&before[..100]).is_err());
+    let single = TrainConfig {
+        twin_critics: false,
+        ..cfg.clone()
+    };
+    let single = FusedTrainer::new(&single, N, D)
+        .unwrap()
+        .all_bytes()
+        .unwrap();
+    assert!(t.load_all_bytes(&single).is_err());
+    // A checkpoint whose optimiser state is misshapen.
+    let mut tensors = candle_core::safetensors::load_buffer(&before, &Device::Cpu).unwrap();
+    tensors.insert(
+        "adam_critic.m.critic.h1.bias".into(),
+        Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap(),
+    );
+    let buf = maca_policy::weights::to_bytes_with(&[], tensors.into_iter().collect()).unwrap();
+    assert!(t.load_all_bytes(&buf).is_err());
+    assert_eq!(t.all_bytes().unwrap(), before);
+    // Malformed batches and a non-finite loss: errors, no step.
+    let mut rng = StdRng::seed_from_u64(1);
+    let mut bad = random_batch(&mut rng, 4);
+    bad.actions.pop();
+    assert!(t.update(&bad).is_err());
+    let mut empty = random_batch(&mut rng, 1);
+    empty.b = 0;
+    assert!(t.update(&empty).is_err());
+    let mut huge = random_batch(&mut rng, 4);
+    huge.rewards = vec![3e38; 4];
+    let err = t.update(&huge).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            LearnerError::NonFinite {
+                what: "critic loss",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(t.q_greedy(&[0.0; 5], 1).is_err());
+    assert_eq!(t.all_bytes().unwrap(), before);
+    assert_eq!(t.updates(), 0);
+}
+
+#[test]
+fn the_backend_is_chosen_by_the_config() {
+    let pick = |cfg: TrainConfig| Trainer::new(&cfg, N, D, Device::Cpu).map(|t| t.backend());
+    assert_eq!(pick(cfg()).unwrap(), Backend::Fused);
+    let pg = TrainConfig {
+        actor_update: ActorUpdate::Pg,
+        ..cfg()
+    };
+    assert_eq!(pick(pg.clone()).unwrap(), Backend::Candle);
+    let paper = TrainConfig {
+        critic_arch: maca_policy::CriticArch::Paper,
+        ..cfg()
+    };
+    assert_eq!(pick(paper).unwrap(), Backend::Candle);
+    let candle = TrainConfig {
+        backend: Backend::Candle,
+        ..cfg()
+    };
+    assert_eq!(pick(candle).unwrap(), Backend::Candle);
+    let err = pick(TrainConfig {
+        backend: Backend::Fused,
+        ..pg
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("backend") && err.contains("pg") && err.contains("candle"),
+        "{err}"
+    );
+    // The config key parses in TOML.
+    let c: TrainConfig = toml::from_str("backend = \"candle\"").unwrap();
+    assert_eq!(c.backend, Backend::Candle);
+}
+
+#[test]
+fn td_target_converges_on_a_constant_transition() {
+    // The fixed point 1 / (1 - w) of y = 1 + w Q' (the candle trainer's test, fused).
+    let cfg = TrainConfig {
+        gamma: 0.5,
+        tau: 1.0,
+        lr_critic: 3e-3,
+        lr_actor: 1e-6,
+        batch: 8,
+        replay_capacity: 8,
+        limiter: crate::limiter::LimiterConfig {
+            samples_per_insert: 1.0,
+            min_size: 8,
+            error_buffer: 8.0,
+        },
+        actor_hidden: 16,
+        critic_hidden: 16,
+        ..TrainConfig::default()
+    };
+    for (w, want) in [(0.0f32, 1.0f32), (0.5, 2.0)] {
+        let mut t = FusedTrainer::new(&cfg, 2, 4).unwrap();
+        let b = Batch {
+            b: 8,
+            obs: vec![0.1; 64],
+            actions: vec![0.0; 16],
+            rewards: vec![1.0; 8],
+            next_obs: vec![0.1; 64],
+            terminated: vec![if w == 0.0 { 1.0 } else { 0.0 }; 8],
+            discount: vec![w; 8],
+        };
+        let mut l = Losses::default();
+        for _ in 0..1500 {
+            l = t.update(&b).unwrap();
+        }
+        assert!((l.q_mean - want).abs() < 0.1, "w {w}: Q = {}", l.q_mean);
+    }
+}
+
+#[test]
+fn secant_search_by_hand() {
+    // b = 1, n = 3, grid {-1, 0, 1}; rows i * b + s, grid rows (c * n + i) * b + s.
+    let mu = [0.5, -0.2, 0.3];
+    let q_mu = [10.0, 5.0, 7.0];
+    let q_grid = [
+        12.0, 4.0, 6.0, // a = -1
+        11.0, 6.0, 6.5, // a = 0
+        9.0, 5.5, 6.9, // a = 1
+    ];
+    let (mut best_q, mut best_a) = ([0.0; 3], [0.0; 3]);
+    let mut dmu = [0.25; 3];
+    let moved = secant_search(
+        &q_mu,
+        &q_grid,
+        3,
+        1,
+        3,
+        &mu,
+        &mut best_q,
+        &mut best_a,
+        &mut dmu,
+    );
+    assert_eq!(moved, 2);
+    assert_eq!((best_q, best_a), ([12.0, 6.0, 7.0], [-1.0, 0.0, 0.3]));
+    // Agent 0: -(12 - 10) / (-1 - 0.5) = 4/3; agent 1: -(6 - 5) / (0 + 0.2) = -5; agent 2
+    // keeps its local gradient (no grid action beats mu).
+    close("dmu", &dmu, &[4.0 / 3.0, -5.0, 0.25], 1e-6, 1e-6);
+    assert_eq!(grid_action(0, 5), -1.0);
+    assert_eq!(grid_action(2, 5), 0.0);
+    assert_eq!(grid_action(4, 5), 1.0);
+}
+
+/// The searched values are the first critic's full forward pass at the joint actions with
+/// one slot replaced (not only the first-layer shortcut), and the search changes the
+/// actor's gradient only where a grid action is better.
+#[test]
+fn actor_search_agrees_with_full_critic_passes() {
+    let k = 5;
+    let cfg = TrainConfig {
+        actor_search: k,
+        ..cfg()
+    };
+    let mut t = FusedTrainer::new(&cfg, N, D).unwrap();
+    let mut rng = StdRng::seed_from_u64(7);
+    let batch = random_batch(&mut rng, 16);
+    let b = batch.b;
+    // Larger critic outputs, so the values differ visibly across actions.
+    let out = t.critic_net.tensors()[4].range.clone();
+    for w in &mut t.critic[out] {
+        *w *= 30.0;
+    }
+    let (_, _, share) = t.actor_gradient(&batch).unwrap();
+    let mu: Vec<f32> = t.ws.act[..b * N].to_vec();
+    let (best_q, best_a) = (t.ws.best_q[..N * b].to_vec(), t.ws.best_a[..N * b].to_vec());
+    let q_at = |s: usize, i: usize, a: f32| -> f32 {
+        let mut acts = batch.actions[s * N..(s + 1) * N].to_vec();
+        acts[i] = a;
+        let mut x = Vec::new();
+        encode_joint(
+            &batch.obs[s * N * D..(s + 1) * N * D],
+            &acts,
+            1,
+            N,
+            D,
+            &mut x,
+        );
+        let mut act = Activations::default();
+        t.critic_net.forward(&t.critic, &x, 1, &mut act);
+        act.out()[0]
+    };
+    let mut moved = 0;
+    for i in 0..N {
+        for s in 0..b {
+            let m = mu[s * N + i];
+            let (mut bq, mut ba) = (q_at(s, i, m), m);
+            for c in 0..k {
+                let a = grid_action(c, k);
+                let q = q_at(s, i, a);
+                if q > bq && (a - m).abs() > 1e-3 {
+                    (bq, ba) = (q, a);
+                }
+            }
+            let r = i * b + s;
+            assert!((best_q[r] - bq).abs() <= 1e-4 * bq.abs().max(1.0), "{r}");
+            assert_eq!(best_a[r], ba, "row {r}");
+            moved += usize::from(ba != m);
+        }
+    }
+    assert!(moved > 0 && moved < N * b, "moved {moved} of {}", N * b);
+    assert_eq!(share, moved as f32 / (N * b) as f32);
+    // Without the search the same trainer's gradient differs (some rows moved).
+    let g_search = t.ws.g_actor[..t.actor_net.len()].to_vec();
+    t.cfg.actor_search = 0;
+    let (_, _, none) = t.actor_gradient(&batch).unwrap();
+    assert_eq!(none, 0.0);
+    assert_ne!(g_search, t.ws.g_actor[..t.actor_net.len()].to_vec());
+}
+
+#[test]
+fn actor_search_range_and_where_it_is_not_applied() {
+    for k in [1, 34] {
+        let c = TrainConfig {
+            actor_search: k,
+            ..TrainConfig::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("actor_search") && e.contains("2..=33"), "{e}");
+    }
+    let on = TrainConfig {
+        actor_search: 5,
+        ..TrainConfig::default()
+    };
+    assert_eq!(on.actor_search_unused(Backend::Fused), None);
+    let say = |c: &TrainConfig, b| c.actor_search_unused(b).unwrap();
+    assert!(say(&on, Backend::Candle).contains("the candle backend"));
+    let pg = TrainConfig {
+        actor_update: ActorUpdate::Pg,
+        ..on.clone()
+    };
+    assert!(say(&pg, Backend::Candle).contains("candle backend and actor_update = \"pg\""));
+    let policy = TrainConfig {
+        dpg_others: DpgOthers::Policy,
+        ..on.clone()
+    };
+    assert!(say(&policy, Backend::Fused).contains("dpg_others"));
+    // Off: never a notice; candle and pg configurations validate with the search set.
+    let off = TrainConfig {
+        actor_search: 0,
+        ..TrainConfig::default()
+    };
+    assert_eq!(off.actor_search_unused(Backend::Candle), None);
+    assert!(pg.validate().is_ok());
+    // The trainer built for a candle config does not search.
+    let candle = TrainConfig {
+        backend: Backend::Candle,
+        ..cfg()
+    };
+    assert!(
+        Trainer::new(
+            &TrainConfig {
+                actor_search: 5,
+                ..candle
+            },
+            N,
+            D,
+            Device::Cpu
+        )
+        .is_ok()
+    );
+}
