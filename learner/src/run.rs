@@ -335,21 +335,7 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
         }
         None
     };
-    // A resumed run takes everything from its checkpoint; a new one from --config if given.
-    let (base, file_scenario) = match (&resumed, &flags.config) {
-        (Some(l), _) => (Some(l.meta.config.clone()), None),
-        (None, Some(path)) => {
-            let (cfg, scenario) = read_config_file(path)?;
-            (Some(cfg), scenario)
-        }
-        (None, None) => (None, None),
-    };
-    let scenario = match (&resumed, scenario_arg) {
-        (Some(l), _) => l.meta.scenario.clone(),
-        (None, Some(s)) => s,
-        (None, None) => file_scenario.map_or_else(|| Scenario::named("3u1o"), Ok)?,
-    };
-    let cfg = build_config(flags, base)?;
+    let (scenario, cfg) = resolve_config(flags, resumed.as_ref(), scenario_arg)?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
     check_replay_memory(&cfg, n, dim)?;
     let net = net_config(&cfg, &scenario);
@@ -396,6 +382,30 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
         progress: Box::new(crate::driver::LogProgress),
         notices,
     })
+}
+
+/// The scenario and configuration of the run: a resumed run takes everything from its
+/// checkpoint; a new one from `--config` if given (its scenario too, unless `--scenario`
+/// names one), else the defaults; the flags apply on top.
+fn resolve_config(
+    flags: &RunRequest,
+    resumed: Option<&checkpoint::Loaded>,
+    scenario_arg: Option<Scenario>,
+) -> Result<(Scenario, TrainConfig), LearnerError> {
+    let (base, file_scenario) = match (resumed, &flags.config) {
+        (Some(l), _) => (Some(l.meta.config.clone()), None),
+        (None, Some(path)) => {
+            let (cfg, scenario) = read_config_file(path)?;
+            (Some(cfg), scenario)
+        }
+        (None, None) => (None, None),
+    };
+    let scenario = match (resumed, scenario_arg) {
+        (Some(l), _) => l.meta.scenario.clone(),
+        (None, Some(s)) => s,
+        (None, None) => file_scenario.map_or_else(|| Scenario::named("3u1o"), Ok)?,
+    };
+    Ok((scenario, build_config(flags, base)?))
 }
 
 /// `runs/SCENARIO-ALGO-UNIXTIME` for a run given no `--out`.

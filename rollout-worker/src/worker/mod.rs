@@ -1,0 +1,286 @@
+//! The rollout worker: register, act, stream chunks, apply weights, reconnect.
+//!
+//! One acting thread steps the pool ([`Acting`]) with the newest actor and cuts a chunk every
+//! `chunk_steps` pool steps (the actor is swapped only between chunks, so a chunk's policy
+//! version is exact). A tokio runtime holds the session with the learner: `Register`, then
+//! `SubscribePolicy` (weights over gRPC; over shm only version notices, the stream being the
+//! learner's sign that the worker lives) and, for gRPC, one long `PushExperience` stream. With
+//! `--transport shm` a thread of its own moves chunks and weights through iceoryx2.
+//!
+//! When the learner goes away the session ends, the acting thread blocks on its full channel
+//! (nothing is acted with nowhere to go), and the worker registers again with capped
+//! exponential backoff. The pool is not restarted: episodes continue where they were. Chunks
+//! produced with a policy version the new learner does not know (a learner restarted from an
+//! older checkpoint) are dropped, and acting waits for the learner's weights.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use maca_policy::NetConfig;
+use maca_policy::acting::ActingConfig;
+use maca_proto::v1::{ExperienceChunk, PolicyUpdate, WorkerConfig};
+use maca_sim::Scenario;
+use maca_transport::auth::{ClientTls, Credentials};
+use maca_transport::grpc::{Transport, layout_from_pb, layout_to_pb};
+use thiserror::Error;
+use tokio::sync::mpsc;
+use tonic::transport::Endpoint;
+
+use crate::acting::LatestActor;
+
+mod grpc;
+mod threads;
+
+use grpc::{Retry, register_or_wait, session_until_lost};
+use threads::Threads;
+
+/// Largest message the worker sends or accepts.
+const MAX_MESSAGE_BYTES: usize = maca_transport::grpc::MAX_MESSAGE_BYTES;
+
+/// Why the worker stopped.
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum WorkerError {
+    /// A flag is unusable.
+    #[error("{0}")]
+    Usage(String),
+    /// The learner changed what it trains under a running worker.
+    #[error("{0}")]
+    Incompatible(String),
+    /// A thread or the async runtime could not be started.
+    #[error("starting {what}: {source}")]
+    Start {
+        /// What was being started.
+        what: &'static str,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// A thread of the worker panicked.
+    #[error("{0} panicked")]
+    Panicked(&'static str),
+    /// The simulator failed.
+    #[error(transparent)]
+    Sim(#[from] maca_sim::SimError),
+    /// The scenario is unusable.
+    #[error(transparent)]
+    Scenario(#[from] maca_sim::ScenarioError),
+}
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct WorkerOptions {
+    /// Learner URL, e.g. `http://127.0.0.1:50051`.
+    pub learner: String,
+    /// Environments stepped together.
+    pub envs: u32,
+    /// What carries experience and weights.
+    pub transport: Transport,
+    /// Name shown in the status.
+    pub host: String,
+    /// Scenario the worker expects (refused by the learner if it trains another).
+    pub scenario: Option<String>,
+    /// Run the worker expects.
+    pub run_id: Option<String>,
+    /// Pool steps per chunk (default: the learner's suggestion).
+    pub chunk_steps: Option<u32>,
+    /// Longest wait between reconnection attempts.
+    pub max_backoff: Duration,
+    /// Run token and worker key.
+    pub credentials: Credentials,
+    /// TLS to the learner (`https://` URLs).
+    pub tls: ClientTls,
+}
+
+/// What the worker did.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct WorkerReport {
+    /// Environment steps taken.
+    pub env_steps: u64,
+    /// Chunks handed to a transport.
+    pub chunks: u64,
+    /// Sessions (registrations).
+    pub sessions: u64,
+}
+
+/// State shared by the acting thread and the transports.
+#[derive(Debug, Default)]
+struct Shared {
+    /// Newest weights.
+    actor: LatestActor,
+    /// Environment steps of the run, as the learner last said (exploration schedule).
+    run_env_steps: AtomicU64,
+    /// Current worker id (0: not registered).
+    worker_id: AtomicU64,
+    /// Newest policy version the current learner has announced (at registration, then with
+    /// every update): chunks acted with a newer one come from a learner that is gone.
+    known_version: AtomicU64,
+    /// Steps taken here.
+    env_steps: AtomicU64,
+    chunks: AtomicU64,
+}
+
+impl Shared {
+    /// A new registration: weights newer than the learner's are from a learner that is gone;
+    /// the run's counters and the worker id are the new learner's.
+    fn begin_session(&self, cfg: &WorkerConfig) {
+        self.actor.forget_newer_than(cfg.policy_version);
+        self.known_version
+            .store(cfg.policy_version, Ordering::SeqCst);
+        self.run_env_steps.store(cfg.env_steps, Ordering::Relaxed);
+        self.worker_id.store(cfg.worker_id, Ordering::SeqCst);
+    }
+
+    fn set_actor(&self, net: &NetConfig, u: &PolicyUpdate) {
+        self.run_env_steps.store(u.env_steps, Ordering::Relaxed);
+        self.known_version.fetch_max(u.version, Ordering::SeqCst);
+        if u.actor_safetensors.is_empty() {
+            return;
+        }
+        if let Err(e) = self.actor.load(net, &u.actor_safetensors, u.version) {
+            tracing::error!(version = u.version, "weights refused: {e}");
+        }
+    }
+}
+
+/// What a session learned at registration.
+#[derive(Debug, Clone)]
+struct Session {
+    cfg: WorkerConfig,
+    scenario: Scenario,
+    train: ActingConfig,
+    net: NetConfig,
+}
+
+fn parse_config(cfg: WorkerConfig) -> Result<Session, WorkerError> {
+    let bad = |m: String| WorkerError::Incompatible(m);
+    let scenario: Scenario = serde_json::from_str(&cfg.scenario_json)
+        .map_err(|e| bad(format!("the learner's scenario is unreadable here: {e}")))?;
+    scenario.validate()?;
+    let train: ActingConfig = serde_json::from_str(&cfg.train_config_json).map_err(|e| {
+        bad(format!(
+            "the learner's training config is unreadable here: {e}"
+        ))
+    })?;
+    let ours = scenario.layout();
+    let theirs = cfg.layout.as_ref().map(layout_from_pb);
+    if theirs != Some(ours) {
+        return Err(bad(format!(
+            "observation layout mismatch: this worker builds {ours:?} for '{}', the learner uses {theirs:?}",
+            scenario.name
+        )));
+    }
+    let net = train.net_config(&scenario);
+    Ok(Session {
+        cfg,
+        scenario,
+        train,
+        net,
+    })
+}
+
+/// Runs the worker until `stop`.
+pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport, WorkerError> {
+    let expected_layout = check_options(opts)?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .map_err(|source| WorkerError::Start {
+            what: "the async runtime",
+            source,
+        })?;
+    let shared = Arc::new(Shared::default());
+    let (chunk_tx, chunk_rx) = mpsc::channel::<ExperienceChunk>(4);
+    let mut threads = Threads {
+        chunk_tx: Some(chunk_tx),
+        chunk_rx: Some(chunk_rx),
+        acting: None,
+        shm: None,
+    };
+    let mut first: Option<Session> = None;
+    let mut report = WorkerReport::default();
+    let mut retry = Retry::new();
+    while !stop.load(Ordering::Relaxed) {
+        let Some((client, cfg)) =
+            rt.block_on(register_or_wait(opts, expected_layout, &mut retry, stop))?
+        else {
+            continue;
+        };
+        let session = parse_config(cfg)?;
+        if let Some(f) = &first
+            && (f.cfg.scenario_json != session.cfg.scenario_json
+                || f.cfg.train_config_json != session.cfg.train_config_json)
+        {
+            return Err(WorkerError::Incompatible(
+                "the learner now trains another scenario or configuration: restart the worker"
+                    .to_owned(),
+            ));
+        }
+        if first.is_none() {
+            first = Some(session.clone());
+        }
+        report.sessions += 1;
+        retry.sessions = report.sessions;
+        let id = session.cfg.worker_id;
+        tracing::info!(
+            worker = id,
+            scenario = %session.scenario.name,
+            version = session.cfg.policy_version,
+            "registered with {}",
+            opts.learner
+        );
+        shared.begin_session(&session.cfg);
+        threads.start(&session, opts, &shared, stop)?;
+        let why = rt.block_on(session_until_lost(
+            &client,
+            &shared,
+            &session,
+            threads
+                .chunk_rx
+                .as_mut()
+                .filter(|_| opts.transport == Transport::Grpc),
+            stop,
+        ));
+        shared.worker_id.store(0, Ordering::SeqCst);
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        tracing::warn!(worker = id, "lost the learner: {why}; reconnecting");
+        if threads.acting.as_ref().is_some_and(|t| t.is_finished()) {
+            break;
+        }
+    }
+    stop.store(true, Ordering::SeqCst);
+    threads.join()?;
+    report.env_steps = shared.env_steps.load(Ordering::Relaxed);
+    report.chunks = shared.chunks.load(Ordering::Relaxed);
+    Ok(report)
+}
+
+/// Refuses unusable options; the observation layout of `--scenario`, if given.
+fn check_options(opts: &WorkerOptions) -> Result<Option<maca_proto::v1::ObsLayout>, WorkerError> {
+    if !(1..=4096).contains(&opts.envs) {
+        return Err(WorkerError::Usage(format!(
+            "--envs must be in 1..=4096, got {}",
+            opts.envs
+        )));
+    }
+    if let Err(e) = Endpoint::from_shared(opts.learner.clone()) {
+        return Err(WorkerError::Usage(format!(
+            "--learner '{}' is not a URL ({e}): give it as http://HOST:PORT",
+            opts.learner
+        )));
+    }
+    Ok(match &opts.scenario {
+        Some(s) => Some(layout_to_pb(&Scenario::resolve(s)?.layout())),
+        None => None,
+    })
+}
+
+fn sleep_unless_stopped(d: Duration, stop: &AtomicBool) {
+    let end = Instant::now() + d;
+    while Instant::now() < end && !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(20).min(d));
+    }
+}
