@@ -6,5 +6,7 @@
 //! This is the only crate with clap, indicatif or terminal output in it: the libraries below
 //! (`maca-learner`, `maca-worker`, `maca-transport`, `maca-policy`, `maca-sim`) take typed
 //! requests and report through return values, sinks and `tracing`.
+//!
+//! It depends on every library crate of the workspace; none depends on it.
 
 pub mod flags;

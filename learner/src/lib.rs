@@ -9,6 +9,11 @@
 //! `maca train`, the gRPC [`service`] and its iceoryx2 endpoints) only drive it; how bytes
 //! travel is `maca-transport`'s, re-exported here as [`wire`], [`shm`], [`auth`] and
 //! [`process`].
+//!
+//! Depends on the simulator, the networks, `maca-transport` and `maca-proto` (tokio and tonic
+//! for the service); never on `maca-worker`, clap, indicatif or a terminal: it takes a typed
+//! [`run::RunRequest`] and reports through return values, sinks and `tracing`, and the flags
+//! and progress bars live in the front end (`maca-cli`).
 
 pub mod bench;
 pub mod checkpoint;

@@ -4,6 +4,10 @@
 //! `cargo test --workspace` builds every binary before any test runs (each binary crate has
 //! an integration test of its own, which makes cargo build it), so the binaries sit beside
 //! this crate's test executables in `target/<profile>/`.
+//!
+//! The library depends on std and serde_json only, and no crate depends on it; the tests use
+//! the libraries only to speak to the running binaries (the gRPC contract, checkpoint files),
+//! never to run training in-process.
 
 #![allow(clippy::expect_used, clippy::panic, clippy::unwrap_used)]
 
