@@ -167,8 +167,12 @@ fn now_ns() -> u64 {
         .unwrap_or(0)
 }
 
-fn usage(m: impl std::fmt::Display) -> LearnerError {
-    LearnerError::Usage(m.to_string())
+/// The error of benchmark step `what`.
+fn failed<E: std::fmt::Display>(what: &'static str) -> impl Fn(E) -> LearnerError {
+    move |e| LearnerError::Bench {
+        what,
+        reason: e.to_string(),
+    }
 }
 
 /// One real chunk of the scenario.
@@ -265,7 +269,7 @@ fn grpc(
         .worker_threads(2)
         .enable_all()
         .build()
-        .map_err(usage)?;
+        .map_err(failed("the async runtime"))?;
     let transitions = Arc::new(AtomicU64::new(0));
     let (ptx, prx) = watch::channel(Arc::new(PolicyUpdate::default()));
     let layout = opts.scenario.layout();
@@ -290,8 +294,10 @@ async fn grpc_client_of(
 ) -> Result<LearnerClient<tonic::transport::Channel>, LearnerError> {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
-        .map_err(usage)?;
-    let addr = listener.local_addr().map_err(usage)?;
+        .map_err(failed("binding a loopback port"))?;
+    let addr = listener
+        .local_addr()
+        .map_err(failed("binding a loopback port"))?;
     let svc = LearnerServer::new(sink)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
@@ -300,25 +306,25 @@ async fn grpc_client_of(
         "{}://{addr}",
         if tls.is_some() { "https" } else { "http" }
     ))
-    .map_err(usage)?;
+    .map_err(failed("the client endpoint"))?;
     if let Some(t) = tls {
         let id = tonic::transport::Identity::from_pem(&t.cert, &t.key);
         server = server
             .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
-            .map_err(usage)?;
+            .map_err(failed("the server's TLS"))?;
         ep = ep
             .tls_config(
                 tonic::transport::ClientTlsConfig::new()
                     .ca_certificate(tonic::transport::Certificate::from_pem(&t.ca)),
             )
-            .map_err(usage)?;
+            .map_err(failed("the client's TLS"))?;
     }
     tokio::spawn(
         server
             .add_service(svc)
             .serve_with_incoming(crate::service::incoming(listener)),
     );
-    let ch = ep.connect().await.map_err(usage)?;
+    let ch = ep.connect().await.map_err(failed("connecting"))?;
     Ok(LearnerClient::new(ch)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES))
@@ -350,7 +356,7 @@ async fn grpc_push_rates(
         client
             .push_experience(ReceiverStream::new(rx))
             .await
-            .map_err(|e| usage(e.message()))?;
+            .map_err(failed("the experience stream"))?;
         let dt = t.elapsed().as_secs_f64();
         let _ = feeder.await;
         let got = transitions.load(Ordering::SeqCst) - before;
@@ -370,7 +376,7 @@ async fn grpc_broadcast_latencies(
     let mut sub = client
         .subscribe_policy(PolicyRequest::default())
         .await
-        .map_err(|e| usage(e.message()))?
+        .map_err(failed("subscribing to the policy"))?
         .into_inner();
     let mut lat = Vec::new();
     for v in 1..=count as u64 {
@@ -380,7 +386,7 @@ async fn grpc_broadcast_latencies(
             env_steps: 0,
             published_unix_ns: now_ns(),
         }));
-        if let Some(u) = sub.message().await.map_err(|e| usage(e.message()))? {
+        if let Some(u) = sub.message().await.map_err(failed("the policy stream"))? {
             lat.push(now_ns().saturating_sub(u.published_unix_ns) as f64 / 1e3);
         }
         tokio::time::sleep(Duration::from_millis(2)).await;
@@ -412,7 +418,6 @@ fn shm_push_rate(
 ) -> Result<f64, LearnerError> {
     let bytes = chunk.encode_to_vec();
     let (n, dim) = (opts.scenario.n_uavs, opts.scenario.layout().dim);
-    let shm_err = |e: crate::shm::ShmError| usage(e);
     let done = Arc::new(AtomicBool::new(false));
     let received = Arc::new(AtomicU64::new(0));
     let (d2, r2, names2) = (Arc::clone(&done), Arc::clone(&received), names.clone());
@@ -439,11 +444,14 @@ fn shm_push_rate(
         bad.map_or(Ok(()), Err)
     });
     let _ = ready_rx.recv_timeout(Duration::from_secs(5));
-    let mut tx = ExperienceSender::open(names, 4).map_err(shm_err)?;
+    let mut tx = ExperienceSender::open(names, 4).map_err(LearnerError::Shm)?;
     let t = Instant::now();
     let mut sent = 0u64;
     while t.elapsed().as_secs_f64() < opts.seconds {
-        if tx.send(&bytes, Duration::from_secs(2)).map_err(shm_err)? {
+        if tx
+            .send(&bytes, Duration::from_secs(2))
+            .map_err(LearnerError::Shm)?
+        {
             sent += 1;
         }
     }
@@ -457,8 +465,8 @@ fn shm_push_rate(
     done.store(true, Ordering::SeqCst);
     reader
         .join()
-        .map_err(|_| usage("shm reader panicked"))?
-        .map_err(usage)?;
+        .map_err(|_| LearnerError::Panicked("the shm reader"))?
+        .map_err(failed("the shm reader"))?;
     Ok(received.load(Ordering::SeqCst) as f64 / dt)
 }
 
@@ -469,8 +477,7 @@ fn shm_broadcast_latencies(
     count: usize,
     weights: &[u8],
 ) -> Result<Vec<f64>, LearnerError> {
-    let shm_err = |e: crate::shm::ShmError| usage(e);
-    let mut publisher = PolicyPublisher::open(names, 4).map_err(shm_err)?;
+    let mut publisher = PolicyPublisher::open(names, 4).map_err(LearnerError::Shm)?;
     let (lat_tx, lat_rx) = std::sync::mpsc::channel::<f64>();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
     let names2 = names.clone();
@@ -495,7 +502,7 @@ fn shm_broadcast_latencies(
         Ok(())
     });
     let _ = ready_rx.recv_timeout(Duration::from_secs(5));
-    publisher.update_connections().map_err(shm_err)?;
+    publisher.update_connections().map_err(LearnerError::Shm)?;
     std::thread::sleep(Duration::from_millis(50));
     for v in 1..=count as u64 {
         let u = PolicyUpdate {
@@ -509,13 +516,13 @@ fn shm_broadcast_latencies(
                 // The buffer has exactly encoded_len() bytes: encoding cannot run out of room.
                 let _ = u.encode(&mut buf);
             })
-            .map_err(shm_err)?;
+            .map_err(LearnerError::Shm)?;
         std::thread::sleep(Duration::from_millis(2));
     }
     receiver
         .join()
-        .map_err(|_| usage("shm receiver panicked"))?
-        .map_err(usage)?;
+        .map_err(|_| LearnerError::Panicked("the shm receiver"))?
+        .map_err(failed("the shm receiver"))?;
     Ok(lat_rx.try_iter().collect())
 }
 

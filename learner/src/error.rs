@@ -44,6 +44,14 @@ pub enum LearnerError {
         /// What went wrong.
         reason: String,
     },
+    /// A step of a benchmark failed (its server, client or shared-memory endpoints).
+    #[error("benchmark: {what}: {reason}")]
+    Bench {
+        /// Which step.
+        what: &'static str,
+        /// What went wrong.
+        reason: String,
+    },
     /// A replay batch does not fit the networks (a bug: replay checks every transition).
     #[error("malformed batch: {0}")]
     BadBatch(String),
