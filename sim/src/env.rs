@@ -8,17 +8,19 @@
 //! one buffer owned by the environment (no allocation per step).
 
 use nalgebra::Vector2;
-use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::eas::{EasDecision, EasParams, Entity, LocalView, eas};
+use crate::eas::{EasDecision, EasParams, LocalView, eas};
 use crate::energy::EnergyMeter;
 use crate::error::{ScenarioError, SimError};
 use crate::layout::ObsLayout;
 use crate::metrics::EpisodeMetrics;
 use crate::rng::{derive_seed, purpose};
-use crate::scenario::{Aim, CollisionCheck, Deviation, ObstacleCount, Scenario, Sides};
+use crate::scenario::{Deviation, Scenario};
+
+mod collide;
+mod observe;
+mod spawn;
 
 /// How an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -186,20 +188,6 @@ fn wrap_angle(a: f64) -> f64 {
     a
 }
 
-/// Minimum distance between two points moving linearly from `a0`/`b0` to `a1`/`b1` over the
-/// same interval.
-fn swept_distance(a0: Vector2<f64>, a1: Vector2<f64>, b0: Vector2<f64>, b1: Vector2<f64>) -> f64 {
-    let r0 = b0 - a0;
-    let dr = (b1 - a1) - r0;
-    let len2 = dr.norm_squared();
-    let s = if len2 > 0.0 {
-        (-r0.dot(&dr) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (r0 + dr * s).norm()
-}
-
 impl MacaEnv {
     /// An environment for `scenario` (validated here), reset with seed 0.
     pub fn new(scenario: Scenario) -> Result<Self, ScenarioError> {
@@ -359,103 +347,6 @@ impl MacaEnv {
         Ok(&self.obs)
     }
 
-    /// Starts the episode `seed`: the swarm on its circle heading +x, obstacles at their
-    /// jittered spawn points. Returns the first observations.
-    pub fn reset(&mut self, seed: u64) -> &[f32] {
-        let sc = &self.sc;
-        let mut rng = StdRng::seed_from_u64(derive_seed(&[seed, purpose::SPAWN]));
-        self.seed = seed;
-        self.t = 0;
-        self.done = false;
-        self.outcome = None;
-        self.collisions.clear();
-        self.uavs.clear();
-        let v0 = Vector2::new(sc.uav_speed, 0.0);
-        for p in sc.spawn_points() {
-            let pos = Vector2::new(p[0], p[1]);
-            self.uavs.push(UavState {
-                pos,
-                heading: 0.0,
-                vel: v0,
-                start: pos,
-            });
-        }
-        let centroid = self
-            .uavs
-            .iter()
-            .fold(Vector2::zeros(), |acc, u| acc + u.pos)
-            / sc.n_uavs as f64;
-        let count = match sc.obstacles.count {
-            ObstacleCount::Fixed => sc.n_obstacles,
-            ObstacleCount::Random => rng.random_range(1..=sc.n_obstacles),
-        };
-        self.obstacles.clear();
-        let o = &sc.obstacles;
-        // Drawn only when the option is on, so the default episodes keep their seeds.
-        let paired = o.pair_prob > 0.0 && rng.random::<f64>() < o.pair_prob;
-        let mut first: Option<(u8, f64)> = None;
-        for _ in 0..count {
-            let (side, jitter) = match first {
-                Some((side, j0)) if paired => {
-                    let w = 2.0 * sc.safety.d_obs;
-                    let j = j0 + rng.random_range(-w..=w);
-                    (side, j.clamp(-o.jitter, o.jitter))
-                }
-                _ => {
-                    let side = match o.sides {
-                        Sides::Right => 0,
-                        Sides::Any => rng.random_range(0..3u8),
-                    };
-                    let jitter = if o.jitter > 0.0 {
-                        rng.random_range(-o.jitter..=o.jitter)
-                    } else {
-                        0.0
-                    };
-                    (side, jitter)
-                }
-            };
-            first.get_or_insert((side, jitter));
-            let (pos, heading) = match side {
-                0 => (
-                    Vector2::new(o.right[0], o.right[1] + jitter),
-                    std::f64::consts::PI,
-                ),
-                1 => (
-                    Vector2::new(o.top[0] + jitter, o.top[1]),
-                    -std::f64::consts::FRAC_PI_2,
-                ),
-                _ => (
-                    Vector2::new(o.bottom[0] + jitter, o.bottom[1]),
-                    std::f64::consts::FRAC_PI_2,
-                ),
-            };
-            let heading = match o.aim {
-                Aim::Straight => heading,
-                Aim::Swarm => {
-                    let d = centroid - pos;
-                    d.y.atan2(d.x)
-                }
-            };
-            let vel = Vector2::new(heading.cos(), heading.sin()) * o.speed;
-            self.obstacles.push(ObstacleState {
-                pos,
-                vel,
-                detected: false,
-            });
-        }
-        self.stats = Stats {
-            min_obs: f64::INFINITY,
-            min_uav: f64::INFINITY,
-            energy_j: 0.0,
-            ret: 0.0,
-            eas_interventions: 0,
-        };
-        self.compute_distances();
-        self.track_minima();
-        self.build_observations();
-        &self.obs
-    }
-
     /// Advances one step with the joint action `actions` (one value in [-1, 1] per UAV).
     ///
     /// A wrong length, a NaN or an action outside [-1, 1] is an error and leaves the
@@ -558,37 +449,6 @@ impl MacaEnv {
         d
     }
 
-    /// What UAV `i` senses now: entities within the sensing radius (plus shared detections).
-    pub fn local_view_into(&self, i: usize, view: &mut LocalView) {
-        let n = self.sc.n_uavs;
-        let m = self.obstacles.len();
-        let r = self.sc.sensing.radius;
-        let u = &self.uavs[i];
-        view.heading = u.heading;
-        view.speed = self.sc.uav_speed;
-        view.neighbors.clear();
-        view.obstacles.clear();
-        for j in 0..n {
-            if j != i && self.d_uu[i * n + j] <= r {
-                let v = &self.uavs[j];
-                view.neighbors.push(Entity {
-                    rel: v.pos - u.pos,
-                    vel: v.vel,
-                });
-            }
-        }
-        let cols = self.sc.n_obstacles;
-        for k in 0..m {
-            let ob = &self.obstacles[k];
-            if self.d_uo[i * cols + k] <= r || (self.sc.sensing.share_detections && ob.detected) {
-                view.obstacles.push(Entity {
-                    rel: ob.pos - u.pos,
-                    vel: ob.vel,
-                });
-            }
-        }
-    }
-
     /// The running metrics of the current episode (final once it has ended).
     pub fn episode_metrics(&self) -> EpisodeMetrics {
         EpisodeMetrics {
@@ -602,193 +462,6 @@ impl MacaEnv {
             eas_interventions: self.stats.eas_interventions,
         }
     }
-
-    fn compute_distances(&mut self) {
-        let n = self.sc.n_uavs;
-        let cols = self.sc.n_obstacles;
-        for i in 0..n {
-            let pi = self.uavs[i].pos;
-            for j in (i + 1)..n {
-                let d = (self.uavs[j].pos - pi).norm();
-                self.d_uu[i * n + j] = d;
-                self.d_uu[j * n + i] = d;
-            }
-            for (k, ob) in self.obstacles.iter().enumerate() {
-                self.d_uo[i * cols + k] = (ob.pos - pi).norm();
-            }
-        }
-        if self.sc.sensing.share_detections {
-            let r = self.sc.sensing.radius;
-            for (k, ob) in self.obstacles.iter_mut().enumerate() {
-                if (0..n).any(|i| self.d_uo[i * cols + k] <= r) {
-                    ob.detected = true;
-                }
-            }
-        }
-    }
-
-    fn track_minima(&mut self) {
-        let n = self.sc.n_uavs;
-        let cols = self.sc.n_obstacles;
-        let m = self.obstacles.len();
-        for i in 0..n {
-            for j in (i + 1)..n {
-                self.stats.min_uav = self.stats.min_uav.min(self.d_uu[i * n + j]);
-            }
-            for k in 0..m {
-                self.stats.min_obs = self.stats.min_obs.min(self.d_uo[i * cols + k]);
-            }
-        }
-    }
-
-    fn judge_collisions(&mut self) {
-        self.collisions.clear();
-        let n = self.sc.n_uavs;
-        let cols = self.sc.n_obstacles;
-        let swept = self.sc.safety.check == CollisionCheck::Swept;
-        let (d_obs, d_v2v) = (self.sc.safety.d_obs, self.sc.safety.d_v2v);
-        for i in 0..n {
-            for (k, ob) in self.obstacles.iter().enumerate() {
-                let mut d = self.d_uo[i * cols + k];
-                if swept {
-                    d = d.min(swept_distance(
-                        self.prev_pos[i],
-                        self.uavs[i].pos,
-                        self.prev_obs_pos[k],
-                        ob.pos,
-                    ));
-                    self.stats.min_obs = self.stats.min_obs.min(d);
-                }
-                if d <= d_obs {
-                    self.collisions.push(Collision::UavObstacle {
-                        uav: i,
-                        obstacle: k,
-                        distance: d,
-                    });
-                }
-            }
-            for j in (i + 1)..n {
-                let mut d = self.d_uu[i * n + j];
-                if swept {
-                    d = d.min(swept_distance(
-                        self.prev_pos[i],
-                        self.uavs[i].pos,
-                        self.prev_pos[j],
-                        self.uavs[j].pos,
-                    ));
-                    self.stats.min_uav = self.stats.min_uav.min(d);
-                }
-                if d <= d_v2v {
-                    self.collisions.push(Collision::UavUav {
-                        a: i,
-                        b: j,
-                        distance: d,
-                    });
-                }
-            }
-        }
-    }
-
-    fn build_observations(&mut self) {
-        let n = self.sc.n_uavs;
-        let cols = self.sc.n_obstacles;
-        let m = self.obstacles.len();
-        let lay = self.layout;
-        let dim = lay.dim;
-        let r = self.sc.sensing.radius;
-        let inv_r = 1.0 / r;
-        let inv_v = 1.0 / self.sc.uav_speed;
-        let inv_dmax = 1.0 / self.sc.reward.d_max;
-        let (inv_w, inv_h) = (1.0 / self.sc.arena_width, 1.0 / self.sc.arena_height);
-        let plan_dx = self.sc.uav_speed * self.sc.dt * f64::from(self.t);
-        let lateral = self.sc.reward.deviation == Deviation::Lateral;
-        let share = self.sc.sensing.share_detections;
-        self.obs.fill(0.0);
-        for i in 0..n {
-            let u = self.uavs[i];
-            let row = &mut self.obs[i * dim..(i + 1) * dim];
-            let dev_x = if lateral {
-                0.0
-            } else {
-                u.pos.x - (u.start.x + plan_dx)
-            };
-            let dev_y = u.pos.y - u.start.y;
-            // The velocity of the last move points along the heading.
-            let (c, s) = (u.vel.x * inv_v, u.vel.y * inv_v);
-            row[..8].copy_from_slice(&[
-                (u.pos.x * inv_w) as f32,
-                (u.pos.y * inv_h) as f32,
-                c as f32,
-                s as f32,
-                1.0,
-                0.0,
-                (dev_x * inv_dmax) as f32,
-                (dev_y * inv_dmax) as f32,
-            ]);
-            // Neighbours, nearest first, within the sensing radius.
-            self.scratch.clear();
-            for j in 0..n {
-                let d = self.d_uu[i * n + j];
-                if j != i && d <= r {
-                    self.scratch.push((d, j));
-                }
-            }
-            self.scratch
-                .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            for (slot, &(d, j)) in self.scratch.iter().take(lay.k_neighbors).enumerate() {
-                let v = &self.uavs[j];
-                let off = lay.neighbor_offset(slot);
-                write_slot(
-                    &mut row[off..off + 6],
-                    v.pos - u.pos,
-                    v.vel,
-                    d,
-                    inv_r,
-                    inv_v,
-                );
-            }
-            self.scratch.clear();
-            for k in 0..m {
-                let d = self.d_uo[i * cols + k];
-                if d <= r || (share && self.obstacles[k].detected) {
-                    self.scratch.push((d, k));
-                }
-            }
-            self.scratch
-                .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            for (slot, &(d, k)) in self.scratch.iter().take(lay.k_obstacles).enumerate() {
-                let ob = &self.obstacles[k];
-                let off = lay.obstacle_offset(slot);
-                write_slot(
-                    &mut row[off..off + 6],
-                    ob.pos - u.pos,
-                    ob.vel,
-                    d,
-                    inv_r,
-                    inv_v,
-                );
-            }
-        }
-    }
-}
-
-#[inline]
-fn write_slot(
-    slot: &mut [f32],
-    rel: Vector2<f64>,
-    vel: Vector2<f64>,
-    d: f64,
-    inv_r: f64,
-    inv_v: f64,
-) {
-    slot.copy_from_slice(&[
-        1.0,
-        (rel.x * inv_r) as f32,
-        (rel.y * inv_r) as f32,
-        (vel.x * inv_v) as f32,
-        (vel.y * inv_v) as f32,
-        (d * inv_r) as f32,
-    ]);
 }
 
 #[cfg(test)]

@@ -3,6 +3,7 @@
 use super::*;
 use proptest::prelude::*;
 
+use crate::scenario::CollisionCheck;
 use crate::testkit::{env, obstacle, uav};
 
 #[test]

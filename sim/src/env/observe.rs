@@ -1,0 +1,192 @@
+//! What the UAVs sense: the observation rows (the ego block, then the slots of the nearest
+//! neighbours and obstacles) and the local views EAS reads.
+
+use nalgebra::Vector2;
+
+use super::MacaEnv;
+use crate::eas::{Entity, LocalView};
+use crate::scenario::Deviation;
+
+/// The normalisations of one observation pass, computed once per pass.
+#[derive(Debug, Clone, Copy)]
+struct Scales {
+    /// Sensing radius R, metres.
+    r: f64,
+    /// 1 / R.
+    inv_r: f64,
+    /// 1 / UAV speed.
+    inv_v: f64,
+    /// 1 / D_max.
+    inv_dmax: f64,
+    /// 1 / arena width.
+    inv_w: f64,
+    /// 1 / arena height.
+    inv_h: f64,
+    /// How far along x the pre-planned path has advanced, metres.
+    plan_dx: f64,
+    /// Only the lateral deviation is observed (x deviation 0).
+    lateral: bool,
+}
+
+impl MacaEnv {
+    /// What UAV `i` senses now: entities within the sensing radius (plus shared detections).
+    pub fn local_view_into(&self, i: usize, view: &mut LocalView) {
+        let n = self.sc.n_uavs;
+        let m = self.obstacles.len();
+        let r = self.sc.sensing.radius;
+        let u = &self.uavs[i];
+        view.heading = u.heading;
+        view.speed = self.sc.uav_speed;
+        view.neighbors.clear();
+        view.obstacles.clear();
+        for j in 0..n {
+            if j != i && self.d_uu[i * n + j] <= r {
+                let v = &self.uavs[j];
+                view.neighbors.push(Entity {
+                    rel: v.pos - u.pos,
+                    vel: v.vel,
+                });
+            }
+        }
+        let cols = self.sc.n_obstacles;
+        for k in 0..m {
+            let ob = &self.obstacles[k];
+            if self.d_uo[i * cols + k] <= r || (self.sc.sensing.share_detections && ob.detected) {
+                view.obstacles.push(Entity {
+                    rel: ob.pos - u.pos,
+                    vel: ob.vel,
+                });
+            }
+        }
+    }
+
+    /// Rewrites the observation row of every UAV.
+    pub(super) fn build_observations(&mut self) {
+        let sc = &self.sc;
+        let r = sc.sensing.radius;
+        let scales = Scales {
+            r,
+            inv_r: 1.0 / r,
+            inv_v: 1.0 / sc.uav_speed,
+            inv_dmax: 1.0 / sc.reward.d_max,
+            inv_w: 1.0 / sc.arena_width,
+            inv_h: 1.0 / sc.arena_height,
+            plan_dx: sc.uav_speed * sc.dt * f64::from(self.t),
+            lateral: sc.reward.deviation == Deviation::Lateral,
+        };
+        self.obs.fill(0.0);
+        for i in 0..self.sc.n_uavs {
+            self.write_ego(i, &scales);
+            self.write_neighbors(i, &scales);
+            self.write_obstacles(i, &scales);
+        }
+    }
+
+    /// The ego block of UAV `i`'s row: position, heading, planned direction and deviation.
+    fn write_ego(&mut self, i: usize, s: &Scales) {
+        let dim = self.layout.dim;
+        let u = self.uavs[i];
+        let row = &mut self.obs[i * dim..(i + 1) * dim];
+        let dev_x = if s.lateral {
+            0.0
+        } else {
+            u.pos.x - (u.start.x + s.plan_dx)
+        };
+        let dev_y = u.pos.y - u.start.y;
+        // The velocity of the last move points along the heading.
+        let (c, sin) = (u.vel.x * s.inv_v, u.vel.y * s.inv_v);
+        row[..8].copy_from_slice(&[
+            (u.pos.x * s.inv_w) as f32,
+            (u.pos.y * s.inv_h) as f32,
+            c as f32,
+            sin as f32,
+            1.0,
+            0.0,
+            (dev_x * s.inv_dmax) as f32,
+            (dev_y * s.inv_dmax) as f32,
+        ]);
+    }
+
+    /// UAV `i`'s neighbour slots: the other UAVs within the sensing radius, nearest first.
+    fn write_neighbors(&mut self, i: usize, s: &Scales) {
+        let n = self.sc.n_uavs;
+        let lay = self.layout;
+        self.scratch.clear();
+        for j in 0..n {
+            let d = self.d_uu[i * n + j];
+            if j != i && d <= s.r {
+                self.scratch.push((d, j));
+            }
+        }
+        sort_nearest_first(&mut self.scratch);
+        let u = self.uavs[i];
+        let row = &mut self.obs[i * lay.dim..(i + 1) * lay.dim];
+        for (slot, &(d, j)) in self.scratch.iter().take(lay.k_neighbors).enumerate() {
+            let v = &self.uavs[j];
+            let off = lay.neighbor_offset(slot);
+            write_slot(
+                &mut row[off..off + 6],
+                v.pos - u.pos,
+                v.vel,
+                d,
+                s.inv_r,
+                s.inv_v,
+            );
+        }
+    }
+
+    /// UAV `i`'s obstacle slots: the obstacles within the sensing radius (or detected, when
+    /// detections are shared), nearest first.
+    fn write_obstacles(&mut self, i: usize, s: &Scales) {
+        let cols = self.sc.n_obstacles;
+        let share = self.sc.sensing.share_detections;
+        let lay = self.layout;
+        self.scratch.clear();
+        for k in 0..self.obstacles.len() {
+            let d = self.d_uo[i * cols + k];
+            if d <= s.r || (share && self.obstacles[k].detected) {
+                self.scratch.push((d, k));
+            }
+        }
+        sort_nearest_first(&mut self.scratch);
+        let u = self.uavs[i];
+        let row = &mut self.obs[i * lay.dim..(i + 1) * lay.dim];
+        for (slot, &(d, k)) in self.scratch.iter().take(lay.k_obstacles).enumerate() {
+            let ob = &self.obstacles[k];
+            let off = lay.obstacle_offset(slot);
+            write_slot(
+                &mut row[off..off + 6],
+                ob.pos - u.pos,
+                ob.vel,
+                d,
+                s.inv_r,
+                s.inv_v,
+            );
+        }
+    }
+}
+
+/// Sorts `(distance, index)` pairs nearest first (ties by index).
+fn sort_nearest_first(candidates: &mut [(f64, usize)]) {
+    candidates.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+}
+
+/// One slot: presence flag, offset / R, velocity / v, distance / R.
+#[inline]
+fn write_slot(
+    slot: &mut [f32],
+    rel: Vector2<f64>,
+    vel: Vector2<f64>,
+    d: f64,
+    inv_r: f64,
+    inv_v: f64,
+) {
+    slot.copy_from_slice(&[
+        1.0,
+        (rel.x * inv_r) as f32,
+        (rel.y * inv_r) as f32,
+        (vel.x * inv_v) as f32,
+        (vel.y * inv_v) as f32,
+        (d * inv_r) as f32,
+    ]);
+}
