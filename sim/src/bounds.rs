@@ -49,8 +49,22 @@ pub struct OutOfBounds {
     pub bound: String,
 }
 
+/// `x` with the slack added.
 fn grow(x: f64) -> f64 {
     x * (1.0 + SLACK) + SLACK
+}
+
+/// An axis-aligned box, `((x_min, x_max), (y_min, y_max))`, metres.
+type Extent = ((f64, f64), (f64, f64));
+
+/// The box around `points` grown by `margin` on every side.
+fn grown_box(points: &[[f64; 2]], margin: f64) -> Extent {
+    let (mut x, mut y) = ((f64::MAX, f64::MIN), (f64::MAX, f64::MIN));
+    for p in points {
+        x = (x.0.min(p[0] - margin), x.1.max(p[0] + margin));
+        y = (y.0.min(p[1] - margin), y.1.max(p[1] + margin));
+    }
+    (x, y)
 }
 
 impl Scenario {
@@ -68,24 +82,35 @@ impl Scenario {
         let reward_min = -grow(2.0 * n + n * dev_max / d_max + self.reward.collision_penalty.abs());
 
         // Where UAVs can be: the spawn points grown by the travel.
-        let spawn = self.spawn_points();
-        let (mut ux, mut uy) = ((f64::MAX, f64::MIN), (f64::MAX, f64::MIN));
-        for p in &spawn {
-            ux = (ux.0.min(p[0] - travel), ux.1.max(p[0] + travel));
-            uy = (uy.0.min(p[1] - travel), uy.1.max(p[1] + travel));
-        }
+        let uav_box = grown_box(&self.spawn_points(), travel);
         // Where obstacles can be: their spawn points, jittered, grown by their travel.
         let o = &self.obstacles;
         let mut points = vec![o.right];
         if o.sides == Sides::Any {
             points.extend([o.top, o.bottom]);
         }
-        let j = o.jitter.abs() + obs_travel;
-        let (mut ox, mut oy) = ((f64::MAX, f64::MIN), (f64::MAX, f64::MIN));
-        for p in &points {
-            ox = (ox.0.min(p[0] - j), ox.1.max(p[0] + j));
-            oy = (oy.0.min(p[1] - j), oy.1.max(p[1] + j));
+        let obstacle_box = grown_box(&points, o.jitter.abs() + obs_travel);
+        let (hi, flags) = self.obs_abs_max(travel, dev_max, uav_box, obstacle_box);
+        ValueBounds {
+            reward_min,
+            reward_max,
+            obs_abs_max: hi.into_iter().map(|h| grow(h) as f32).collect(),
+            flag_columns: flags,
+            max_steps: self.max_steps,
         }
+    }
+
+    /// The largest `|value|` of every observation column (before the slack) and the columns
+    /// that are presence flags, given how far UAVs travel, their largest deviation and where
+    /// UAVs and obstacles can be.
+    fn obs_abs_max(
+        &self,
+        travel: f64,
+        dev_max: f64,
+        (ux, uy): Extent,
+        (ox, oy): Extent,
+    ) -> (Vec<f64>, Vec<usize>) {
+        let d_max = self.reward.d_max;
         let abs_max = |r: (f64, f64)| r.0.abs().max(r.1.abs());
         let lay = self.layout();
         let r = self.sensing.radius;
@@ -126,16 +151,10 @@ impl Scenario {
                 lay.obstacle_offset(k),
                 obstacle_rel,
                 obstacle_dist,
-                o.speed.abs(),
+                self.obstacles.speed.abs(),
             );
         }
-        ValueBounds {
-            reward_min,
-            reward_max,
-            obs_abs_max: hi.into_iter().map(|h| grow(h) as f32).collect(),
-            flag_columns: flags,
-            max_steps: self.max_steps,
-        }
+        (hi, flags)
     }
 }
 

@@ -268,9 +268,30 @@ impl Pso {
         let n = params.population.max(1);
         let k = problem.cost_points();
         self.prepare(problem, n, k);
-        // Initial swarm around the prediction.
+        self.init_swarm(problem, params.init_spread, init, n, rng);
+        self.evaluate(problem, n, k);
+        self.best_k[..n].copy_from_slice(&self.x_k[..n]);
+        self.best_w[..n].copy_from_slice(&self.x_w[..n]);
+        self.best_cost[..n].copy_from_slice(&self.cost[..n]);
+        let mut g = argmin(&self.best_cost[..n]);
+        let mut w = params.inertia_start;
+        for _ in 0..params.iterations {
+            (g, w) = self.iterate(problem, params, n, (g, w), rng);
+        }
+        self.best_result(problem, g, k)
+    }
+
+    /// Places particles `0..n` around the prediction `init` (particle 0 on it) with velocities
+    /// uniform within `spread`.
+    fn init_swarm<R: Rng + ?Sized>(
+        &mut self,
+        problem: &ArcProblem<'_>,
+        spread: f64,
+        init: (f64, f64),
+        n: usize,
+        rng: &mut R,
+    ) {
         let (u0_k, u0_w) = problem.encode(init.0, init.1);
-        let spread = params.init_spread;
         for p in 0..n {
             // The first particle is the prediction itself, so the result is never worse.
             let (a, b) = if p == 0 {
@@ -286,47 +307,68 @@ impl Pso {
             self.v_k[p] = spread * (2.0 * rng.random::<f64>() - 1.0);
             self.v_w[p] = spread * (2.0 * rng.random::<f64>() - 1.0);
         }
-        self.evaluate(problem, n, k);
-        self.best_k[..n].copy_from_slice(&self.x_k[..n]);
-        self.best_w[..n].copy_from_slice(&self.x_w[..n]);
-        self.best_cost[..n].copy_from_slice(&self.cost[..n]);
-        let mut g = argmin(&self.best_cost[..n]);
-        let (c1, c2) = (params.c1(), params.c2());
-        let mut w = params.inertia_start;
-        for _ in 0..params.iterations {
-            // The attractor: the global best, jittered.
-            let g_k = (self.best_k[g] + params.jitter * standard_normal(rng)).clamp(0.0, 1.0);
-            let g_w = (self.best_w[g] + params.jitter * standard_normal(rng)).clamp(0.0, 1.0);
-            for p in 0..n {
-                let (r1k, r1w, r2k, r2w) = (
-                    rng.random::<f64>(),
-                    rng.random::<f64>(),
-                    rng.random::<f64>(),
-                    rng.random::<f64>(),
-                );
-                let vk = w * self.v_k[p]
-                    + c1 * r1k * (self.best_k[p] - self.x_k[p])
-                    + c2 * r2k * (g_k - self.x_k[p]);
-                let vw = w * self.v_w[p]
-                    + c1 * r1w * (self.best_w[p] - self.x_w[p])
-                    + c2 * r2w * (g_w - self.x_w[p]);
-                self.v_k[p] = vk.clamp(-1.0, 1.0);
-                self.v_w[p] = vw.clamp(-1.0, 1.0);
-                self.x_k[p] = (self.x_k[p] + self.v_k[p]).clamp(0.0, 1.0);
-                self.x_w[p] = (self.x_w[p] + self.v_w[p]).clamp(0.0, 1.0);
+    }
+
+    /// One iteration from the global best `g` and the inertia `w`: every particle moves, is
+    /// evaluated and keeps its best. Returns the new global best and the next inertia.
+    fn iterate<R: Rng + ?Sized>(
+        &mut self,
+        problem: &ArcProblem<'_>,
+        params: &PsoParams,
+        n: usize,
+        (g, w): (usize, f64),
+        rng: &mut R,
+    ) -> (usize, f64) {
+        // The attractor: the global best, jittered.
+        let g_k = (self.best_k[g] + params.jitter * standard_normal(rng)).clamp(0.0, 1.0);
+        let g_w = (self.best_w[g] + params.jitter * standard_normal(rng)).clamp(0.0, 1.0);
+        self.move_particles(params, n, w, (g_k, g_w), rng);
+        self.evaluate(problem, n, problem.cost_points());
+        for p in 0..n {
+            if self.cost[p] < self.best_cost[p] {
+                self.best_cost[p] = self.cost[p];
+                self.best_k[p] = self.x_k[p];
+                self.best_w[p] = self.x_w[p];
             }
-            self.evaluate(problem, n, k);
-            for p in 0..n {
-                if self.cost[p] < self.best_cost[p] {
-                    self.best_cost[p] = self.cost[p];
-                    self.best_k[p] = self.x_k[p];
-                    self.best_w[p] = self.x_w[p];
-                }
-            }
-            g = argmin(&self.best_cost[..n]);
-            w = params.inertia(self.evolutionary_factor(n, g_k, g_w));
         }
-        // Re-evaluate the best in slot 0 to report its cost terms.
+        let g = argmin(&self.best_cost[..n]);
+        (g, params.inertia(self.evolutionary_factor(n, g_k, g_w)))
+    }
+
+    /// The velocity and position update of particles `0..n` with inertia `w` towards their own
+    /// bests and the attractor `(g_k, g_w)`; velocities clamped to the box's width, positions
+    /// to the box.
+    fn move_particles<R: Rng + ?Sized>(
+        &mut self,
+        params: &PsoParams,
+        n: usize,
+        w: f64,
+        (g_k, g_w): (f64, f64),
+        rng: &mut R,
+    ) {
+        let (c1, c2) = (params.c1(), params.c2());
+        for p in 0..n {
+            let (r1k, r1w, r2k, r2w) = (
+                rng.random::<f64>(),
+                rng.random::<f64>(),
+                rng.random::<f64>(),
+                rng.random::<f64>(),
+            );
+            let vk = w * self.v_k[p]
+                + c1 * r1k * (self.best_k[p] - self.x_k[p])
+                + c2 * r2k * (g_k - self.x_k[p]);
+            let vw = w * self.v_w[p]
+                + c1 * r1w * (self.best_w[p] - self.x_w[p])
+                + c2 * r2w * (g_w - self.x_w[p]);
+            self.v_k[p] = vk.clamp(-1.0, 1.0);
+            self.v_w[p] = vw.clamp(-1.0, 1.0);
+            self.x_k[p] = (self.x_k[p] + self.v_k[p]).clamp(0.0, 1.0);
+            self.x_w[p] = (self.x_w[p] + self.v_w[p]).clamp(0.0, 1.0);
+        }
+    }
+
+    /// The arc of particle `g`'s best, re-evaluated in slot 0 to report its cost terms.
+    fn best_result(&mut self, problem: &ArcProblem<'_>, g: usize, k: usize) -> PsoResult {
         let (bk, bw) = (self.best_k[g], self.best_w[g]);
         self.x_k[0] = bk;
         self.x_w[0] = bw;
@@ -507,6 +549,7 @@ impl Pso {
     }
 }
 
+/// Index of the smallest value (the first on ties).
 fn argmin(xs: &[f64]) -> usize {
     let mut best = 0;
     for (i, &x) in xs.iter().enumerate() {
@@ -518,55 +561,4 @@ fn argmin(xs: &[f64]) -> usize {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn arc_points_lie_on_the_circle() {
-        // Heading +y from the origin, curvature 1/10 turning left: the circle of radius 10
-        // centred on (-10, 0). A quarter turn (s = 5 pi) ends at (-10, 10).
-        let arc = ArcPlan {
-            start: Vector2::zeros(),
-            omega: std::f64::consts::FRAC_PI_2,
-            kappa: 0.1,
-            length: 5.0 * std::f64::consts::PI,
-        };
-        let end = arc.point_at(arc.length);
-        assert!((end - Vector2::new(-10.0, 10.0)).norm() < 1e-12, "{end}");
-        for s in [0.3, 2.0, 7.0, 11.0] {
-            let r = (arc.point_at(s) - Vector2::new(-10.0, 0.0)).norm();
-            assert!((r - 10.0).abs() < 1e-12);
-        }
-        // A straight arc is a segment; the chord heading is the mean of start and end headings.
-        let seg = ArcPlan::straight(Vector2::new(1.0, 2.0), 0.0, 5.0);
-        assert!((seg.point_at(5.0) - Vector2::new(6.0, 2.0)).norm() < 1e-12);
-        assert!((arc.chord_heading(arc.length) - 0.75 * std::f64::consts::PI).abs() < 1e-12);
-    }
-
-    #[test]
-    fn curvature_energy_of_a_straight_continuation_is_zero() {
-        let grid = Grid::new(4, 4, 1.0);
-        let p = ArcProblem {
-            start: Vector2::new(50.0, 50.0),
-            heading: 0.3,
-            yaw_bound: 45f64.to_radians(),
-            length: 5.0,
-            flown: 5.0,
-            samples: 100,
-            stride: 10,
-            energy: &grid,
-            lambda_curv: 0.5,
-            lambda_ext: 0.5,
-            neighbours: &[],
-            v2v_distance: 5.0,
-            v2v_weight: 1.0,
-        };
-        let mut pso = Pso::new();
-        assert!(pso.cost_of(&p, 0.0, 0.3).abs() < 1e-12);
-        // Turning by 45 deg at the junction with 0.5 m spacing: the only non-zero second
-        // difference is at the start, |q - 2 s + c1| = 0.5 |(cos 45 - 1, sin 45)| =
-        // 0.5 * 2 sin(22.5 deg) = 0.382683; weighted by 0.5.
-        let c = pso.cost_of(&p, 0.0, 0.3 + 45f64.to_radians());
-        assert!((c - 0.5 * 0.382_683_432_365_089_8).abs() < 1e-9, "{c}");
-    }
-}
+mod tests;
