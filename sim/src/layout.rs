@@ -6,7 +6,6 @@
 //! The layout is a serde value so a learner can refuse a worker whose layout differs.
 
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 /// Values in the ego block.
 pub const EGO_DIM: usize = 8;
@@ -32,16 +31,6 @@ pub struct ObsLayout {
     pub dim: usize,
 }
 
-/// Two layouts differ; the message says how.
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-#[error("observation layout mismatch: expected {expected:?}, got {got:?}")]
-pub struct LayoutMismatch {
-    /// The layout this side uses.
-    pub expected: ObsLayout,
-    /// The layout the other side sent.
-    pub got: ObsLayout,
-}
-
 impl ObsLayout {
     /// The layout with `k_neighbors` and `k_obstacles` slots.
     pub fn new(k_neighbors: usize, k_obstacles: usize) -> Self {
@@ -63,17 +52,5 @@ impl ObsLayout {
     /// Offset of obstacle slot `k` in the vector.
     pub fn obstacle_offset(&self, k: usize) -> usize {
         self.ego + self.slot * (self.k_neighbors + k)
-    }
-
-    /// `Ok` when `other` is this layout.
-    pub fn check_compatible(&self, other: &ObsLayout) -> Result<(), LayoutMismatch> {
-        if self == other {
-            Ok(())
-        } else {
-            Err(LayoutMismatch {
-                expected: *self,
-                got: *other,
-            })
-        }
     }
 }

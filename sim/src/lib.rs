@@ -8,7 +8,7 @@
 //! # Layout
 //! - [`scenario`]: every parameter in a [`Scenario`], from a name or TOML, validated.
 //! - [`layout`]: the observation layout ([`ObsLayout`]), a serde value for the wire.
-//! - [`env`]: [`MacaEnv`] with seeded `reset(seed)` and `step(joint_action) -> Step`.
+//! - [`mod@env`]: [`MacaEnv`] with seeded `reset(seed)` and `step(joint_action) -> Step`.
 //! - [`pool`]: [`EnvPool`], many environments stepped together into one buffer.
 //! - [`eas`]: EAS as a pure, seeded function of one UAV's [`LocalView`].
 //! - [`bounds`]: the range of every value a scenario can emit ([`ValueBounds`]), for
@@ -55,44 +55,8 @@ pub use bounds::{OutOfBounds, ValueBounds};
 pub use eas::{EasDecision, EasParams, Entity, LocalView};
 pub use env::{Collision, MacaEnv, Outcome, Step};
 pub use error::{ScenarioError, SimError};
-pub use layout::{LayoutMismatch, ObsLayout};
+pub use layout::ObsLayout;
 pub use metrics::{EpisodeMetrics, EvalReport, MeanStd};
 pub use pool::{EnvPool, PoolStep};
 pub use scenario::Scenario;
 pub use trace::Trace;
-
-use serde::{Deserialize, Serialize};
-
-/// What a worker and a learner must agree on before experience flows: the scenario and the
-/// observation layout. Sent over the wire at registration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EnvDescription {
-    /// Every scenario parameter.
-    pub scenario: Scenario,
-    /// The observation layout the scenario produces.
-    pub layout: ObsLayout,
-}
-
-impl EnvDescription {
-    /// The description of `scenario`.
-    pub fn of(scenario: &Scenario) -> Self {
-        Self {
-            scenario: scenario.clone(),
-            layout: scenario.layout(),
-        }
-    }
-
-    /// `Ok` when `other` describes the same environment; otherwise says what differs.
-    pub fn check_compatible(&self, other: &EnvDescription) -> Result<(), String> {
-        self.layout
-            .check_compatible(&other.layout)
-            .map_err(|e| e.to_string())?;
-        if self.scenario != other.scenario {
-            return Err(format!(
-                "scenario mismatch: expected '{}', got '{}' (some parameter differs)",
-                self.scenario.name, other.scenario.name
-            ));
-        }
-        Ok(())
-    }
-}
