@@ -33,9 +33,10 @@ use crate::service::MAX_MESSAGE_BYTES;
 use crate::shm::{ExperienceReceiver, ExperienceSender, PolicyPublisher, PolicyReceiver, ShmNames};
 use crate::wire::{ChunkBuilder, decode_chunk};
 
-/// Median, with the spread of the repeats.
-#[derive(Debug, Clone, Copy, Serialize)]
-pub struct Median {
+/// Median, minimum and maximum of repeated measurements (every benchmark's summary; the
+/// median of an even count is the mean of the middle two, and of none NaN).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Spread {
     /// Median of the repeats.
     pub median: f64,
     /// Smallest.
@@ -44,14 +45,29 @@ pub struct Median {
     pub max: f64,
 }
 
-impl Median {
-    fn of(mut xs: Vec<f64>) -> Self {
+impl Spread {
+    /// The spread of `xs`.
+    pub fn of(mut xs: Vec<f64>) -> Self {
         xs.sort_by(f64::total_cmp);
-        let n = xs.len().max(1);
+        let n = xs.len();
+        let median = match n {
+            0 => f64::NAN,
+            _ if n % 2 == 1 => xs[n / 2],
+            _ => 0.5 * (xs[n / 2 - 1] + xs[n / 2]),
+        };
         Self {
-            median: xs.get(n / 2).copied().unwrap_or(0.0),
-            min: xs.first().copied().unwrap_or(0.0),
-            max: xs.last().copied().unwrap_or(0.0),
+            median,
+            min: xs.first().copied().unwrap_or(f64::NAN),
+            max: xs.last().copied().unwrap_or(f64::NAN),
+        }
+    }
+
+    /// Every value times `k`.
+    pub fn scaled(self, k: f64) -> Self {
+        Self {
+            median: self.median * k,
+            min: self.min * k,
+            max: self.max * k,
         }
     }
 }
@@ -60,7 +76,7 @@ impl Median {
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct Ingest {
     /// Transitions decoded and validated per second.
-    pub transitions_per_s: Median,
+    pub transitions_per_s: Spread,
     /// Payload megabytes (1e6) per second, at the median.
     pub mb_per_s: f64,
 }
@@ -540,7 +556,7 @@ pub fn transport(opts: &TransportOptions) -> Result<TransportReport, LearnerErro
     let weights = trainer.actor_bytes()?;
     let per = chunk.steps as usize * chunk.envs as usize;
     let ingest = |rates: Vec<f64>| {
-        let m = Median::of(rates);
+        let m = Spread::of(rates);
         Ingest {
             transitions_per_s: m,
             mb_per_s: m.median / per as f64 * chunk_bytes as f64 / 1e6,
@@ -566,4 +582,19 @@ pub fn transport(opts: &TransportOptions) -> Result<TransportReport, LearnerErro
             grpc_tls: tls.map(|(_, l)| Percentiles::of(l)),
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Spread;
+
+    /// The median of odd and even counts, and of none.
+    #[test]
+    fn spread_by_hand() {
+        let s = Spread::of(vec![3.0, 1.0, 2.0]);
+        assert_eq!((s.median, s.min, s.max), (2.0, 1.0, 3.0));
+        assert_eq!(Spread::of(vec![4.0, 1.0, 2.0, 3.0]).median, 2.5);
+        assert!(Spread::of(Vec::new()).median.is_nan());
+        assert_eq!(Spread::of(vec![1.0, 2.0]).scaled(2.0).max, 4.0);
+    }
 }
