@@ -136,6 +136,11 @@ pub struct TrainConfig {
     /// policy that turns the wrong way around an obstacle pair stays there (docs/training.md
     /// "Where a policy fails").
     pub actor_search: usize,
+    /// Both learning rates fall linearly over the run's budget (`--time-limit`, else
+    /// `--steps`) to this fraction of their value at its end (1 = constant, the textbook
+    /// schedule; a run without a limit keeps them constant; a resumed run's budget starts
+    /// again). Meant to settle the last policy of a fixed budget.
+    pub lr_anneal_to: f64,
     /// The implementation of the updates: `auto` (fused where supported), `fused` or
     /// `candle`.
     pub backend: Backend,
@@ -194,6 +199,7 @@ impl Default for TrainConfig {
             // seeds), learning the escape from two overlapping obstacles that a local gradient
             // misses on 4 of 6 seeds (1 of 5 without); 3U1O and 2U1O met their goals as before.
             actor_search: 5,
+            lr_anneal_to: 1.0,
             backend: Backend::Auto,
         }
     }
@@ -392,6 +398,15 @@ impl TrainConfig {
             return bad(
                 "target_noise",
                 format!("must be in [0, 1], got {}", self.target_noise),
+            );
+        }
+        if !(self.lr_anneal_to.is_finite() && self.lr_anneal_to > 0.0 && self.lr_anneal_to <= 1.0) {
+            return bad(
+                "lr_anneal_to",
+                format!(
+                    "must be in (0, 1] (1 = constant rates), got {}",
+                    self.lr_anneal_to
+                ),
             );
         }
         if self.actor_search == 1 || self.actor_search > 33 {

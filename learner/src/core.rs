@@ -123,6 +123,11 @@ impl LearnerCore {
         self.last_losses
     }
 
+    /// Sets both learning rates to `scale` times the configured ones (`lr_anneal_to`).
+    pub fn set_lr_scale(&mut self, scale: f64) {
+        self.trainer.set_lr_scale(scale);
+    }
+
     /// The trainer (weights, checkpoints).
     pub fn trainer(&self) -> &Trainer {
         &self.trainer

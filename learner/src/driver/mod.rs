@@ -250,6 +250,7 @@ impl Driver {
                 self.checkpoint_now(&mut s, now);
             }
             if s.schedule.take_tick(now) {
+                self.anneal(now);
                 self.refresh_status(&s, now);
             }
         };
@@ -263,6 +264,16 @@ impl Driver {
             first_target_s: s.record.first_target_s(),
             worst_after_target: s.record.worst_after_target(),
         })
+    }
+
+    /// `lr_anneal_to`: the learning rates for the share of the budget used at `now`.
+    fn anneal(&mut self, now: Duration) {
+        let to = self.core.config().lr_anneal_to;
+        if to < 1.0
+            && let Some(p) = self.opts.limits().progress(now, self.env_steps)
+        {
+            self.core.set_lr_scale(schedule::lr_scale(to, p));
+        }
     }
 
     /// Takes what arrived (at most one chunk) into replay and trains one update while the

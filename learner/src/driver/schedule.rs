@@ -78,6 +78,25 @@ pub struct Limits {
     pub steps: Option<u64>,
 }
 
+impl Limits {
+    /// The share of the budget used at `now` with `env_steps` done: the time limit's if one is
+    /// set, else the step limit's; `None` without either.
+    pub fn progress(&self, now: Duration, env_steps: u64) -> Option<f64> {
+        let p = match (self.time_limit, self.steps) {
+            (Some(t), _) if !t.is_zero() => now.as_secs_f64() / t.as_secs_f64(),
+            (_, Some(n)) if n > 0 => env_steps as f64 / n as f64,
+            _ => return None,
+        };
+        Some(p.clamp(0.0, 1.0))
+    }
+}
+
+/// The learning-rate factor `lr_anneal_to` asks for at `progress` of the budget: 1 at the
+/// start, falling linearly to `to` at the end.
+pub(super) fn lr_scale(to: f64, progress: f64) -> f64 {
+    1.0 - (1.0 - to) * progress.clamp(0.0, 1.0)
+}
+
 /// Interval of the status and progress refresh.
 pub const TICK_EVERY: Duration = Duration::from_millis(200);
 /// Interval of the updates-per-second window.
@@ -272,6 +291,27 @@ mod tests {
             time_limit: Some(S(300)),
             steps: Some(1000),
         }
+    }
+
+    #[test]
+    fn progress_follows_the_time_limit_else_the_steps() {
+        let l = limits();
+        assert_eq!(l.progress(S(75), 999), Some(0.25));
+        assert_eq!(l.progress(S(900), 0), Some(1.0));
+        let steps_only = Limits {
+            time_limit: None,
+            ..limits()
+        };
+        assert_eq!(steps_only.progress(S(75), 250), Some(0.25));
+        let none = Limits {
+            time_limit: None,
+            steps: None,
+            ..limits()
+        };
+        assert_eq!(none.progress(S(75), 250), None);
+        assert_eq!(super::lr_scale(0.1, 0.0), 1.0);
+        assert!((super::lr_scale(0.1, 0.5) - 0.55).abs() < 1e-12);
+        assert!((super::lr_scale(0.1, 2.0) - 0.1).abs() < 1e-12);
     }
 
     #[test]

@@ -124,6 +124,11 @@ impl Trainer {
         }
     }
 
+    /// Sets both learning rates to `scale` times the configured ones (`lr_anneal_to`).
+    pub fn set_lr_scale(&mut self, scale: f64) {
+        dispatch!(self, t => t.set_lr_scale(scale))
+    }
+
     /// The backend in use (`fused` or `candle`).
     pub fn backend(&self) -> Backend {
         match self {

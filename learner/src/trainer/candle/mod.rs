@@ -121,6 +121,12 @@ impl CandleTrainer {
         })
     }
 
+    /// Sets both learning rates to `scale` times the configured ones.
+    pub fn set_lr_scale(&mut self, scale: f64) {
+        self.opt_actor.lr = self.cfg.lr_actor * scale;
+        self.opt_critic.lr = self.cfg.lr_critic * scale;
+    }
+
     /// Network sizes.
     pub fn net_config(&self) -> NetConfig {
         self.net

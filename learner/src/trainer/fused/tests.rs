@@ -557,3 +557,22 @@ fn actor_search_range_and_where_it_is_not_applied() {
         .is_ok()
     );
 }
+
+#[test]
+fn lr_anneal_to_range_and_the_scale_of_both_rates() {
+    for to in [0.0, -0.5, 1.5, f64::NAN] {
+        let c = TrainConfig {
+            lr_anneal_to: to,
+            ..TrainConfig::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("lr_anneal_to") && e.contains("(0, 1]"), "{e}");
+    }
+    let c = cfg();
+    let mut t = FusedTrainer::new(&c, N, D).unwrap();
+    t.set_lr_scale(0.25);
+    assert_eq!(t.opt_actor.lr, c.lr_actor * 0.25);
+    assert_eq!(t.opt_critic.lr, c.lr_critic * 0.25);
+    t.set_lr_scale(1.0);
+    assert_eq!(t.opt_actor.lr, c.lr_actor);
+}
