@@ -90,6 +90,78 @@ fn rates(
     Ok(out)
 }
 
+/// `"debug"` or `"release"`: the build the numbers come from.
+fn profile() -> &'static str {
+    if cfg!(debug_assertions) {
+        "debug"
+    } else {
+        "release"
+    }
+}
+
+/// Uniform actions in [-1, 1] for 4096 joint actions of `n` UAVs, drawn before timing.
+fn action_table(n: usize) -> Vec<f32> {
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
+    (0..4096 * n)
+        .map(|_| rng.random_range(-1.0f32..=1.0))
+        .collect()
+}
+
+/// Swarm-steps per second of one [`MacaEnv`] stepped in a loop, reset with a fresh seed at
+/// every episode end.
+fn single_env_rates(
+    scenario: &Scenario,
+    table: &[f32],
+    repeats: u32,
+    window: Duration,
+) -> Result<Vec<f64>> {
+    let n = scenario.n_uavs;
+    let joint = table.len() / n;
+    let mut env = MacaEnv::new(scenario.clone())?;
+    let mut seed = 0u64;
+    env.reset(seed);
+    let mut cursor = 0usize;
+    const BATCH: u64 = 512;
+    rates(repeats, window, || {
+        for _ in 0..BATCH {
+            let a = &table[cursor * n..(cursor + 1) * n];
+            cursor = (cursor + 1) % joint;
+            if env.step(a)?.done() {
+                seed += 1;
+                env.reset(seed);
+            }
+        }
+        Ok(BATCH)
+    })
+}
+
+/// Swarm-steps per second of an [`EnvPool`] of `envs` environments stepped together.
+fn pool_rates(
+    scenario: &Scenario,
+    table: &[f32],
+    envs: usize,
+    repeats: u32,
+    window: Duration,
+) -> Result<Vec<f64>> {
+    let n = scenario.n_uavs;
+    let mut pool = EnvPool::new(scenario.clone(), envs, 0)?;
+    let per_call = envs * n;
+    let calls = (table.len() / per_call).max(1);
+    let pool_table: Vec<f32> = if table.len() >= per_call {
+        table.to_vec()
+    } else {
+        (0..per_call).map(|i| table[i % table.len()]).collect()
+    };
+    let mut k = 0usize;
+    rates(repeats, window, || {
+        let a = &pool_table[k * per_call..(k + 1) * per_call];
+        k = (k + 1) % calls;
+        pool.step(a)?;
+        Ok(envs as u64)
+    })
+}
+
+/// `maca bench env`.
 pub(crate) fn env(args: &BenchEnvArgs) -> Result<()> {
     if !(args.window_s.is_finite() && args.window_s > 0.0 && args.window_s <= 60.0) {
         anyhow::bail!(
@@ -103,45 +175,9 @@ pub(crate) fn env(args: &BenchEnvArgs) -> Result<()> {
         eprintln!("warning: debug build; benchmark numbers need `cargo run --release`");
     }
     let window = Duration::from_secs_f64(args.window_s);
-    let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
-    let table: Vec<f32> = (0..4096 * n)
-        .map(|_| rng.random_range(-1.0f32..=1.0))
-        .collect();
-    let joint = table.len() / n;
-
-    let mut env = MacaEnv::new(scenario.clone())?;
-    let mut seed = 0u64;
-    env.reset(seed);
-    let mut cursor = 0usize;
-    const BATCH: u64 = 512;
-    let single = rates(args.repeats, window, || {
-        for _ in 0..BATCH {
-            let a = &table[cursor * n..(cursor + 1) * n];
-            cursor = (cursor + 1) % joint;
-            if env.step(a)?.done() {
-                seed += 1;
-                env.reset(seed);
-            }
-        }
-        Ok(BATCH)
-    })?;
-
-    let envs = args.envs as usize;
-    let mut pool = EnvPool::new(scenario.clone(), envs, 0)?;
-    let per_call = envs * n;
-    let calls = (table.len() / per_call).max(1);
-    let pool_table: Vec<f32> = if table.len() >= per_call {
-        table.clone()
-    } else {
-        (0..per_call).map(|i| table[i % table.len()]).collect()
-    };
-    let mut k = 0usize;
-    let pooled = rates(args.repeats, window, || {
-        let a = &pool_table[k * per_call..(k + 1) * per_call];
-        k = (k + 1) % calls;
-        pool.step(a)?;
-        Ok(envs as u64)
-    })?;
+    let table = action_table(n);
+    let single = single_env_rates(&scenario, &table, args.repeats, window)?;
+    let pooled = pool_rates(&scenario, &table, args.envs as usize, args.repeats, window)?;
 
     let single = Spread::of(single);
     let pooled = Spread::of(pooled);
@@ -150,11 +186,7 @@ pub(crate) fn env(args: &BenchEnvArgs) -> Result<()> {
         n_uavs: n,
         obs_dim: scenario.layout().dim,
         threads: 1,
-        profile: if cfg!(debug_assertions) {
-            "debug"
-        } else {
-            "release"
-        },
+        profile: profile(),
         swarm_steps_per_s: single,
         agent_steps_per_s: single.scaled(n as f64),
         pool: PoolReport {
@@ -166,31 +198,36 @@ pub(crate) fn env(args: &BenchEnvArgs) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
-        let m = |s: Spread| {
-            format!(
-                "{:.3} M/s (min {:.3}, max {:.3})",
-                s.median / 1e6,
-                s.min / 1e6,
-                s.max / 1e6
-            )
-        };
-        println!(
-            "{} ({} UAVs, obs dim {}), one thread, {} build",
-            report.scenario, n, report.obs_dim, report.profile
-        );
-        println!("  single env  swarm-steps {}", m(report.swarm_steps_per_s));
-        println!("              agent-steps {}", m(report.agent_steps_per_s));
-        println!(
-            "  pool of {:<4}swarm-steps {}",
-            args.envs,
-            m(report.pool.swarm_steps_per_s)
-        );
-        println!(
-            "              agent-steps {}",
-            m(report.pool.agent_steps_per_s)
-        );
+        print_env(&report, args.envs);
     }
     Ok(())
+}
+
+/// The human-readable `maca bench env`: rates in millions per second.
+fn print_env(report: &EnvReport, envs: u32) {
+    let m = |s: Spread| {
+        format!(
+            "{:.3} M/s (min {:.3}, max {:.3})",
+            s.median / 1e6,
+            s.min / 1e6,
+            s.max / 1e6
+        )
+    };
+    println!(
+        "{} ({} UAVs, obs dim {}), one thread, {} build",
+        report.scenario, report.n_uavs, report.obs_dim, report.profile
+    );
+    println!("  single env  swarm-steps {}", m(report.swarm_steps_per_s));
+    println!("              agent-steps {}", m(report.agent_steps_per_s));
+    println!(
+        "  pool of {:<4}swarm-steps {}",
+        envs,
+        m(report.pool.swarm_steps_per_s)
+    );
+    println!(
+        "              agent-steps {}",
+        m(report.pool.agent_steps_per_s)
+    );
 }
 
 #[derive(Debug, Serialize)]
@@ -206,14 +243,10 @@ struct LearnerReport {
     updates_per_s: f64,
 }
 
-pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
-    use maca_learner::TrainConfig;
-    use maca_learner::replay::{Batch, Replay, TransitionChunk};
-    use maca_learner::trainer::Trainer;
-
-    let scenario = Scenario::resolve(&args.scenario)?;
-    let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
-    let cfg = TrainConfig {
+/// The trainer's configuration for `maca bench learner`: a replay the size of 20,000 swarm
+/// steps (or the batch), and a limiter that never waits.
+fn learner_config(args: &crate::args::BenchLearnerArgs) -> maca_learner::TrainConfig {
+    maca_learner::TrainConfig {
         credit: args.algo,
         actor_update: args.actor_update,
         batch: args.batch as usize,
@@ -224,13 +257,20 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
             error_buffer: f64::from(args.batch),
         },
         backend: args.backend,
-        ..TrainConfig::default()
-    };
-    let mut trainer = Trainer::new(&cfg, n, dim, candle_core::Device::Cpu)?;
-    // Real transitions: 20,000 swarm steps of uniform random flight.
-    let mut replay = Replay::new(cfg.replay_capacity, n, dim);
+        ..maca_learner::TrainConfig::default()
+    }
+}
+
+/// A replay of real transitions: 20,000 swarm steps of uniform random flight.
+fn random_flight_replay(
+    scenario: &Scenario,
+    capacity: usize,
+    rng: &mut rand::rngs::SmallRng,
+) -> Result<maca_learner::replay::Replay> {
+    use maca_learner::replay::{Replay, TransitionChunk};
+    let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
+    let mut replay = Replay::new(capacity, n, dim);
     let mut pool = EnvPool::new(scenario.clone(), 100, 0)?;
-    let mut rng = rand::rngs::SmallRng::seed_from_u64(2);
     for _ in 0..200 {
         let obs = pool.obs().to_vec();
         let actions: Vec<f32> = (0..100 * n)
@@ -242,6 +282,20 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
             0, 0, obs, actions, eas, &s,
         ));
     }
+    Ok(replay)
+}
+
+/// `maca bench learner`.
+pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
+    use maca_learner::replay::Batch;
+    use maca_learner::trainer::Trainer;
+
+    let scenario = Scenario::resolve(&args.scenario)?;
+    let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
+    let cfg = learner_config(args);
+    let mut trainer = Trainer::new(&cfg, n, dim, candle_core::Device::Cpu)?;
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(2);
+    let replay = random_flight_replay(&scenario, cfg.replay_capacity, &mut rng)?;
     let mut batch = Batch::default();
     let mut times = Vec::with_capacity(args.updates as usize);
     for k in 0..(5 + args.updates) {
@@ -260,11 +314,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
         actor_update: args.actor_update.name(),
         backend: trainer.backend().name(),
         tensor_threads: std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
-        profile: if cfg!(debug_assertions) {
-            "debug"
-        } else {
-            "release"
-        },
+        profile: profile(),
         update_ms,
         updates_per_s: 1e3 / update_ms.median,
     };
@@ -339,11 +389,7 @@ pub(crate) fn decision(args: &crate::args::BenchDecisionArgs) -> Result<()> {
         scenario: scenario.name.clone(),
         n_uavs: n,
         eas: true,
-        profile: if cfg!(debug_assertions) {
-            "debug"
-        } else {
-            "release"
-        },
+        profile: profile(),
         per_uav_us: Spread::of(per_uav),
         per_step_us: Spread::of(per_step),
     };

@@ -264,6 +264,7 @@ pub(crate) fn draw(runs: &[Curves], out: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The name of [`palette`]'s colour `k`, for the figures' titles.
 fn color_name(k: usize) -> &'static str {
     [
         "blue", "red", "green", "purple", "orange", "brown", "pink", "cyan",
@@ -339,23 +340,33 @@ fn banded(runs: &[Curves], x_col: &str, y_col: &str, scale: f64) -> Vec<(f64, f6
         .collect()
 }
 
+/// A panel of the reproduction's learning curves: caption, x column, y column, y scale.
+type BandPanel = (&'static str, &'static str, &'static str, f64);
+
+/// The four panels of [`draw_bands`]: return and failure against env steps and wall time.
+const BAND_PANELS: [BandPanel; 4] = [
+    ("return against env steps", "env_steps", "eval_return", 1.0),
+    (
+        "failure % against env steps",
+        "env_steps",
+        "eval_failure_rate",
+        100.0,
+    ),
+    ("return against wall time (s)", "wall_s", "eval_return", 1.0),
+    (
+        "failure % against wall time (s)",
+        "wall_s",
+        "eval_failure_rate",
+        100.0,
+    ),
+];
+
 /// The learning curves of several methods (Fig. 3 style): validation return and failure
 /// against environment steps and wall time, one line per method (the mean over its seeds'
 /// runs) with a shaded bootstrap 95 % band of that mean. `groups` are (method, run
 /// directories).
 pub(crate) fn draw_bands(groups: &[(String, Vec<PathBuf>)], title: &str, out: &Path) -> Result<()> {
-    let loaded: Vec<(String, Vec<Curves>)> = groups
-        .iter()
-        .map(|(name, dirs)| {
-            let runs = dirs
-                .iter()
-                .filter_map(|d| Curves::load(d).ok())
-                .filter(|c| c.len() > 0)
-                .collect();
-            (name.clone(), runs)
-        })
-        .filter(|(_, runs): &(String, Vec<Curves>)| !runs.is_empty())
-        .collect();
+    let loaded = load_groups(groups);
     if loaded.is_empty() {
         bail!("no evaluation rows in any run's metrics.csv");
     }
@@ -377,55 +388,65 @@ pub(crate) fn draw_bands(groups: &[(String, Vec<PathBuf>)], title: &str, out: &P
         (15, 12),
     )?;
     let areas = body.split_evenly((2, 2));
-    let panels = [
-        ("return against env steps", "env_steps", "eval_return", 1.0),
-        (
-            "failure % against env steps",
-            "env_steps",
-            "eval_failure_rate",
-            100.0,
-        ),
-        ("return against wall time (s)", "wall_s", "eval_return", 1.0),
-        (
-            "failure % against wall time (s)",
-            "wall_s",
-            "eval_failure_rate",
-            100.0,
-        ),
-    ];
-    for ((caption, x_col, y_col, scale), area) in panels.iter().zip(areas.iter()) {
-        let lines: Vec<Vec<(f64, f64, f64, f64)>> = loaded
-            .iter()
-            .map(|(_, runs)| banded(runs, x_col, y_col, *scale))
-            .collect();
-        let x_max = lines.iter().flatten().map(|p| p.0).fold(1.0f64, f64::max);
-        let (lo, hi) = lines
-            .iter()
-            .flatten()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-                (lo.min(p.2), hi.max(p.3))
-            });
-        let mut chart = panel_chart(area, caption, x_max, (lo, hi), *x_col == "env_steps")?;
-        for (k, pts) in lines.iter().enumerate() {
-            let color = palette(k);
-            if pts.len() >= 2 {
-                let band: Vec<(f64, f64)> = pts
-                    .iter()
-                    .map(|p| (p.0, p.3))
-                    .chain(pts.iter().rev().map(|p| (p.0, p.2)))
-                    .collect();
-                chart.draw_series(std::iter::once(Polygon::new(
-                    band,
-                    color.mix(0.18).filled(),
-                )))?;
-            }
-            chart.draw_series(LineSeries::new(
-                pts.iter().map(|p| (p.0, p.1)),
-                color.stroke_width(2),
-            ))?;
-        }
+    for (panel, area) in BAND_PANELS.iter().zip(areas.iter()) {
+        draw_band_panel(area, panel, &loaded)?;
     }
     root.present()?;
+    Ok(())
+}
+
+/// The runs of every group that have evaluation rows (a group without any is left out).
+fn load_groups(groups: &[(String, Vec<PathBuf>)]) -> Vec<(String, Vec<Curves>)> {
+    groups
+        .iter()
+        .map(|(name, dirs)| {
+            let runs = dirs
+                .iter()
+                .filter_map(|d| Curves::load(d).ok())
+                .filter(|c| c.len() > 0)
+                .collect();
+            (name.clone(), runs)
+        })
+        .filter(|(_, runs): &(String, Vec<Curves>)| !runs.is_empty())
+        .collect()
+}
+
+/// One panel of [`draw_bands`]: per method its mean line over a shaded band.
+fn draw_band_panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    (caption, x_col, y_col, scale): &BandPanel,
+    loaded: &[(String, Vec<Curves>)],
+) -> Result<()> {
+    let lines: Vec<Vec<(f64, f64, f64, f64)>> = loaded
+        .iter()
+        .map(|(_, runs)| banded(runs, x_col, y_col, *scale))
+        .collect();
+    let x_max = lines.iter().flatten().map(|p| p.0).fold(1.0f64, f64::max);
+    let (lo, hi) = lines
+        .iter()
+        .flatten()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.2), hi.max(p.3))
+        });
+    let mut chart = panel_chart(area, caption, x_max, (lo, hi), *x_col == "env_steps")?;
+    for (k, pts) in lines.iter().enumerate() {
+        let color = palette(k);
+        if pts.len() >= 2 {
+            let band: Vec<(f64, f64)> = pts
+                .iter()
+                .map(|p| (p.0, p.3))
+                .chain(pts.iter().rev().map(|p| (p.0, p.2)))
+                .collect();
+            chart.draw_series(std::iter::once(Polygon::new(
+                band,
+                color.mix(0.18).filled(),
+            )))?;
+        }
+        chart.draw_series(LineSeries::new(
+            pts.iter().map(|p| (p.0, p.1)),
+            color.stroke_width(2),
+        ))?;
+    }
     Ok(())
 }
 

@@ -97,6 +97,7 @@ pub(crate) fn load_trace(path: &Path) -> Result<Trace> {
     Ok(trace)
 }
 
+/// `maca plot trajectory`.
 pub(crate) fn trajectory(args: &PlotTrajectoryArgs) -> Result<()> {
     let trace = load_trace(&args.trace)?;
     register_font()?;
@@ -106,6 +107,7 @@ pub(crate) fn trajectory(args: &PlotTrajectoryArgs) -> Result<()> {
     Ok(())
 }
 
+/// A closed polygon of 72 sides approximating the circle of radius `r` around `c`.
 fn circle(c: (f64, f64), r: f64) -> Vec<(f64, f64)> {
     (0..=72)
         .map(|k| {
@@ -138,11 +140,20 @@ fn colliding_uavs(step: &maca_sim::trace::TraceStep, d_obs: f64, d_v2v: f64) -> 
         .collect()
 }
 
-/// Draws `trace` as a `size` x `size` PNG at `out`.
-pub(crate) fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
+/// The chart a trajectory is drawn on: metres on both axes.
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The obstacles' and the shared legend entries' colour.
+const GREY: RGBColor = RGBColor(90, 90, 90);
+
+/// A square view (x0, x1, y0, y1) over the arena and everything that flew outside it, with
+/// 10 m to spare on each side of the longer span.
+fn square_view(trace: &Trace) -> (f64, f64, f64, f64) {
     let sc = &trace.scenario;
-    let n = sc.n_uavs;
-    // A square view over the arena and everything that flew outside it.
     let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, sc.arena_width, 0.0f64, sc.arena_height);
     for s in &trace.steps {
         for (x, y) in s
@@ -159,15 +170,17 @@ pub(crate) fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
     }
     let span = (x1 - x0).max(y1 - y0) + 20.0;
     let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
-    let (x0, x1, y0, y1) = (
+    (
         cx - span / 2.0,
         cx + span / 2.0,
         cy - span / 2.0,
         cy + span / 2.0,
-    );
+    )
+}
 
-    // The step of closest UAV-obstacle approach, where the safeguard circles are drawn.
-    let closest = trace
+/// The step of closest UAV-obstacle approach, where the safeguard circles are drawn.
+fn closest_approach(trace: &Trace) -> Option<&maca_sim::trace::TraceStep> {
+    trace
         .steps
         .iter()
         .map(|s| {
@@ -182,7 +195,15 @@ pub(crate) fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
                 .fold(f64::INFINITY, f64::min);
             (s, d)
         })
-        .min_by(|a, b| a.1.total_cmp(&b.1));
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(s, _)| s)
+}
+
+/// Draws `trace` as a `size` x `size` PNG at `out`.
+pub(crate) fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
+    let sc = &trace.scenario;
+    let (x0, x1, y0, y1) = square_view(trace);
+    let closest = closest_approach(trace);
 
     let root = BitMapBackend::new(out, (size, size)).into_drawing_area();
     root.fill(&WHITE)?;
@@ -211,93 +232,22 @@ pub(crate) fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
         BLACK.mix(0.4).stroke_width(1),
     )))?;
 
-    for i in 0..n {
-        let color = uav_color(i);
-        let first = &trace.steps[0].uavs[i];
-        let end = &trace.steps[trace.steps.len() - 1].uavs[i];
-        chart.draw_series(DashedLineSeries::new(
-            vec![
-                (first.plan_x, first.plan_y),
-                (end.plan_x.max(first.plan_x + 1.0), end.plan_y),
-            ],
-            8,
-            6,
-            color.mix(0.5).stroke_width(1),
-        ))?;
-        let path: Vec<(f64, f64)> = trace
-            .steps
-            .iter()
-            .map(|s| (s.uavs[i].x, s.uavs[i].y))
-            .collect();
-        chart
-            .draw_series(LineSeries::new(path, color.stroke_width(2)))?
-            .label(format!("UAV {i}"))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
-        let marks = trace
-            .steps
-            .iter()
-            .filter(|s| s.t % 10 == 0 && s.t != 0 && s.t != last)
-            .map(|s| (s.uavs[i].x, s.uavs[i].y));
-        chart.draw_series(marks.map(|p| Circle::new(p, 2, color.filled())))?;
-        chart.draw_series(std::iter::once(
-            EmptyElement::at((first.x, first.y))
-                + Rectangle::new([(-5, -5), (5, 5)], color.filled()),
-        ))?;
-        chart.draw_series(std::iter::once(Circle::new(
-            (end.x, end.y),
-            6,
-            color.filled(),
-        )))?;
+    for i in 0..sc.n_uavs {
+        draw_uav(&mut chart, trace, i)?;
     }
     // Legend entries for the marks shared by every UAV.
-    let grey = RGBColor(90, 90, 90);
     chart
         .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
         .label("dashed: planned lane; square: start, disc: end")
         .legend(move |(x, y)| {
-            EmptyElement::at((x + 10, y)) + Rectangle::new([(-4, -4), (4, 4)], grey.filled())
+            EmptyElement::at((x + 10, y)) + Rectangle::new([(-4, -4), (4, 4)], GREY.filled())
         });
-    let m = trace.steps[0].obstacles.len();
-    for k in 0..m {
-        let pts: Vec<(f64, f64)> = trace
-            .steps
-            .iter()
-            .filter_map(|s| s.obstacles.get(k).map(|o| (o.x, o.y)))
-            .collect();
-        let dots = chart.draw_series(pts.iter().map(|&p| Circle::new(p, 2, grey.filled())))?;
-        if k == 0 {
-            dots.label("obstacles")
-                .legend(move |(x, y)| Circle::new((x + 10, y), 4, grey.filled()));
-        }
-    }
-    if let Some((s, _)) = closest {
-        let guard = chart.draw_series(s.obstacles.iter().map(|o| {
-            PathElement::new(
-                circle((o.x, o.y), sc.safety.d_obs),
-                grey.mix(0.8).stroke_width(1),
-            )
-        }))?;
-        guard
-            .label(format!("safeguards at t = {} (d_obs, d_v2v)", s.t))
-            .legend(move |(x, y)| Circle::new((x + 10, y), 6, grey.mix(0.8).stroke_width(1)));
-        chart.draw_series(s.uavs.iter().enumerate().map(|(i, u)| {
-            PathElement::new(
-                circle((u.x, u.y), sc.safety.d_v2v),
-                uav_color(i).mix(0.8).stroke_width(1),
-            )
-        }))?;
+    draw_obstacles(&mut chart, trace)?;
+    if let Some(s) = closest {
+        draw_safeguards(&mut chart, s, &sc.safety)?;
     }
     if let Some(end) = trace.steps.last().filter(|s| s.collision) {
-        let hit = colliding_uavs(end, sc.safety.d_obs, sc.safety.d_v2v);
-        chart
-            .draw_series(
-                hit.iter()
-                    .map(|&i| Cross::new((end.uavs[i].x, end.uavs[i].y), 8, BLACK.stroke_width(3))),
-            )?
-            .label("collision")
-            .legend(|(x, y)| Cross::new((x + 10, y), 6, BLACK.stroke_width(2)));
+        draw_collision(&mut chart, end, &sc.safety)?;
     }
     chart
         .configure_series_labels()
@@ -307,5 +257,107 @@ pub(crate) fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
         .position(SeriesLabelPosition::UpperRight)
         .draw()?;
     root.present()?;
+    Ok(())
+}
+
+/// UAV `i`: its planned lane dashed, its flown path solid (in the legend) with a dot every 10
+/// steps, a square at the start and a disc at the end.
+fn draw_uav(chart: &mut Chart<'_, '_>, trace: &Trace, i: usize) -> Result<()> {
+    let color = uav_color(i);
+    let last = trace.steps.last().map_or(0, |s| s.t);
+    let first = &trace.steps[0].uavs[i];
+    let end = &trace.steps[trace.steps.len() - 1].uavs[i];
+    chart.draw_series(DashedLineSeries::new(
+        vec![
+            (first.plan_x, first.plan_y),
+            (end.plan_x.max(first.plan_x + 1.0), end.plan_y),
+        ],
+        8,
+        6,
+        color.mix(0.5).stroke_width(1),
+    ))?;
+    let path: Vec<(f64, f64)> = trace
+        .steps
+        .iter()
+        .map(|s| (s.uavs[i].x, s.uavs[i].y))
+        .collect();
+    chart
+        .draw_series(LineSeries::new(path, color.stroke_width(2)))?
+        .label(format!("UAV {i}"))
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    let marks = trace
+        .steps
+        .iter()
+        .filter(|s| s.t % 10 == 0 && s.t != 0 && s.t != last)
+        .map(|s| (s.uavs[i].x, s.uavs[i].y));
+    chart.draw_series(marks.map(|p| Circle::new(p, 2, color.filled())))?;
+    chart.draw_series(std::iter::once(
+        EmptyElement::at((first.x, first.y)) + Rectangle::new([(-5, -5), (5, 5)], color.filled()),
+    ))?;
+    chart.draw_series(std::iter::once(Circle::new(
+        (end.x, end.y),
+        6,
+        color.filled(),
+    )))?;
+    Ok(())
+}
+
+/// Every obstacle as grey dots along its path (one legend entry for all).
+fn draw_obstacles(chart: &mut Chart<'_, '_>, trace: &Trace) -> Result<()> {
+    let m = trace.steps[0].obstacles.len();
+    for k in 0..m {
+        let pts: Vec<(f64, f64)> = trace
+            .steps
+            .iter()
+            .filter_map(|s| s.obstacles.get(k).map(|o| (o.x, o.y)))
+            .collect();
+        let dots = chart.draw_series(pts.iter().map(|&p| Circle::new(p, 2, GREY.filled())))?;
+        if k == 0 {
+            dots.label("obstacles")
+                .legend(move |(x, y)| Circle::new((x + 10, y), 4, GREY.filled()));
+        }
+    }
+    Ok(())
+}
+
+/// The safeguard circles at step `s`: d_obs around each obstacle (grey), d_v2v around each
+/// UAV (its colour).
+fn draw_safeguards(
+    chart: &mut Chart<'_, '_>,
+    s: &maca_sim::trace::TraceStep,
+    safety: &maca_sim::scenario::Safety,
+) -> Result<()> {
+    let guard = chart.draw_series(s.obstacles.iter().map(|o| {
+        PathElement::new(
+            circle((o.x, o.y), safety.d_obs),
+            GREY.mix(0.8).stroke_width(1),
+        )
+    }))?;
+    guard
+        .label(format!("safeguards at t = {} (d_obs, d_v2v)", s.t))
+        .legend(move |(x, y)| Circle::new((x + 10, y), 6, GREY.mix(0.8).stroke_width(1)));
+    chart.draw_series(s.uavs.iter().enumerate().map(|(i, u)| {
+        PathElement::new(
+            circle((u.x, u.y), safety.d_v2v),
+            uav_color(i).mix(0.8).stroke_width(1),
+        )
+    }))?;
+    Ok(())
+}
+
+/// A black cross on each UAV involved in the collision that ended the episode at `end`.
+fn draw_collision(
+    chart: &mut Chart<'_, '_>,
+    end: &maca_sim::trace::TraceStep,
+    safety: &maca_sim::scenario::Safety,
+) -> Result<()> {
+    let hit = colliding_uavs(end, safety.d_obs, safety.d_v2v);
+    chart
+        .draw_series(
+            hit.iter()
+                .map(|&i| Cross::new((end.uavs[i].x, end.uavs[i].y), 8, BLACK.stroke_width(3))),
+        )?
+        .label("collision")
+        .legend(|(x, y)| Cross::new((x + 10, y), 6, BLACK.stroke_width(2)));
     Ok(())
 }

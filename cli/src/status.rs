@@ -52,7 +52,15 @@ pub(crate) fn to_json(s: &TrainingStatus) -> Value {
     })
 }
 
+/// The status as a table for people: the run, its learning, its workers.
 fn print_table(s: &TrainingStatus) {
+    print_run(s);
+    print_learning(s);
+    print_workers(s);
+}
+
+/// The run's identity, its counters and its warning.
+fn print_run(s: &TrainingStatus) {
     println!(
         "run {} · {} · {} · {} · up {:.0} s · transport {}",
         s.run_id, s.scenario, s.algo, s.state, s.uptime_s, s.transport
@@ -78,6 +86,10 @@ fn print_table(s: &TrainingStatus) {
             String::new()
         }
     );
+}
+
+/// The learner's last losses, the recent episodes, the latest validation and the rate limiter.
+fn print_learning(s: &TrainingStatus) {
     if let Some(l) = &s.losses {
         println!(
             "  losses: critic {:.4}  actor {:.4}  mean Q {:.3}  |TD| {:.3}",
@@ -115,6 +127,10 @@ fn print_table(s: &TrainingStatus) {
             l.inserts_blocked, l.insert_wait_s, l.samples_blocked, l.sample_wait_s
         );
     }
+}
+
+/// How many workers are connected and lost, and a row per connected worker.
+fn print_workers(s: &TrainingStatus) {
     println!(
         "  workers: {} connected, {} lost",
         s.workers.len(),
@@ -141,6 +157,7 @@ fn print_table(s: &TrainingStatus) {
     }
 }
 
+/// One status, as JSON or as the table.
 fn show(args: &StatusArgs, s: &TrainingStatus) {
     if args.json {
         println!("{}", to_json(s));
@@ -149,6 +166,7 @@ fn show(args: &StatusArgs, s: &TrainingStatus) {
     }
 }
 
+/// `maca status`: one status, or with `--follow` every status until the learner stops.
 pub(crate) fn run(args: &StatusArgs) -> Result<()> {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -3,7 +3,9 @@
 //! in the rollout worker, [`Acting`]), a bounded channel between them. With `--workers N` the
 //! learner service runs here and N `rollout-worker` processes act (`crate::distributed`).
 
-use std::fs;
+mod e2e;
+mod seeds;
+
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -19,7 +21,9 @@ use maca_sim::Scenario;
 use maca_worker::acting::{Acted, Acting, ActingSink, LatestActor, act_until_stopped};
 use serde::Serialize;
 
-use crate::args::{TrainArgs, TrainFlags, Transport};
+pub(crate) use self::e2e::bench_e2e;
+use self::seeds::run_seeds;
+use crate::args::{TrainArgs, TrainFlags};
 
 /// Everything the acting thread owns.
 struct ActingThread {
@@ -89,6 +93,7 @@ impl ActingSink for DriverSink {
     }
 }
 
+/// The acting thread's body: acts until stopped, every pool step to the driver.
 fn acting_loop(a: ActingThread) -> Result<()> {
     let mut acting = Acting::new(a.scenario, (&a.cfg).into(), a.envs, a.first_seed)?;
     let mut sink = DriverSink {
@@ -135,6 +140,7 @@ pub(crate) struct SeedResult {
     last_return: f64,
 }
 
+/// `maca train`: one run, or with `--seeds` one per seed and a summary.
 pub(crate) fn run(args: &TrainArgs) -> Result<()> {
     // Ctrl-C or SIGTERM stops cleanly (a final checkpoint); a second one exits at once.
     let stop = maca_learner::process::stop_on_signals()?;
@@ -255,106 +261,6 @@ fn draw_run_pictures(out: &Path, scenario: &Scenario) {
         out.display(),
         out.display()
     );
-}
-
-/// Median, minimum and maximum.
-fn median_range(xs: &[f64]) -> (f64, f64, f64) {
-    let mut v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN, f64::NAN);
-    }
-    v.sort_by(f64::total_cmp);
-    let m = v.len() / 2;
-    let median = if v.len() % 2 == 1 {
-        v[m]
-    } else {
-        0.5 * (v[m - 1] + v[m])
-    };
-    (median, v[0], v[v.len() - 1])
-}
-
-/// `--seeds`: one run per seed into `out/seed-S`, then a summary table.
-fn run_seeds(args: &TrainArgs, stop: &Arc<AtomicBool>) -> Result<()> {
-    let base = args
-        .flags
-        .out
-        .clone()
-        .ok_or_else(|| anyhow!("--seeds needs --out (the runs go to OUT/seed-S)"))?;
-    let mut results = Vec::new();
-    for &seed in &args.seeds {
-        let mut flags = args.flags.clone();
-        flags.seed = Some(seed);
-        flags.out = Some(base.join(format!("seed-{seed}")));
-        let r = run_one(args, &flags, stop, true)?;
-        let interrupted = r.reason == StopReason::Interrupted;
-        results.push(r);
-        if interrupted {
-            eprintln!("interrupted: the summary covers the seeds run so far");
-            break;
-        }
-        // The finished run raised the flag to stop its own acting thread.
-        stop.store(false, Ordering::SeqCst);
-    }
-    let col = |f: fn(&SeedResult) -> f64| median_range(&results.iter().map(f).collect::<Vec<_>>());
-    let mut md = String::from(
-        "| seed | best: failure % | best: return | best + EAS: failure % | last: failure % | last: return | first at target (s) | worst validation after it % | updates | env steps |\n|---|---|---|---|---|---|---|---|---|---|\n",
-    );
-    for r in &results {
-        md.push_str(&format!(
-            "| {} | {:.0} | {:+.1} | {:.0} | {:.0} | {:+.1} | {} | {} | {} | {} |\n",
-            r.seed,
-            100.0 * r.best_failure_rate,
-            r.best_return,
-            100.0 * r.best_eas_failure_rate,
-            100.0 * r.last_failure_rate,
-            r.last_return,
-            r.first_target_s
-                .map_or("-".to_owned(), |t| format!("{t:.0}")),
-            r.worst_after_target
-                .map_or("-".to_owned(), |w| format!("{:.0}", 100.0 * w)),
-            r.updates,
-            r.env_steps
-        ));
-    }
-    let cell = |(m, lo, hi): (f64, f64, f64), pct: bool| {
-        let k = if pct { 100.0 } else { 1.0 };
-        if m.is_finite() {
-            format!("{:.1} [{:.1}, {:.1}]", k * m, k * lo, k * hi)
-        } else {
-            "-".to_owned()
-        }
-    };
-    let first: Vec<f64> = results
-        .iter()
-        .map(|r| r.first_target_s.unwrap_or(f64::INFINITY))
-        .collect();
-    let reached = results
-        .iter()
-        .filter(|r| r.first_target_s.is_some())
-        .count();
-    md.push_str(&format!(
-        "| median [min, max] | {} | {} | {} | {} | {} | {} of {} reached; {} | {} | | |\n",
-        cell(col(|r| r.best_failure_rate), true),
-        cell(col(|r| r.best_return), false),
-        cell(col(|r| r.best_eas_failure_rate), true),
-        cell(col(|r| r.last_failure_rate), true),
-        cell(col(|r| r.last_return), false),
-        reached,
-        results.len(),
-        cell(median_range(&first), false),
-        cell(col(|r| r.worst_after_target.unwrap_or(f64::NAN)), true),
-    ));
-    fs::write(base.join("summary.md"), &md)?;
-    maca_learner::driver::write_json_atomically(&base.join("summary.json"), &results)?;
-    if args.flags.json {
-        println!("{}", serde_json::to_string(&results)?);
-    } else {
-        println!(
-            "\nsummary over seeds ({}):\n{md}",
-            base.join("summary.md").display()
-        );
-    }
-    Ok(())
 }
 
 /// `--workers 0`: one acting thread in this process, the learner loop on this thread.
@@ -489,6 +395,8 @@ fn served_in_process(
     Ok(result?)
 }
 
+/// The run's report on stdout: its counts, the test of the best and the last policy beside
+/// flying straight (`--json`: the best policy's eval JSON).
 fn print_report(
     args: &TrainFlags,
     out: &Path,
@@ -553,26 +461,6 @@ fn print_report(
     Ok(())
 }
 
-#[derive(Debug, Serialize)]
-struct CurvePoint {
-    wall_s: f64,
-    env_steps: u64,
-    updates: u64,
-    eval_failure_rate: f64,
-    eval_return: f64,
-}
-
-#[derive(Debug, Serialize)]
-struct E2eReport {
-    scenario: String,
-    algo: &'static str,
-    seed: u64,
-    target_failure_rate: f64,
-    seconds_to_target: Option<f64>,
-    env_steps_to_target: Option<u64>,
-    curve: Vec<CurvePoint>,
-}
-
 /// The flags of a quiet in-process run with `maca train`'s defaults (no time or step limit,
 /// no config file, 100 test episodes), for the commands that train themselves (`maca bench
 /// e2e`, `maca reproduce`); `MACA_*` variables do not apply.
@@ -585,104 +473,4 @@ pub(crate) fn quiet_flags(scenario: &str, credit: Credit, seed: u64, out: &Path)
         ..RunRequest::default()
     };
     TrainFlags::from_request(req, true)
-}
-
-/// `maca bench e2e`: a `maca train` run with its defaults that stops at the target.
-pub(crate) fn bench_e2e(args: &crate::args::BenchE2eArgs) -> Result<()> {
-    let tmp;
-    let out = match &args.out {
-        Some(o) => o.clone(),
-        None => {
-            tmp = std::env::temp_dir().join(format!("maca-e2e-{}", std::process::id()));
-            let _ = fs::remove_dir_all(&tmp);
-            tmp.clone()
-        }
-    };
-    let flags = TrainFlags {
-        time_limit: Some(args.time_limit),
-        stop_at_failure: Some(args.target),
-        eval_every: args.eval_every,
-        checkpoint_every: Duration::from_secs(600),
-        ..quiet_flags(&args.scenario, args.algo, args.seed, &out)
-    };
-    run(&TrainArgs {
-        flags,
-        workers: 0,
-        transport: Transport::Grpc,
-        listen: None,
-        seeds: Vec::new(),
-    })?;
-    let csv = fs::read_to_string(out.join("metrics.csv"))?;
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    let column = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .ok_or_else(|| anyhow::anyhow!("metrics.csv has no column '{name}'"))
-    };
-    let (wall, steps, updates, failure, ret) = (
-        column("wall_s")?,
-        column("env_steps")?,
-        column("updates")?,
-        column("eval_failure_rate")?,
-        column("eval_return")?,
-    );
-    let mut curve = Vec::new();
-    for line in lines {
-        let f: Vec<&str> = line.split(',').collect();
-        let num = |k: usize| {
-            f.get(k)
-                .and_then(|x| x.parse::<f64>().ok())
-                .unwrap_or(f64::NAN)
-        };
-        curve.push(CurvePoint {
-            wall_s: num(wall),
-            env_steps: num(steps) as u64,
-            updates: num(updates) as u64,
-            eval_failure_rate: num(failure),
-            eval_return: num(ret),
-        });
-    }
-    let hit = curve.iter().find(|p| p.eval_failure_rate <= args.target);
-    let report = E2eReport {
-        scenario: args.scenario.clone(),
-        algo: args.algo.name(),
-        seed: args.seed,
-        target_failure_rate: args.target,
-        seconds_to_target: hit.map(|p| p.wall_s),
-        env_steps_to_target: hit.map(|p| p.env_steps),
-        curve,
-    };
-    if args.out.is_none() {
-        let _ = fs::remove_dir_all(&out);
-    }
-    if args.json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
-        match report.seconds_to_target {
-            Some(s) => println!(
-                "{} {}: failure <= {:.0} % after {s:.1} s ({} env steps)",
-                report.scenario,
-                report.algo,
-                100.0 * args.target,
-                report.env_steps_to_target.unwrap_or(0)
-            ),
-            None => println!(
-                "{} {}: target not reached within {:?}",
-                report.scenario, report.algo, args.time_limit
-            ),
-        }
-        for p in &report.curve {
-            println!(
-                "  {:>7.1} s {:>9} steps {:>7} updates  failure {:>5.1} %  return {:>8.2}",
-                p.wall_s,
-                p.env_steps,
-                p.updates,
-                100.0 * p.eval_failure_rate,
-                p.eval_return
-            );
-        }
-    }
-    Ok(())
 }
