@@ -463,6 +463,11 @@ pub(crate) struct BenchLearnerArgs {
     /// otherwise), fused or candle.
     #[arg(long, value_parser = backend_parser(), default_value = "auto")]
     pub(crate) backend: Backend,
+    /// The actor's action search (`actor_search` of the training config: 0 = off, else
+    /// 2..=33 grid actions; the fused backend's dpg update only) [default: the training
+    /// default].
+    #[arg(long)]
+    pub(crate) actor_search: Option<usize>,
     /// Timed updates (after 5 warm-up ones).
     #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub(crate) updates: u32,

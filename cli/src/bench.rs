@@ -15,40 +15,7 @@ use serde::Serialize;
 
 use crate::args::BenchEnvArgs;
 
-/// Median, minimum and maximum of a rate.
-#[derive(Debug, Clone, Copy, Serialize)]
-pub(crate) struct Spread {
-    pub(crate) median: f64,
-    pub(crate) min: f64,
-    pub(crate) max: f64,
-}
-
-impl Spread {
-    pub(crate) fn of(mut xs: Vec<f64>) -> Self {
-        xs.sort_by(f64::total_cmp);
-        let n = xs.len();
-        let median = if n == 0 {
-            f64::NAN
-        } else if n % 2 == 1 {
-            xs[n / 2]
-        } else {
-            0.5 * (xs[n / 2 - 1] + xs[n / 2])
-        };
-        Self {
-            median,
-            min: xs.first().copied().unwrap_or(f64::NAN),
-            max: xs.last().copied().unwrap_or(f64::NAN),
-        }
-    }
-
-    fn scaled(self, k: f64) -> Self {
-        Self {
-            median: self.median * k,
-            min: self.min * k,
-            max: self.max * k,
-        }
-    }
-}
+pub(crate) use maca_learner::bench::Spread;
 
 #[derive(Debug, Serialize)]
 struct PoolReport {
@@ -237,6 +204,7 @@ struct LearnerReport {
     algo: &'static str,
     actor_update: &'static str,
     backend: &'static str,
+    actor_search: usize,
     tensor_threads: String,
     profile: &'static str,
     update_ms: Spread,
@@ -246,7 +214,9 @@ struct LearnerReport {
 /// The trainer's configuration for `maca bench learner`: a replay the size of 20,000 swarm
 /// steps (or the batch), and a limiter that never waits.
 fn learner_config(args: &crate::args::BenchLearnerArgs) -> maca_learner::TrainConfig {
+    let defaults = maca_learner::TrainConfig::default();
     maca_learner::TrainConfig {
+        actor_search: args.actor_search.unwrap_or(defaults.actor_search),
         credit: args.algo,
         actor_update: args.actor_update,
         batch: args.batch as usize,
@@ -257,7 +227,7 @@ fn learner_config(args: &crate::args::BenchLearnerArgs) -> maca_learner::TrainCo
             error_buffer: f64::from(args.batch),
         },
         backend: args.backend,
-        ..maca_learner::TrainConfig::default()
+        ..defaults
     }
 }
 
@@ -313,6 +283,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
         algo: args.algo.name(),
         actor_update: args.actor_update.name(),
         backend: trainer.backend().name(),
+        actor_search: cfg.actor_search,
         tensor_threads: std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
         profile: profile(),
         update_ms,

@@ -109,24 +109,15 @@ pub(super) fn bootstrap_gain_pct(a: &[f64], b: &[f64], seed: u64) -> Ci {
 
 /// Median, min and max of `xs` as "m [lo, hi]" (just "m" for one value).
 pub(super) fn spread(xs: &[f64], digits: usize) -> String {
-    let mut v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return "-".to_owned();
-    }
-    v.sort_by(f64::total_cmp);
-    let med = if v.len() % 2 == 1 {
-        v[v.len() / 2]
-    } else {
-        0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
-    };
-    if v.len() == 1 {
-        format!("{med:.digits$}")
-    } else {
-        format!(
-            "{med:.digits$} [{:.digits$}, {:.digits$}]",
-            v[0],
-            v[v.len() - 1]
-        )
+    let v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
+    let (n, s) = (v.len(), crate::bench::Spread::of(v));
+    match n {
+        0 => "-".to_owned(),
+        1 => format!("{:.digits$}", s.median),
+        _ => format!(
+            "{:.digits$} [{:.digits$}, {:.digits$}]",
+            s.median, s.min, s.max
+        ),
     }
 }
 

@@ -14,18 +14,8 @@ use crate::args::TrainArgs;
 
 /// Median, minimum and maximum.
 fn median_range(xs: &[f64]) -> (f64, f64, f64) {
-    let mut v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN, f64::NAN);
-    }
-    v.sort_by(f64::total_cmp);
-    let m = v.len() / 2;
-    let median = if v.len() % 2 == 1 {
-        v[m]
-    } else {
-        0.5 * (v[m - 1] + v[m])
-    };
-    (median, v[0], v[v.len() - 1])
+    let s = crate::bench::Spread::of(xs.iter().copied().filter(|x| x.is_finite()).collect());
+    (s.median, s.min, s.max)
 }
 
 /// `--seeds`: one run per seed into `out/seed-S`, then a summary table.
