@@ -336,6 +336,22 @@ pub(crate) enum PlotCommand {
     ///
     /// Example: maca plot curves --run runs/3u1o/seed-0 --run runs/3u1o/seed-1 --out curves.png
     Curves(PlotCurvesArgs),
+    /// The Fig. 5 tables of a `maca reproduce` folder as one PNG: the cells of its report.md
+    /// (median [min, max] over seeds, the paper's value in parentheses). `maca reproduce`
+    /// draws it too, as OUT/fig5.png.
+    ///
+    /// Example: maca plot table --repro runs/repro --out fig5.png
+    Table(PlotTableArgs),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct PlotTableArgs {
+    /// A `maca reproduce --out` folder (or its report.json).
+    #[arg(long)]
+    pub(crate) repro: PathBuf,
+    /// PNG to write [default: REPRO/fig5.png].
+    #[arg(long)]
+    pub(crate) out: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

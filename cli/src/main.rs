@@ -28,6 +28,7 @@ mod progress;
 mod reproduce;
 mod rollout;
 mod status;
+mod table;
 mod train;
 
 use std::process::ExitCode;
@@ -83,6 +84,9 @@ fn main() -> ExitCode {
         Command::Plot {
             what: PlotCommand::Curves(a),
         } => curves::curves(&a),
+        Command::Plot {
+            what: PlotCommand::Table(a),
+        } => reproduce::plot_table(&a),
         Command::Bench {
             what: BenchCommand::Env(a),
         } => bench::env(&a),

@@ -406,7 +406,25 @@ fn reproduce_quick_writes_the_report_and_resumes() {
         }
     }
     assert!(out.join("curves-2u1o.png").is_file());
+    assert!(out.join("fig5.png").is_file());
     assert!(out.join("2u1o/maca/seed-0/metrics.csv").is_file());
+    // `maca plot table` draws the same tables again from report.json; a folder without one is
+    // a clear error naming the flag.
+    let png = dir.path().join("table.png");
+    maca_ok(&[
+        "plot",
+        "table",
+        "--repro",
+        o,
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    let err = maca_err(&["plot", "table", "--repro", dir.path().to_str().unwrap()]);
+    assert!(
+        err.contains("--repro") && err.contains("report.json"),
+        "{err}"
+    );
     // A rerun with the same flags keeps every finished cell (the same report, at once).
     let before = std::fs::metadata(out.join("2u1o/maca/seed-0/cell.json"))
         .unwrap()

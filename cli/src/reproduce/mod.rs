@@ -334,6 +334,40 @@ fn print_done(cell: &Cell) {
 }
 
 /// `maca reproduce`: runs every cell not done yet, then writes and prints the report.
+/// `maca plot table`: `fig5.png` from a reproduction's report.json.
+pub(crate) fn plot_table(args: &crate::args::PlotTableArgs) -> Result<()> {
+    let path = if args.repro.is_dir() {
+        args.repro.join("report.json")
+    } else {
+        args.repro.clone()
+    };
+    #[derive(Deserialize)]
+    struct ReportJson {
+        settings: Settings,
+        cells: Vec<Cell>,
+    }
+    let text = fs::read_to_string(&path).with_context(|| {
+        format!(
+            "--repro: cannot read {} (a maca reproduce --out folder holds report.json)",
+            path.display()
+        )
+    })?;
+    let r: ReportJson = serde_json::from_str(&text)
+        .with_context(|| format!("--repro: {} is not a maca reproduce report", path.display()))?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        path.parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join("fig5.png")
+    });
+    crate::table::draw(
+        &report::fig5_grids(&r.settings, &r.cells),
+        &report::fig5_caption(&r.settings),
+        &out,
+    )?;
+    println!("{}", out.display());
+    Ok(())
+}
+
 pub(crate) fn run(args: &ReproduceArgs) -> Result<()> {
     let (s, scenarios) = settings(args)?;
     claim_out(&args.out, &s)?;

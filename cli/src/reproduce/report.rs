@@ -12,6 +12,7 @@ use maca_sim::metrics::EvalReport;
 use super::paper::{PaperCell, paper, paper_gain_pct};
 use super::stats::{bootstrap_gain_pct, bootstrap_mean, iqm, spread};
 use super::{Cell, Method, Settings};
+use crate::table::Grid;
 
 /// The cells of one scenario and method.
 fn select<'a>(cells: &'a [Cell], scenario: &str, m: Method) -> Vec<&'a Cell> {
@@ -107,7 +108,18 @@ pub(super) fn write_report(out: &Path, s: &Settings, cells: &[Cell]) -> Result<S
     fs::write(out.join("report.md"), &md)?;
     maca_learner::driver::write_json_atomically(&out.join("report.json"), &report_json(s, cells))?;
     draw_curves(out, s, cells)?;
+    let png = out.join("fig5.png");
+    crate::table::draw(&fig5_grids(s, cells), &fig5_caption(s), &png)
+        .with_context(|| format!("drawing {}", png.display()))?;
     Ok(md)
+}
+
+/// The line above the Fig. 5 picture.
+pub(crate) fn fig5_caption(s: &Settings) -> String {
+    format!(
+        "Fig. 5, reproduced: {} seed(s), {:.0} s per cell, actor update {}; median [min, max] over seeds (paper in parentheses)",
+        s.seeds, s.budget_s, s.actor_update
+    )
 }
 
 /// `curves-SCENARIO.png` for every scenario with a learned method's run.
@@ -185,30 +197,37 @@ fn fig5_section(md: &mut String, s: &Settings, cells: &[Cell]) -> std::fmt::Resu
          prints inconsistently. Energy is our model (docs/model.md, Energy model), not the paper's; E2Coop's includes \
          2 W of radio per UAV.\n\n",
     );
-    let specs = row_specs(&s.actor_update);
-    for table in table_specs() {
-        fig5_table(md, s, cells, &specs, table)?;
+    for g in fig5_grids(s, cells) {
+        md.push_str(&g.markdown());
     }
     Ok(())
 }
 
+/// The Fig. 5 tables (`report.md` and `fig5.png` both draw these).
+pub(crate) fn fig5_grids(s: &Settings, cells: &[Cell]) -> Vec<Grid> {
+    let specs = row_specs(&s.actor_update);
+    table_specs()
+        .into_iter()
+        .map(|table| fig5_grid(s, cells, &specs, table))
+        .collect()
+}
+
 /// One Fig. 5 table: a row per method that was run, a column per scenario, the median
 /// [min, max] over seeds with the paper's value in parentheses.
-fn fig5_table(
-    md: &mut String,
+fn fig5_grid(
     s: &Settings,
     cells: &[Cell],
     specs: &[RowSpec],
     (title, ours, theirs, digits): TableSpec,
-) -> std::fmt::Result {
-    writeln!(md, "## {title}\n")?;
-    writeln!(md, "| method | {} |", s.scenarios.join(" | "))?;
-    writeln!(md, "|---|{}", "---|".repeat(s.scenarios.len()))?;
+) -> Grid {
+    let mut header = vec!["method".to_owned()];
+    header.extend(s.scenarios.iter().cloned());
+    let mut rows = Vec::new();
     for (label, prow, method, pick) in specs {
         if !s.methods.contains(method) {
             continue;
         }
-        let mut line = format!("| {label} |");
+        let mut row = vec![(*label).to_owned()];
         for name in &s.scenarios {
             let xs: Vec<f64> = select(cells, name, *method)
                 .iter()
@@ -220,13 +239,15 @@ fn fig5_table(
                 let q = if p.caution { "?" } else { "" };
                 format!(" ({:.digits$}{q})", theirs(&p))
             });
-            write!(line, " {}{pt} |", spread(&xs, digits))?;
+            row.push(format!("{}{pt}", spread(&xs, digits)));
         }
-        md.push_str(&line);
-        md.push('\n');
+        rows.push(row);
     }
-    md.push('\n');
-    Ok(())
+    Grid {
+        title: title.to_owned(),
+        header,
+        rows,
+    }
 }
 
 /// Fig. 3: returns with confidence intervals, and MACA's gain over each other method.

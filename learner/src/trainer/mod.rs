@@ -180,3 +180,26 @@ impl Trainer {
         dispatch!(self, t => t.update(batch))
     }
 }
+
+/// The small fast-learning configuration of both backends' TD-target tests: batches of 8 of
+/// one transition, gamma 0.5, the target network copied at every update, the actor all but
+/// frozen.
+#[cfg(test)]
+pub(crate) fn constant_transition_config() -> TrainConfig {
+    TrainConfig {
+        gamma: 0.5,
+        tau: 1.0,
+        lr_critic: 3e-3,
+        lr_actor: 1e-6,
+        batch: 8,
+        replay_capacity: 8,
+        limiter: crate::limiter::LimiterConfig {
+            samples_per_insert: 1.0,
+            min_size: 8,
+            error_buffer: 8.0,
+        },
+        actor_hidden: 16,
+        critic_hidden: 16,
+        ..TrainConfig::default()
+    }
+}

@@ -23,22 +23,7 @@ fn td_target_bootstraps_with_the_batch_discount() {
     // 1 / (1 - w), where w is the batch's bootstrap weight: 0 for a terminal transition
     // (y = 1), gamma = 0.5 for a one-step one that bootstraps (2; a truncated transition is
     // one, replay's tests check that), 0.25 for a 2-step return (4 / 3).
-    let cfg = TrainConfig {
-        gamma: 0.5,
-        tau: 1.0,
-        lr_critic: 3e-3,
-        lr_actor: 1e-6,
-        batch: 8,
-        replay_capacity: 8,
-        limiter: crate::limiter::LimiterConfig {
-            samples_per_insert: 1.0,
-            min_size: 8,
-            error_buffer: 8.0,
-        },
-        actor_hidden: 16,
-        critic_hidden: 16,
-        ..TrainConfig::default()
-    };
+    let cfg = crate::trainer::constant_transition_config();
     for (discount, want) in [(0.0, 1.0), (0.5, 2.0), (0.25, 4.0 / 3.0)] {
         let mut t = CandleTrainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
         let mut l = Losses::default();

@@ -371,22 +371,7 @@ fn the_backend_is_chosen_by_the_config() {
 #[test]
 fn td_target_converges_on_a_constant_transition() {
     // The fixed point 1 / (1 - w) of y = 1 + w Q' (the candle trainer's test, fused).
-    let cfg = TrainConfig {
-        gamma: 0.5,
-        tau: 1.0,
-        lr_critic: 3e-3,
-        lr_actor: 1e-6,
-        batch: 8,
-        replay_capacity: 8,
-        limiter: crate::limiter::LimiterConfig {
-            samples_per_insert: 1.0,
-            min_size: 8,
-            error_buffer: 8.0,
-        },
-        actor_hidden: 16,
-        critic_hidden: 16,
-        ..TrainConfig::default()
-    };
+    let cfg = crate::trainer::constant_transition_config();
     for (w, want) in [(0.0f32, 1.0f32), (0.5, 2.0)] {
         let mut t = FusedTrainer::new(&cfg, 2, 4).unwrap();
         let b = Batch {
