@@ -4,7 +4,8 @@
 //! every 10 steps, a square at the start and a filled circle at the end. Obstacles are grey
 //! dots along their paths. At the step of closest UAV-obstacle approach the safeguard circles:
 //! d_obs around each obstacle (grey) and d_v2v around each UAV (its colour). A collision is a
-//! black cross on each UAV involved.
+//! black cross on each UAV involved. A trace of E2Coop also holds the planner's PSO arcs: every
+//! second step's arcs are drawn in thin dashes of the UAV's colour.
 
 use std::path::{Path, PathBuf};
 
@@ -232,6 +233,7 @@ pub(crate) fn draw(trace: &Trace, out: &Path, size: u32) -> Result<()> {
         BLACK.mix(0.4).stroke_width(1),
     )))?;
 
+    draw_planned_arcs(&mut chart, trace)?;
     for i in 0..sc.n_uavs {
         draw_uav(&mut chart, trace, i)?;
     }
@@ -299,6 +301,42 @@ fn draw_uav(chart: &mut Chart<'_, '_>, trace: &Trace, i: usize) -> Result<()> {
         6,
         color.filled(),
     )))?;
+    Ok(())
+}
+
+/// Steps between two drawn sets of planned arcs.
+const ARC_EVERY: u32 = 2;
+
+/// The arcs a planner recorded (E2Coop's), every `ARC_EVERY` steps, dashed thin in each UAV's
+/// colour, with one legend entry; nothing for traces without arcs.
+fn draw_planned_arcs(chart: &mut Chart<'_, '_>, trace: &Trace) -> Result<()> {
+    let mut any = false;
+    for step in trace.steps.iter().filter(|s| s.t % ARC_EVERY == 0) {
+        for (i, arc) in step.planned_arcs.iter().enumerate() {
+            if arc.len() < 2 {
+                continue;
+            }
+            let color = uav_color(i);
+            let pts = arc.iter().map(|p| (p[0], p[1]));
+            chart.draw_series(DashedLineSeries::new(
+                pts,
+                3,
+                3,
+                color.mix(0.7).stroke_width(1),
+            ))?;
+            any = true;
+        }
+    }
+    if any {
+        chart
+            .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
+            .label(format!(
+                "thin dashes: planned arcs (every {ARC_EVERY} steps)"
+            ))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], GREY.mix(0.6).stroke_width(1))
+            });
+    }
     Ok(())
 }
 

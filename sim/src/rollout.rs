@@ -26,6 +26,12 @@ pub trait Policy {
     /// Writes one action in [-1, 1] per UAV into `actions`, from `env.observations()` (or any
     /// other state the policy is allowed to see).
     fn act(&mut self, env: &MacaEnv, actions: &mut [f32]);
+    /// The path each UAV plans to fly from here, as points `[x, y]` (empty where it plans
+    /// none), recorded in traces and drawn by `maca plot trajectory`. Most policies plan
+    /// nothing: the default is no paths at all.
+    fn planned_arcs(&self) -> Vec<Vec<[f64; 2]>> {
+        Vec::new()
+    }
 }
 
 /// Flies the pre-planned path: every action 0.
@@ -116,9 +122,9 @@ pub fn run_episode(
         let step = env.step(&actions)?;
         let (reward, collided, outcome) = (step.reward, !step.collisions.is_empty(), step.outcome);
         if record {
-            steps.push(TraceStep::capture(
-                env, reward, collided, &actions, &proposed, &changed,
-            ));
+            let mut step = TraceStep::capture(env, reward, collided, &actions, &proposed, &changed);
+            step.planned_arcs = policy.planned_arcs();
+            steps.push(step);
         }
         if let Some(o) = outcome {
             break o;

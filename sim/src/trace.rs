@@ -55,6 +55,11 @@ pub struct TraceStep {
     pub uavs: Vec<TraceUav>,
     /// Every obstacle.
     pub obstacles: Vec<TraceObstacle>,
+    /// The path each UAV's policy planned at this step, as points `[x, y]` in metres (empty
+    /// for a UAV without one); absent for policies that plan nothing (all but E2Coop, whose
+    /// PSO arcs these are).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub planned_arcs: Vec<Vec<[f64; 2]>>,
 }
 
 /// A whole episode.
@@ -117,6 +122,7 @@ impl TraceStep {
             collision,
             uavs,
             obstacles,
+            planned_arcs: Vec::new(),
         }
     }
 }

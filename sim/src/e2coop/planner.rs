@@ -380,6 +380,28 @@ impl Policy for E2Coop {
         self.config.method_name()
     }
 
+    /// The PSO arc of every UAV that is avoiding, as 17 points along its circle from its start
+    /// over `ARC_SHOWN` metres: the planner flies the first `min_arc_length` of each arc and
+    /// plans again, so the arc itself is one step long; prolonged, it shows where it turns.
+    fn planned_arcs(&self) -> Vec<Vec<[f64; 2]>> {
+        const POINTS: usize = 17;
+        const ARC_SHOWN: f64 = 40.0;
+        self.modes
+            .iter()
+            .zip(&self.plans)
+            .map(|(mode, arc)| match mode {
+                Mode::Avoid => (0..POINTS)
+                    .map(|k| {
+                        let span = arc.length.max(ARC_SHOWN);
+                        let p = arc.point_at(span * k as f64 / (POINTS - 1) as f64);
+                        [p.x, p.y]
+                    })
+                    .collect(),
+                Mode::Follow | Mode::Return => Vec::new(),
+            })
+            .collect()
+    }
+
     fn begin_episode(&mut self, seed: u64) {
         self.reset_episode(seed);
     }

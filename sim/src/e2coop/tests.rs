@@ -193,6 +193,43 @@ fn same_seed_same_episode() {
     );
 }
 
+/// An E2Coop trace holds the arcs of the avoiding UAVs (17 points over 40 m from the arc's start),
+/// a trace of a policy that plans nothing holds none, and its JSON does not name them.
+#[test]
+fn traces_record_the_planned_arcs() {
+    let sc = with_comm_power(&Scenario::named("3u1o").unwrap());
+    let mut e = MacaEnv::new(sc).unwrap();
+    let mut p = E2Coop::new(E2CoopConfig::preset(Preset::Light));
+    let trace = run_episode(&mut e, &mut p, 3, false, true)
+        .unwrap()
+        .trace
+        .unwrap();
+    let arcs: Vec<&Vec<[f64; 2]>> = trace
+        .steps
+        .iter()
+        .flat_map(|s| s.planned_arcs.iter())
+        .filter(|a| !a.is_empty())
+        .collect();
+    assert!(!arcs.is_empty());
+    assert!(
+        arcs.iter()
+            .all(|a| a.len() == 17 && a.iter().flatten().all(|v| v.is_finite()))
+    );
+    for s in &trace.steps[1..] {
+        assert!(s.planned_arcs.is_empty() || s.planned_arcs.len() == 3);
+    }
+    let mut straight = crate::rollout::Straight;
+    let plain = run_episode(&mut e, &mut straight, 3, false, true)
+        .unwrap()
+        .trace
+        .unwrap();
+    assert!(plain.steps.iter().all(|s| s.planned_arcs.is_empty()));
+    let json = serde_json::to_string(&plain).unwrap();
+    assert!(!json.contains("planned_arcs"));
+    let back: crate::Trace = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, plain);
+}
+
 #[test]
 fn pso_draws_depend_on_the_seed() {
     let e = head_on(40.0);
