@@ -325,8 +325,9 @@ pub(crate) struct EvalArgs {
 
 #[derive(Debug, Subcommand)]
 pub(crate) enum PlotCommand {
-    /// Fig. 4-style picture of one episode from a trace JSON: UAV paths red, obstacles blue,
-    /// planned paths dashed, safeguard circles at the closest approach.
+    /// Fig. 4-style picture of one episode from a trace JSON: one colour per UAV, obstacles
+    /// grey, planned lanes dashed, safeguard circles at the closest approach, and for an
+    /// E2Coop trace (`maca rollout --policy e2coop --trace`) the planner's arcs in thin dashes.
     ///
     /// Example: maca plot trajectory --trace t.json --out t.png
     Trajectory(PlotTrajectoryArgs),
