@@ -227,6 +227,19 @@ mod tests {
         stop_after: usize,
     }
 
+    impl Count {
+        /// A sink for a pool of `envs` that ends the loop after `stop_after` segments.
+        fn new(envs: u64, stop_after: usize) -> Self {
+            Self {
+                steps: 0,
+                segments: 0,
+                versions: Vec::new(),
+                envs,
+                stop_after,
+            }
+        }
+    }
+
     impl ActingSink for Count {
         type Error = SimError;
         fn run_env_steps(&self) -> u64 {
@@ -275,13 +288,7 @@ mod tests {
         let (mut acting, net) = acting(4);
         let actors = LatestActor::empty();
         actors.set(7, random_actor(&net));
-        let mut sink = Count {
-            steps: 0,
-            segments: 0,
-            versions: Vec::new(),
-            envs: 4,
-            stop_after: 3,
-        };
+        let mut sink = Count::new(4, 3);
         act_until_stopped(&mut acting, &actors, 5, &AtomicBool::new(false), &mut sink).unwrap();
         assert_eq!(sink.segments, 3);
         assert_eq!(sink.versions, vec![7; 15]);
@@ -295,13 +302,7 @@ mod tests {
         let (mut acting, net) = acting(2);
         let actors = LatestActor::empty();
         actors.set(3, random_actor(&net));
-        let mut sink = Count {
-            steps: 0,
-            segments: 0,
-            versions: Vec::new(),
-            envs: 2,
-            stop_after: 1,
-        };
+        let mut sink = Count::new(2, 1);
         act_until_stopped(&mut acting, &actors, 5, &AtomicBool::new(true), &mut sink).unwrap();
         assert_eq!(sink.steps, 0);
         actors.forget_newer_than(3);
