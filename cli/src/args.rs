@@ -48,7 +48,7 @@ pub(crate) enum Command {
     ///
     /// Example: maca train --scenario 3u1o --workers 2 --transport shm --listen 127.0.0.1:50051
     /// --out runs/d
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Reproduce the paper's comparison: train every learned method once per seed with the
     /// same budget in every scenario, evaluate each (and E2Coop) on the test seeds with and
     /// without EAS, and write OUT/report.md + report.json (the Fig. 5 table with the paper's

@@ -77,7 +77,7 @@ pub struct TrainFlags {
     /// Stop after this many environment (swarm) steps.
     #[arg(long, env = "MACA_STEPS")]
     pub steps: Option<u64>,
-    /// Stop as soon as the periodic validation's failure rate (the share of its 100 episodes
+    /// Stop as soon as the periodic validation's failure rate (the share of its episodes
     /// that end in a collision) is at most this, e.g. 0.05. Also the "target failure rate" of
     /// the report [default target: 0.05; no early stop].
     #[arg(long, env = "MACA_STOP_AT_FAILURE")]
@@ -140,7 +140,7 @@ pub struct TrainFlags {
     /// maths) [default: auto; with --resume, the checkpoint's].
     #[arg(long, value_parser = backend_parser(), env = "MACA_BACKEND")]
     pub backend: Option<Backend>,
-    /// Seconds between periodic evaluations (100 seeded episodes, greedy, no EAS).
+    /// Seconds between periodic evaluations (--eval-episodes seeded episodes, greedy, no EAS).
     #[arg(long, default_value = "15s", value_parser = humantime::parse_duration,
           env = "MACA_EVAL_EVERY")]
     pub eval_every: Duration,
@@ -153,6 +153,12 @@ pub struct TrainFlags {
     #[arg(long, default_value_t = RunRequest::TEST_EPISODES, env = "MACA_TEST_EPISODES",
           value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub test_episodes: u32,
+    /// Episodes of each periodic validation (seeds 2000000000.., never trained or tested on),
+    /// which picks the kept best policy: more make that choice less a matter of luck (100
+    /// episodes carry ~3.5 points of binomial noise at 15 % failures) and take longer.
+    #[arg(long, default_value_t = RunRequest::EVAL_EPISODES, env = "MACA_EVAL_EPISODES",
+          value_parser = clap::value_parser!(u32).range(10..=10_000))]
+    pub eval_episodes: u32,
     /// No progress bar: one line per evaluation instead (elapsed, ETA, steps, updates,
     /// validation failure and return), as when stderr is not a terminal.
     #[arg(long, env = "MACA_QUIET")]
@@ -189,6 +195,7 @@ impl TrainFlags {
             eval_every: self.eval_every,
             checkpoint_every: self.checkpoint_every,
             test_episodes: self.test_episodes,
+            eval_episodes: self.eval_episodes,
         }
     }
 
@@ -218,6 +225,7 @@ impl TrainFlags {
             eval_every: req.eval_every,
             checkpoint_every: req.checkpoint_every,
             test_episodes: req.test_episodes,
+            eval_episodes: req.eval_episodes,
             quiet,
             json: false,
         }
@@ -274,6 +282,9 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(err.contains("maca") && err.contains("shapley"), "{err}");
+        let w = Wrap::try_parse_from(["x", "--eval-episodes", "400"]).unwrap();
+        assert_eq!(w.flags.request().eval_episodes, 400);
+        assert!(Wrap::try_parse_from(["x", "--eval-episodes", "5"]).is_err());
     }
 
     /// The defaults that `--help` names by hand are `TrainConfig::default()`'s.

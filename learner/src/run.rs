@@ -71,6 +71,8 @@ pub struct RunRequest {
     pub checkpoint_every: Duration,
     /// Episodes of the final test.
     pub test_episodes: u32,
+    /// Episodes of each periodic validation.
+    pub eval_episodes: u32,
 }
 
 impl RunRequest {
@@ -82,6 +84,8 @@ impl RunRequest {
     pub const CHECKPOINT_EVERY: Duration = Duration::from_secs(60);
     /// Final test episodes when not given (the paper's tables use 100).
     pub const TEST_EPISODES: u32 = 100;
+    /// Validation episodes when not given.
+    pub const EVAL_EPISODES: u32 = 100;
 }
 
 impl Default for RunRequest {
@@ -110,6 +114,7 @@ impl Default for RunRequest {
             eval_every: Self::EVAL_EVERY,
             checkpoint_every: Self::CHECKPOINT_EVERY,
             test_episodes: Self::TEST_EPISODES,
+            eval_episodes: Self::EVAL_EPISODES,
         }
     }
 }
@@ -370,6 +375,7 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
         stop_when_disconnected: false,
         run_lock: Some(std::sync::Arc::new(lock)),
         test_episodes: flags.test_episodes as usize,
+        eval_episodes: flags.eval_episodes as usize,
     };
     Ok(Prepared {
         core,

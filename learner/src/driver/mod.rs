@@ -352,7 +352,7 @@ impl Driver {
             self.core.trainer(),
             cfg.credit.name(),
             VALIDATION_SEED,
-            100,
+            self.opts.eval_episodes.max(1),
             cfg.gamma,
         )?;
         let r = &v.report;

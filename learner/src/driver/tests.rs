@@ -84,6 +84,7 @@ fn the_loop_follows_its_schedule_on_an_injected_clock() {
         stop_when_disconnected: true,
         run_lock: None,
         test_episodes: 5,
+        eval_episodes: 100,
     };
     let published = Arc::new(AtomicU64::new(0));
     let p = Arc::clone(&published);
@@ -153,6 +154,7 @@ fn interruption_and_a_closed_channel_have_their_reasons() {
         stop_when_disconnected: true,
         run_lock: None,
         test_episodes: 1,
+        eval_episodes: 100,
     };
     let make = |opts: DriverOptions| {
         Driver::new(

@@ -64,6 +64,9 @@ pub struct DriverOptions {
     pub run_lock: Option<Arc<fs::File>>,
     /// Episodes of the final test (seeds `0..test_episodes`; 100 as the paper).
     pub test_episodes: usize,
+    /// Episodes of each periodic validation (seeds from `VALIDATION_SEED` on), which picks the
+    /// kept best policy: more give a choice less by luck and take longer.
+    pub eval_episodes: usize,
 }
 
 impl DriverOptions {
