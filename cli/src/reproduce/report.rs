@@ -42,8 +42,7 @@ type TableSpec = (
 type Measure = fn(&Cell) -> Option<f64>;
 
 /// The rows of every Fig. 5 table, in order.
-fn row_specs(update: &str) -> Vec<RowSpec> {
-    let _ = update;
+fn row_specs() -> Vec<RowSpec> {
     vec![
         ("E2Coop", Some("e2coop"), Method::E2coop, |c| {
             Some(&c.no_eas)
@@ -205,7 +204,7 @@ fn fig5_section(md: &mut String, s: &Settings, cells: &[Cell]) -> std::fmt::Resu
 
 /// The Fig. 5 tables (`report.md` and `fig5.png` both draw these).
 pub(crate) fn fig5_grids(s: &Settings, cells: &[Cell]) -> Vec<Grid> {
-    let specs = row_specs(&s.actor_update);
+    let specs = row_specs();
     table_specs()
         .into_iter()
         .map(|table| fig5_grid(s, cells, &specs, table))

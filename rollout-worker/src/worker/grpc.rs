@@ -127,13 +127,15 @@ impl Retry {
 /// One registration attempt: the client and its configuration, or `None` after waiting out
 /// the backoff (the learner is not reachable yet). A refusal (wrong scenario or layout, wrong
 /// run, wrong token) will not get better and is an error.
-pub(super) async fn register_or_wait(
+/// The attempt runs on `rt`; the backoff is slept outside it, on the calling thread.
+pub(super) fn register_or_wait(
+    rt: &tokio::runtime::Runtime,
     opts: &WorkerOptions,
     expected_layout: Option<maca_proto::v1::ObsLayout>,
     retry: &mut Retry,
     stop: &AtomicBool,
 ) -> Result<Option<(Client, WorkerConfig)>, WorkerError> {
-    match register(opts, expected_layout).await {
+    match rt.block_on(register(opts, expected_layout)) {
         Ok(x) => {
             retry.backoff = Duration::from_millis(100);
             Ok(Some(x))

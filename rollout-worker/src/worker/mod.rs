@@ -202,8 +202,7 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
     let mut report = WorkerReport::default();
     let mut retry = Retry::new();
     while !stop.load(Ordering::Relaxed) {
-        let Some((client, cfg)) =
-            rt.block_on(register_or_wait(opts, expected_layout, &mut retry, stop))?
+        let Some((client, cfg)) = register_or_wait(&rt, opts, expected_layout, &mut retry, stop)?
         else {
             continue;
         };
