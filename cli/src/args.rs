@@ -318,6 +318,11 @@ pub(crate) struct EvalArgs {
     /// Filter the policy's actions with the emergency avoidance scheme (EAS).
     #[arg(long, value_enum, default_value_t = Toggle::Off)]
     pub(crate) eas: Toggle,
+    /// With a checkpoint of a run with `actor_average`: evaluate the training actor
+    /// (`actor.*`) instead of the averaged one the run deploys (docs/training.md "Averaging
+    /// the actor"); elsewhere the same actor either way.
+    #[arg(long, requires = "checkpoint")]
+    pub(crate) training_actor: bool,
     /// Print the eval JSON (docs/model.md) on stdout instead of the table.
     #[arg(long)]
     pub(crate) json: bool,

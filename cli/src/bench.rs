@@ -208,6 +208,9 @@ struct LearnerReport {
     tensor_threads: String,
     profile: &'static str,
     update_ms: Spread,
+    /// Mean update time: with TD3's delayed actor step every second update carries it, so
+    /// the distribution is bimodal and the mean is what sets a training run's pace.
+    update_ms_mean: f64,
     updates_per_s: f64,
 }
 
@@ -276,6 +279,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
             times.push(start.elapsed().as_secs_f64() * 1e3);
         }
     }
+    let update_ms_mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
     let update_ms = Spread::of(times);
     let report = LearnerReport {
         scenario: scenario.name.clone(),
@@ -287,13 +291,14 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
         tensor_threads: std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
         profile: profile(),
         update_ms,
+        update_ms_mean,
         updates_per_s: 1e3 / update_ms.median,
     };
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{} batch {} {} {} {}: update {:.3} ms median (min {:.3}, max {:.3}), {:.0} updates/s, {} tensor thread(s)",
+            "{} batch {} {} {} {}: update {:.3} ms median (min {:.3}, max {:.3}), mean {:.3} ms, {:.0} updates/s, {} tensor thread(s)",
             report.scenario,
             report.batch,
             report.algo,
@@ -302,6 +307,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
             update_ms.median,
             update_ms.min,
             update_ms.max,
+            update_ms_mean,
             report.updates_per_s,
             report.tensor_threads
         );

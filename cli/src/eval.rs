@@ -1,16 +1,23 @@
 //! `maca eval`: the Fig. 5 row of a policy over seeded episodes.
 
 use anyhow::Result;
+use maca_learner::driver::CheckpointActor;
 use maca_sim::rollout::{evaluate, outcome_counts};
 use maca_sim::{EpisodeMetrics, EvalReport, Scenario};
 
 use crate::args::EvalArgs;
 
 pub(crate) fn run(args: &EvalArgs) -> Result<()> {
-    let (scenario, mut policy) = crate::rollout::scenario_and_policy(
+    let which = if args.training_actor {
+        CheckpointActor::Training
+    } else {
+        CheckpointActor::Deployed
+    };
+    let (scenario, mut policy) = crate::rollout::scenario_and_actor(
         args.scenario.as_deref(),
         args.checkpoint.as_deref(),
         args.policy.unwrap_or(crate::args::PolicyKind::Straight),
+        which,
     )?;
     let (report, episodes) = evaluate(
         &scenario,

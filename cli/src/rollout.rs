@@ -7,6 +7,8 @@ use maca_sim::e2coop::{self, E2Coop, E2CoopConfig, Preset};
 use maca_sim::rollout::{Policy, RandomPolicy, Straight, run_episode};
 use maca_sim::{EpisodeMetrics, MacaEnv, Scenario};
 
+use maca_learner::driver::CheckpointActor;
+
 use crate::args::{PolicyKind, RolloutArgs};
 
 /// The scripted policy `kind`.
@@ -35,9 +37,19 @@ pub(crate) fn scenario_and_policy(
     checkpoint: Option<&Path>,
     kind: PolicyKind,
 ) -> Result<(Scenario, Box<dyn Policy>)> {
+    scenario_and_actor(scenario, checkpoint, kind, CheckpointActor::Deployed)
+}
+
+/// [`scenario_and_policy`] with the choice of a checkpoint's actor.
+pub(crate) fn scenario_and_actor(
+    scenario: Option<&str>,
+    checkpoint: Option<&Path>,
+    kind: PolicyKind,
+    which: CheckpointActor,
+) -> Result<(Scenario, Box<dyn Policy>)> {
     match checkpoint {
         Some(dir) => {
-            let (trained_on, policy) = maca_learner::driver::load_checkpoint_policy(dir)?;
+            let (trained_on, policy) = maca_learner::driver::load_checkpoint_actor(dir, which)?;
             let scenario = match scenario {
                 Some(s) => Scenario::resolve(s)?,
                 None => trained_on.clone(),

@@ -141,6 +141,14 @@ pub struct TrainConfig {
     /// schedule; a run without a limit keeps them constant; a resumed run's budget starts
     /// again). Meant to settle the last policy of a fixed budget.
     pub lr_anneal_to: f64,
+    /// The policy the run validates, keeps under `best/` and reports as its last: the training
+    /// actor itself (0), or an exponential moving average of its weights over about this many
+    /// updates (16..=100,000,000; blended in every [`crate::core::AVERAGE_EVERY`] updates,
+    /// a plain mean until that many blends). The workers keep acting with the training actor;
+    /// checkpoints hold both (`actor.*` and `actor_avg.*`), and every reader of a checkpoint's
+    /// policy (`maca eval`, `export`, `rollout`) takes the average. Meant to remove the
+    /// update-to-update swing of the last policy.
+    pub actor_average: u64,
     /// The implementation of the updates: `auto` (fused where supported), `fused` or
     /// `candle`.
     pub backend: Backend,
@@ -200,6 +208,7 @@ impl Default for TrainConfig {
             // misses on 4 of 6 seeds (1 of 5 without); 3U1O and 2U1O met their goals as before.
             actor_search: 5,
             lr_anneal_to: 1.0,
+            actor_average: 0,
             backend: Backend::Auto,
         }
     }
@@ -406,6 +415,15 @@ impl TrainConfig {
                 format!(
                     "must be in (0, 1] (1 = constant rates), got {}",
                     self.lr_anneal_to
+                ),
+            );
+        }
+        if self.actor_average != 0 && !(16..=100_000_000).contains(&self.actor_average) {
+            return bad(
+                "actor_average",
+                format!(
+                    "must be 0 (off) or in 16..=100000000 (updates the average spans), got {}",
+                    self.actor_average
                 ),
             );
         }

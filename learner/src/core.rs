@@ -5,10 +5,13 @@
 //! endpoint all drive this same value, so it is tested deterministically without any of them.
 
 use candle_core::Device;
+use maca_policy::fused::io;
+use maca_policy::{NetConfig, PlainActor, weights};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
+use crate::average::{AVERAGE_EVERY, AVERAGE_PREFIX, ActorAverage};
 use crate::config::TrainConfig;
 use crate::error::LearnerError;
 use crate::limiter::{LimiterState, RateLimiter};
@@ -67,6 +70,8 @@ pub struct LearnerCore {
     last_losses: Losses,
     bounds: Option<maca_sim::ValueBounds>,
     nonfinite_in_a_row: u32,
+    /// `actor_average`: the policy the run deploys, when it is not the training actor.
+    average: Option<ActorAverage>,
 }
 
 /// Updates in a row whose loss may be non-finite before the core gives up: one bad batch is
@@ -89,6 +94,7 @@ impl LearnerCore {
             last_losses: Losses::default(),
             bounds: None,
             nonfinite_in_a_row: 0,
+            average: (cfg.actor_average > 0).then(|| ActorAverage::new(cfg.actor_average)),
             cfg,
         })
     }
@@ -189,6 +195,12 @@ impl LearnerCore {
             Err(e) => return Err(e),
         };
         self.last_losses = losses;
+        if self.average.is_some() && self.trainer.updates().is_multiple_of(AVERAGE_EVERY) {
+            let current = self.training_actor()?;
+            if let Some(avg) = &mut self.average {
+                avg.absorb(&current)?;
+            }
+        }
         let snapshot = if self
             .trainer
             .updates()
@@ -215,6 +227,42 @@ impl LearnerCore {
         })
     }
 
+    /// The training actor's weights as a plain actor.
+    fn training_actor(&self) -> Result<PlainActor, LearnerError> {
+        Ok(weights::plain_actor_from_bytes(
+            &self.trainer.net_config(),
+            &self.trainer.actor_bytes()?,
+        )?)
+    }
+
+    /// The policy the run validates, keeps and reports (safetensors bytes, the names of
+    /// [`Trainer::actor_bytes`]): the averaged actor of `actor_average` once it has taken in
+    /// an update, else the training actor.
+    pub fn deployed_actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        match self.average.as_ref().and_then(ActorAverage::actor) {
+            Some(avg) => Ok(avg.to_safetensors(Default::default())?),
+            None => self.trainer.actor_bytes(),
+        }
+    }
+
+    /// Whether the deployed policy is an average (`actor_average` on and started).
+    pub fn deploys_average(&self) -> bool {
+        self.average
+            .as_ref()
+            .and_then(ActorAverage::actor)
+            .is_some()
+    }
+
+    /// What a checkpoint holds: every network and optimiser ([`Trainer::all_bytes`]) and the
+    /// averaged actor under `actor_avg.` when there is one.
+    pub fn checkpoint_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        let all = self.trainer.all_bytes()?;
+        match self.average.as_ref().and_then(ActorAverage::actor) {
+            Some(avg) => Ok(io::append(&all, avg.named_tensors(AVERAGE_PREFIX))?),
+            None => Ok(all),
+        }
+    }
+
     /// Reports time the driver waited on the limiter.
     pub fn add_wait(&mut self, insert_s: f64, sample_s: f64) {
         self.limiter.add_wait(insert_s, sample_s);
@@ -222,11 +270,19 @@ impl LearnerCore {
 
     /// Restores networks and counters from a checkpoint (replay starts empty and refills up to
     /// the limiter's `min_size`, counted from the restored insert count).
-    pub fn restore(&mut self, weights: &[u8], counters: CoreCounters) -> Result<(), LearnerError> {
-        if !self.trainer.load_all_bytes(weights)? {
+    pub fn restore(&mut self, bytes: &[u8], counters: CoreCounters) -> Result<(), LearnerError> {
+        // The averaged actor is read first, so a damaged one changes nothing.
+        let average = match self.average {
+            Some(_) => stored_average(bytes, &self.trainer.net_config())?,
+            None => None,
+        };
+        if !self.trainer.load_all_bytes(bytes)? {
             tracing::info!("the checkpoint holds no optimiser state: Adam starts afresh");
         }
         self.trainer.set_updates(counters.updates);
+        if let (Some(avg), Some(stored)) = (&mut self.average, average) {
+            avg.restore(stored);
+        }
         let mut lim = counters.limiter;
         // Replay is not checkpointed: make the limiter wait for min_size fresh transitions.
         lim.samples = ((lim.inserts as f64) * self.cfg.limiter.samples_per_insert) as u64;
@@ -235,6 +291,19 @@ impl LearnerCore {
         self.counters = counters;
         Ok(())
     }
+}
+
+/// The averaged actor (`actor_avg.*`) of checkpoint bytes: `None` when it holds none (written
+/// before `actor_average` was on: the average starts afresh), an error when it is damaged.
+pub fn stored_average(bytes: &[u8], net: &NetConfig) -> Result<Option<PlainActor>, LearnerError> {
+    let tensors = weights::from_bytes(bytes, &Device::Cpu)?;
+    if !tensors.keys().any(|k| k.starts_with(AVERAGE_PREFIX)) {
+        return Ok(None);
+    }
+    let actor = PlainActor::from_tensors(net, |name| {
+        tensors.get(&format!("{AVERAGE_PREFIX}{name}")).cloned()
+    })?;
+    Ok(Some(actor))
 }
 
 #[cfg(test)]

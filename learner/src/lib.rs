@@ -15,6 +15,7 @@
 //! [`run::RunRequest`] and reports through return values, sinks and `tracing`, and the flags
 //! and progress bars live in the front end (`maca-cli`).
 
+pub mod average;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;

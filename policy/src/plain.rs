@@ -8,6 +8,7 @@
 use candle_core::Tensor;
 
 use crate::error::PolicyError;
+use crate::fused::io::StateTensor;
 use crate::nets::NetConfig;
 
 /// Actor weights in row-major `[out][in]` order, as candle's `Linear` stores them.
@@ -112,36 +113,63 @@ impl PlainActor {
         self.hidden
     }
 
-    /// The actor alone as safetensors bytes: `l1.weight [hidden, obs_dim]`, `l1.bias`,
-    /// `l2.weight [hidden, hidden]`, `l2.bias`, `out.weight [1, hidden]`, `out.bias [1]`
-    /// (f32, the `[out, in]` order of PyTorch's `nn.Linear`, so a state dict loads as is),
+    /// The actor's tensors named `prefix + name`: `l1.weight [hidden, obs_dim]`, `l1.bias`,
+    /// `l2.weight [hidden, hidden]`, `l2.bias`, `out.weight [1, hidden]`, `out.bias [1]` (f32,
+    /// the `[out, in]` order of PyTorch's `nn.Linear`, so a state dict loads as is).
+    pub fn named_tensors(&self, prefix: &str) -> Vec<(String, StateTensor<'_>)> {
+        let (d, h) = (self.obs_dim, self.hidden);
+        let name = |n: &str| format!("{prefix}{n}");
+        vec![
+            (name("l1.weight"), StateTensor::f32(&self.w1, vec![h, d])),
+            (name("l1.bias"), StateTensor::f32(&self.b1, vec![h])),
+            (name("l2.weight"), StateTensor::f32(&self.w2, vec![h, h])),
+            (name("l2.bias"), StateTensor::f32(&self.b2, vec![h])),
+            (name("out.weight"), StateTensor::f32(&self.w3, vec![1, h])),
+            (
+                name("out.bias"),
+                StateTensor::f32(std::slice::from_ref(&self.b3), vec![1]),
+            ),
+        ]
+    }
+
+    /// The actor alone as safetensors bytes ([`PlainActor::named_tensors`] without a prefix),
     /// with `metadata` in the header.
     pub fn to_safetensors(
         &self,
         metadata: std::collections::HashMap<String, String>,
     ) -> Result<Vec<u8>, PolicyError> {
-        use crate::fused::io::StateTensor;
-        let (d, h) = (self.obs_dim, self.hidden);
-        let b3 = [self.b3];
-        let tensors = vec![
-            (
-                "l1.weight".to_owned(),
-                StateTensor::f32(&self.w1, vec![h, d]),
-            ),
-            ("l1.bias".to_owned(), StateTensor::f32(&self.b1, vec![h])),
-            (
-                "l2.weight".to_owned(),
-                StateTensor::f32(&self.w2, vec![h, h]),
-            ),
-            ("l2.bias".to_owned(), StateTensor::f32(&self.b2, vec![h])),
-            (
-                "out.weight".to_owned(),
-                StateTensor::f32(&self.w3, vec![1, h]),
-            ),
-            ("out.bias".to_owned(), StateTensor::f32(&b3, vec![1])),
-        ];
-        safetensors::serialize(tensors, Some(metadata))
+        safetensors::serialize(self.named_tensors(""), Some(metadata))
             .map_err(|e| PolicyError::Weights(format!("serialising safetensors: {e}")))
+    }
+
+    /// Moves every weight a fraction `alpha` of the way towards `other`'s:
+    /// `w <- (1 - alpha) w + alpha w_other` (an exponential moving average of weights when
+    /// called repeatedly; `alpha = 1` copies). Refuses an actor of other sizes, or an `alpha`
+    /// outside [0, 1].
+    pub fn blend_towards(&mut self, other: &PlainActor, alpha: f32) -> Result<(), PolicyError> {
+        if (self.obs_dim, self.hidden) != (other.obs_dim, other.hidden) {
+            return Err(PolicyError::Weights(format!(
+                "cannot average an actor of {} inputs and width {} with one of {} and {}",
+                self.obs_dim, self.hidden, other.obs_dim, other.hidden
+            )));
+        }
+        if !(0.0..=1.0).contains(&alpha) {
+            return Err(PolicyError::Weights(format!(
+                "averaging weight {alpha} is not in [0, 1]"
+            )));
+        }
+        let mix = |dst: &mut [f32], src: &[f32]| {
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d += alpha * (s - *d);
+            }
+        };
+        mix(&mut self.w1, &other.w1);
+        mix(&mut self.b1, &other.b1);
+        mix(&mut self.w2, &other.w2);
+        mix(&mut self.b2, &other.b2);
+        mix(&mut self.w3, &other.w3);
+        mix(std::slice::from_mut(&mut self.b3), &[other.b3]);
+        Ok(())
     }
 }
 
@@ -180,5 +208,66 @@ impl maca_sim::rollout::Policy for ActorPolicy {
         for (a, o) in actions.iter_mut().zip(env.observations().chunks_exact(d)) {
             *a = self.actor.forward(o, &mut self.scratch);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn filled(obs_dim: usize, hidden: usize, x: f32) -> PlainActor {
+        PlainActor {
+            obs_dim,
+            hidden,
+            w1: vec![x; hidden * obs_dim],
+            b1: vec![x; hidden],
+            w2: vec![x; hidden * hidden],
+            b2: vec![x; hidden],
+            w3: vec![x; hidden],
+            b3: x,
+        }
+    }
+
+    #[test]
+    fn blending_moves_every_weight_by_the_fraction() {
+        let mut avg = filled(3, 2, 1.0);
+        avg.blend_towards(&filled(3, 2, 3.0), 0.25).unwrap();
+        // 1 + 0.25 (3 - 1) = 1.5, in every tensor including the scalar output bias.
+        assert_eq!(avg, filled(3, 2, 1.5));
+        avg.blend_towards(&filled(3, 2, -2.0), 1.0).unwrap();
+        assert_eq!(avg, filled(3, 2, -2.0), "alpha = 1 copies");
+        avg.blend_towards(&filled(3, 2, 7.0), 0.0).unwrap();
+        assert_eq!(avg, filled(3, 2, -2.0), "alpha = 0 keeps");
+    }
+
+    #[test]
+    fn blending_refuses_other_sizes_and_weights_outside_0_1() {
+        let mut avg = filled(3, 2, 1.0);
+        let e = avg.blend_towards(&filled(4, 2, 1.0), 0.5).unwrap_err();
+        assert!(e.to_string().contains("4 and 2"), "{e}");
+        assert!(avg.blend_towards(&filled(3, 2, 1.0), 1.5).is_err());
+        assert!(avg.blend_towards(&filled(3, 2, 1.0), f32::NAN).is_err());
+        assert_eq!(avg, filled(3, 2, 1.0), "a refused blend changes nothing");
+    }
+
+    #[test]
+    fn named_tensors_round_trip_through_safetensors() {
+        let mut a = filled(3, 2, 0.0);
+        for (k, w) in a.w1.iter_mut().enumerate() {
+            *w = k as f32 * 0.5 - 1.0;
+        }
+        a.b3 = -0.75;
+        let bytes = a.to_safetensors(Default::default()).unwrap();
+        let cfg = NetConfig {
+            actor_hidden: 2,
+            ..NetConfig::paper(3, 1)
+        };
+        assert_eq!(
+            crate::weights::plain_actor_from_bytes(&cfg, &bytes).unwrap(),
+            a
+        );
+        let names: Vec<String> = a.named_tensors("avg.").into_iter().map(|t| t.0).collect();
+        assert_eq!(names[0], "avg.l1.weight");
+        assert_eq!(names[5], "avg.out.bias");
     }
 }

@@ -38,7 +38,10 @@ pub use self::types::{
     DriverOptions, DriverStatus, EpisodeSummary, EvalPoint, Experience, FinalReport, Resume,
     RunState, Summary,
 };
-pub use self::validate::{Validation, greedy_eval, load_checkpoint_policy, validate};
+pub use self::validate::{
+    CheckpointActor, Validation, greedy_eval, load_checkpoint_actor, load_checkpoint_policy,
+    validate,
+};
 use crate::checkpoint::{self, CheckpointMeta};
 use crate::config::TrainConfig;
 use crate::core::{CoreCounters, Ingest, LearnerCore, PolicySnapshot};
@@ -184,7 +187,7 @@ impl Driver {
             model_fnv64: 0,
             validation,
         };
-        checkpoint::save(root, &meta, &self.core.trainer().all_bytes()?)
+        checkpoint::save(root, &meta, &self.core.checkpoint_bytes()?)
     }
 
     fn publish_now(&mut self, snap: &PolicySnapshot) {
@@ -349,7 +352,7 @@ impl Driver {
         let cfg = self.core.config().clone();
         let v = validate(
             &self.scenario,
-            self.core.trainer(),
+            &self.core,
             cfg.credit.name(),
             VALIDATION_SEED,
             self.opts.eval_episodes.max(1),
@@ -470,7 +473,7 @@ impl Driver {
         let wall = self.wall0 + summary.elapsed_s;
         self.save_checkpoint(&out.join("checkpoint"), wall)?;
         let name = self.core.config().credit.name();
-        let last_actor = self.core.trainer().actor_bytes()?;
+        let last_actor = self.core.deployed_actor_bytes()?;
         let episodes = self.opts.test_episodes.max(1);
         let last = greedy_eval(
             &self.scenario,
@@ -481,6 +484,13 @@ impl Driver {
             (0, episodes),
         )?;
         write_json_atomically(&out.join("eval_last.json"), &last)?;
+        if self.core.deploys_average() {
+            // What averaging bought: the training actor's own last weights beside it.
+            let raw = self.core.trainer().actor_bytes()?;
+            let raw_last =
+                greedy_eval(&self.scenario, &self.net, &raw, name, false, (0, episodes))?;
+            write_json_atomically(&out.join("eval_last_training_actor.json"), &raw_last)?;
+        }
         let mut best = match load_checkpoint_policy(&out.join("best")) {
             Ok((_, p)) => p,
             Err(_) => ActorPolicy::new(

@@ -3,6 +3,8 @@
 use std::cell::Cell;
 use std::sync::mpsc::sync_channel;
 
+use maca_policy::weights;
+
 use maca_sim::EnvPool;
 
 use std::fs;
@@ -40,7 +42,13 @@ impl ProgressSink for Recorder {
 }
 
 fn small_core(sc: &Scenario) -> LearnerCore {
+    small_core_with(sc, 0)
+}
+
+/// [`small_core`] with `actor_average = average`.
+fn small_core_with(sc: &Scenario, average: u64) -> LearnerCore {
     let cfg = TrainConfig {
+        actor_average: average,
         batch: 16,
         replay_capacity: 4096,
         limiter: LimiterConfig {
@@ -62,30 +70,8 @@ fn small_core(sc: &Scenario) -> LearnerCore {
 fn the_loop_follows_its_schedule_on_an_injected_clock() {
     let sc = Scenario::named("2u1o").unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let (tx, rx) = sync_channel::<Experience>(1000);
-    let mut pool = EnvPool::new(sc.clone(), 4, 0).unwrap();
-    for _ in 0..150 {
-        let obs = pool.obs().to_vec();
-        let actions = vec![0.0f32; 4 * sc.n_uavs];
-        let step = pool.step(&actions).unwrap();
-        let episodes = step.finished.iter().map(EpisodeSummary::from).collect();
-        let eas = vec![false; actions.len()];
-        let chunk = TransitionChunk::from_pool_step(0, 0, obs, actions, eas, &step);
-        tx.send(Experience { chunk, episodes }).unwrap();
-    }
-    drop(tx);
-    let opts = DriverOptions {
-        out: dir.path().to_owned(),
-        eval_every: Duration::from_secs(40),
-        checkpoint_every: Duration::from_secs(100_000),
-        time_limit: None,
-        steps: Some(400),
-        stop_at_failure: None,
-        stop_when_disconnected: true,
-        run_lock: None,
-        test_episodes: 5,
-        eval_episodes: 100,
-    };
+    let rx = straight_flight(&sc, 150);
+    let opts = step_limited(dir.path(), 400);
     let published = Arc::new(AtomicU64::new(0));
     let p = Arc::clone(&published);
     let publish: PublishFn = Box::new(move |_, _| {
@@ -137,6 +123,96 @@ fn the_loop_follows_its_schedule_on_an_injected_clock() {
     let report = driver.finish(&summary).unwrap();
     assert_eq!(report.last.episodes, 5);
     assert!(dir.path().join("eval.json").is_file());
+}
+
+/// `chunks` chunks of 4 envs flying straight, queued in a closed channel.
+fn straight_flight(sc: &Scenario, chunks: usize) -> Receiver<Experience> {
+    let (tx, rx) = sync_channel::<Experience>(chunks);
+    let mut pool = EnvPool::new(sc.clone(), 4, 0).unwrap();
+    for _ in 0..chunks {
+        let obs = pool.obs().to_vec();
+        let actions = vec![0.0f32; 4 * sc.n_uavs];
+        let step = pool.step(&actions).unwrap();
+        let episodes = step.finished.iter().map(EpisodeSummary::from).collect();
+        let eas = vec![false; actions.len()];
+        let chunk = TransitionChunk::from_pool_step(0, 0, obs, actions, eas, &step);
+        tx.send(Experience { chunk, episodes }).unwrap();
+    }
+    rx
+}
+
+/// Options of a run into `out` that stops after `steps` env steps, evaluating every 40 clock
+/// readings.
+fn step_limited(out: &Path, steps: u64) -> DriverOptions {
+    DriverOptions {
+        out: out.to_owned(),
+        eval_every: Duration::from_secs(40),
+        checkpoint_every: Duration::from_secs(100_000),
+        time_limit: None,
+        steps: Some(steps),
+        stop_at_failure: None,
+        stop_when_disconnected: true,
+        run_lock: None,
+        test_episodes: 5,
+        eval_episodes: 100,
+    }
+}
+
+/// With `actor_average` the run validates, keeps and reports the averaged actor, checkpoints
+/// hold it beside the training actor, and a resumed core continues from it.
+#[test]
+fn the_averaged_actor_is_what_a_run_keeps_and_resumes() {
+    let sc = Scenario::named("2u1o").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let rx = straight_flight(&sc, 150);
+    let mut driver = Driver::new(
+        small_core_with(&sc, 16),
+        sc.clone(),
+        step_limited(dir.path(), 400),
+        Resume::default(),
+        Arc::new(AtomicU64::new(0)),
+        Box::new(|_, _| {}),
+    )
+    .with_clock(Box::new(TickingClock(Cell::new(0))));
+    let summary = driver.run(&rx, &AtomicBool::new(false)).unwrap();
+    driver.finish(&summary).unwrap();
+    let core = driver.core();
+    assert!(core.counters().updates >= 16 && core.deploys_average());
+    let deployed = core.deployed_actor_bytes().unwrap();
+    assert_ne!(deployed, core.trainer().actor_bytes().unwrap());
+    assert!(dir.path().join("eval_last_training_actor.json").is_file());
+    // The final checkpoint holds both actors; every reader of its policy takes the average.
+    let net = driver.net().clone();
+    let avg = weights::plain_actor_from_bytes(&net, &deployed).unwrap();
+    let (_, policy) = load_checkpoint_policy(&dir.path().join("checkpoint")).unwrap();
+    assert_eq!(policy.actor(), &avg);
+    let (_, training) =
+        load_checkpoint_actor(&dir.path().join("checkpoint"), CheckpointActor::Training).unwrap();
+    let raw = weights::plain_actor_from_bytes(&net, &core.trainer().actor_bytes().unwrap());
+    assert_eq!(training.actor(), &raw.unwrap());
+    let best = checkpoint::load_latest(&dir.path().join("best")).unwrap();
+    assert!(
+        crate::core::stored_average(&best.weights, &net)
+            .unwrap()
+            .is_some()
+    );
+    // A resumed core deploys the stored average; one without averaging ignores it.
+    let last = checkpoint::load_latest(&dir.path().join("checkpoint")).unwrap();
+    let mut resumed = small_core_with(&sc, 16);
+    resumed.restore(&last.weights, last.meta.counters).unwrap();
+    assert_eq!(resumed.deployed_actor_bytes().unwrap(), deployed);
+    let mut plain = small_core(&sc);
+    plain.restore(&last.weights, last.meta.counters).unwrap();
+    assert_eq!(
+        plain.deployed_actor_bytes().unwrap(),
+        core.trainer().actor_bytes().unwrap()
+    );
+    // Without averaging a checkpoint holds no average and resuming with it on starts afresh.
+    let none = small_core(&sc).checkpoint_bytes().unwrap();
+    assert!(crate::core::stored_average(&none, &net).unwrap().is_none());
+    let mut fresh = small_core_with(&sc, 16);
+    fresh.restore(&none, last.meta.counters).unwrap();
+    assert!(!fresh.deploys_average());
 }
 
 /// The stop flag and a closed channel end the loop with their own reasons.

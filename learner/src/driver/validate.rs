@@ -9,9 +9,10 @@ use maca_sim::rollout::{Policy, evaluate};
 use maca_sim::{EvalReport, MacaEnv, Scenario};
 
 use super::net_config;
+use crate::average::AVERAGE_PREFIX;
 use crate::checkpoint;
+use crate::core::LearnerCore;
 use crate::error::LearnerError;
-use crate::trainer::Trainer;
 
 /// A validation evaluation with the diagnostics that say why a policy is where it is.
 #[derive(Debug, Clone)]
@@ -30,17 +31,21 @@ pub struct Validation {
     pub saturated: f64,
 }
 
-/// Evaluates the trainer's actor greedily (no EAS) on `episodes` seeded episodes from
-/// `first_seed`, with its critic's estimate of each first state.
+/// Evaluates the core's deployed policy ([`LearnerCore::deployed_actor_bytes`]: the training
+/// actor, or its average with `actor_average`) greedily (no EAS) on `episodes` seeded episodes
+/// from `first_seed`, with the critic's estimate of each first state (under the training
+/// actor's actions, the critic's own target policy).
 pub fn validate(
     scenario: &Scenario,
-    trainer: &Trainer,
+    core: &LearnerCore,
     name: &str,
     first_seed: u64,
     episodes: usize,
     gamma: f64,
 ) -> Result<Validation, LearnerError> {
-    let actor = weights::plain_actor_from_bytes(&trainer.net_config(), &trainer.actor_bytes()?)?;
+    let trainer = core.trainer();
+    let actor =
+        weights::plain_actor_from_bytes(&trainer.net_config(), &core.deployed_actor_bytes()?)?;
     let mut policy = ActorPolicy::new(actor, name);
     let mut env = MacaEnv::new(scenario.clone())?;
     let n = env.n_uavs();
@@ -97,8 +102,28 @@ pub fn greedy_eval(
     Ok(evaluate(scenario, &mut policy, episodes, first_seed, eas)?.0)
 }
 
-/// Loads the greedy policy of a checkpoint: `(scenario it was trained on, policy)`.
+/// Which actor of a checkpoint to read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CheckpointActor {
+    /// The run's policy: the averaged actor where `actor_average` kept one, else the
+    /// training actor.
+    #[default]
+    Deployed,
+    /// The training actor (`actor.*`), also where an average is stored.
+    Training,
+}
+
+/// Loads the greedy policy of a checkpoint: `(scenario it was trained on, policy)`, the
+/// deployed actor ([`CheckpointActor::Deployed`]).
 pub fn load_checkpoint_policy(path: &Path) -> Result<(Scenario, ActorPolicy), LearnerError> {
+    load_checkpoint_actor(path, CheckpointActor::Deployed)
+}
+
+/// [`load_checkpoint_policy`] with the choice of actor.
+pub fn load_checkpoint_actor(
+    path: &Path,
+    which: CheckpointActor,
+) -> Result<(Scenario, ActorPolicy), LearnerError> {
     let loaded = checkpoint::load_latest(path)?;
     for s in &loaded.skipped {
         tracing::warn!("skipped a damaged checkpoint: {s}");
@@ -106,12 +131,20 @@ pub fn load_checkpoint_policy(path: &Path) -> Result<(Scenario, ActorPolicy), Le
     let meta = &loaded.meta;
     let net = net_config(&meta.config, &meta.scenario);
     let tensors = weights::from_bytes(&loaded.weights, &candle_core::Device::Cpu)?;
-    let actor =
-        PlainActor::from_tensors(&net, |name| tensors.get(&format!("actor.{name}")).cloned())
-            .map_err(|e| LearnerError::Checkpoint {
-                path: loaded.dir.display().to_string(),
-                reason: format!("actor weights: {e}"),
-            })?;
+    // The run's deployed policy: the averaged actor where `actor_average` kept one.
+    let averaged = tensors.keys().any(|k| k.starts_with(AVERAGE_PREFIX));
+    let prefix = if averaged && which == CheckpointActor::Deployed {
+        AVERAGE_PREFIX
+    } else {
+        "actor."
+    };
+    let actor = PlainActor::from_tensors(&net, |name| {
+        tensors.get(&format!("{prefix}{name}")).cloned()
+    })
+    .map_err(|e| LearnerError::Checkpoint {
+        path: loaded.dir.display().to_string(),
+        reason: format!("actor weights ({prefix}*): {e}"),
+    })?;
     Ok((
         meta.scenario.clone(),
         ActorPolicy::new(actor, meta.config.credit.name()),

@@ -90,6 +90,60 @@ pub fn serialize(tensors: Vec<(String, StateTensor<'_>)>) -> Result<Vec<u8>, Pol
         .map_err(|e| PolicyError::Weights(format!("serialising safetensors: {e}")))
 }
 
+/// `bytes` (a safetensors buffer) with the `extra` tensors added: a checkpoint's networks
+/// plus tensors another part of the learner keeps (the averaged actor). A name already in
+/// `bytes` is an error, so nothing is silently replaced.
+pub fn append(bytes: &[u8], extra: Vec<(String, StateTensor<'_>)>) -> Result<Vec<u8>, PolicyError> {
+    enum Entry<'a> {
+        Stored(TensorView<'a>),
+        New(StateTensor<'a>),
+    }
+    impl View for Entry<'_> {
+        fn dtype(&self) -> Dtype {
+            match self {
+                Entry::Stored(v) => v.dtype(),
+                Entry::New(t) => t.dtype(),
+            }
+        }
+        fn shape(&self) -> &[usize] {
+            match self {
+                Entry::Stored(v) => v.shape(),
+                Entry::New(t) => View::shape(t),
+            }
+        }
+        fn data(&self) -> Cow<'_, [u8]> {
+            match self {
+                Entry::Stored(v) => Cow::Borrowed(v.data()),
+                Entry::New(t) => t.data(),
+            }
+        }
+        fn data_len(&self) -> usize {
+            match self {
+                Entry::Stored(v) => v.data_len(),
+                Entry::New(t) => t.data_len(),
+            }
+        }
+    }
+    let st = SafeTensors::deserialize(bytes)
+        .map_err(|e| PolicyError::Weights(format!("not a valid safetensors buffer: {e}")))?;
+    let mut all: Vec<(String, Entry<'_>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(k, v)| (k, Entry::Stored(v)))
+        .collect();
+    for (k, t) in extra {
+        if all.iter().any(|(name, _)| *name == k) {
+            return Err(PolicyError::Weights(format!(
+                "tensor {k} is already in the buffer"
+            )));
+        }
+        all.push((k, Entry::New(t)));
+    }
+    all.sort_by(|a, b| a.0.cmp(&b.0));
+    safetensors::serialize(all, None)
+        .map_err(|e| PolicyError::Weights(format!("serialising safetensors: {e}")))
+}
+
 /// A tensor read from safetensors bytes (borrowing them).
 #[derive(Debug)]
 pub struct TensorIn<'a>(TensorView<'a>);
@@ -204,5 +258,34 @@ mod tests {
         assert!(read_net(&parsed, "critic.", &net).is_err());
         assert!(parse(b"garbage").is_err());
         assert!(parse(&ours[..ours.len() / 2]).is_err());
+    }
+
+    #[test]
+    fn append_adds_tensors_and_keeps_the_stored_ones() {
+        let a = [1.0f32, 2.0, 3.0];
+        let base = serialize(vec![
+            ("x.w".to_owned(), StateTensor::f32(&a, vec![3])),
+            ("step".to_owned(), StateTensor::f64(7.0)),
+        ])
+        .unwrap();
+        let b = [-4.0f32, 5.0];
+        let more = append(
+            &base,
+            vec![("y.w".into(), StateTensor::f32(&b, vec![1, 2]))],
+        )
+        .unwrap();
+        let t = parse(&more).unwrap();
+        let mut got = [0.0f32; 3];
+        t["x.w"].read_f32_into("x.w", 3, &mut got).unwrap();
+        assert_eq!(got, a);
+        assert_eq!(t["step"].scalar_f64(), Some(7.0));
+        let mut got = [0.0f32; 2];
+        t["y.w"].read_f32_into("y.w", 2, &mut got).unwrap();
+        assert_eq!((got, t["y.w"].shape()), (b, &[1usize, 2][..]));
+        // Nothing added: the same bytes (names sorted as the writers sort them).
+        assert_eq!(append(&base, Vec::new()).unwrap(), base);
+        let dup = append(&base, vec![("x.w".into(), StateTensor::f32(&b, vec![2]))]);
+        assert!(dup.unwrap_err().to_string().contains("already"));
+        assert!(append(b"garbage", Vec::new()).is_err());
     }
 }
