@@ -442,5 +442,11 @@ pub(crate) fn transport(args: &crate::args::BenchTransportArgs) -> Result<()> {
             p.p50, p.p99, p.n
         );
     }
+    let a = &r.weights_to_actor_us;
+    println!(
+        "  weights to the plain actor, one thread: protobuf + safetensors {:.1} us, raw frame \
+         {:.1} us (medians)",
+        a.protobuf_safetensors.median, a.raw_frame.median
+    );
     Ok(())
 }

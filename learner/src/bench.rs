@@ -6,9 +6,11 @@
 //! finite values, action range, expansion into transitions). gRPC runs a real tonic server on a
 //! loopback port 0 with the service's message limits; shm runs an [`ExperienceSender`] and an
 //! [`ExperienceReceiver`] on two threads of this process. Broadcast latency: the time from
-//! handing an actor's weights (safetensors of the scenario's paper-sized actor) to the
-//! transport until a subscriber holds the decoded `PolicyUpdate`, measured with the
-//! publisher's wall-clock stamp on the same host.
+//! handing an actor's weights (the scenario's paper-sized actor) to the transport until a
+//! subscriber holds them decoded, measured with the publisher's wall-clock stamp on the same
+//! host: over gRPC a `PolicyUpdate` with safetensors bytes, decoded to the message; over
+//! iceoryx2 a raw frame (`maca_transport::raw_actor`) written from the plain actor, checked and
+//! read into the subscriber's plain actor (what a worker acts with).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -32,6 +34,7 @@ use crate::error::LearnerError;
 use crate::service::MAX_MESSAGE_BYTES;
 use crate::shm::{ExperienceReceiver, ExperienceSender, PolicyPublisher, PolicyReceiver, ShmNames};
 use crate::wire::{ChunkBuilder, decode_chunk};
+use maca_transport::raw_actor;
 
 /// Median, minimum and maximum of repeated measurements (every benchmark's summary; the
 /// median of an even count is the mean of the middle two, and of none NaN).
@@ -144,6 +147,61 @@ pub struct TransportReport {
     pub grpc_tls: Option<Ingest>,
     /// Weight broadcast latency.
     pub broadcast_latency_us: Broadcast,
+    /// One thread's work per weight update from bytes to the worker's plain actor, us.
+    pub weights_to_actor_us: ToActor,
+}
+
+/// Microseconds of one thread's work per weight update, median over the broadcasts' count:
+/// the sender's encoding and the receiver's decoding into a `PlainActor`, without transit.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct ToActor {
+    /// gRPC's format: a `PolicyUpdate` with safetensors bytes encoded, decoded, and the
+    /// safetensors read into the plain actor.
+    pub protobuf_safetensors: Spread,
+    /// The shared-memory frame (`maca_transport::raw_actor`): written from the plain actor,
+    /// checked and read into a plain actor.
+    pub raw_frame: Spread,
+}
+
+/// [`ToActor`] over `count` updates of the actor `weights` (safetensors).
+fn weights_to_actor(weights: &[u8], count: usize) -> Result<ToActor, LearnerError> {
+    let actor = maca_policy::weights::plain_actor_from_any(weights)?;
+    let (d, h) = (actor.obs_dim(), actor.hidden());
+    let mut frame = vec![0u8; raw_actor::frame_len(d, h)];
+    let (mut proto, mut raw) = (Vec::with_capacity(count), Vec::with_capacity(count));
+    for v in 0..count as u64 {
+        let t = Instant::now();
+        let u = PolicyUpdate {
+            version: v,
+            actor_safetensors: weights.to_vec(),
+            env_steps: 0,
+            published_unix_ns: 0,
+        };
+        let bytes = u.encode_to_vec();
+        let back =
+            PolicyUpdate::decode(bytes.as_slice()).map_err(failed("decoding a PolicyUpdate"))?;
+        std::hint::black_box(maca_policy::weights::plain_actor_from_any(
+            &back.actor_safetensors,
+        )?);
+        proto.push(t.elapsed().as_secs_f64() * 1e6);
+        let t = Instant::now();
+        let stamp = raw_actor::ActorStamp {
+            version: v,
+            ..Default::default()
+        };
+        raw_actor::encode_into(stamp, (d, h), &mut frame, |values| {
+            let _ = actor.write_le_f32(values);
+        })?;
+        let f = raw_actor::decode(&frame)?;
+        std::hint::black_box(maca_policy::PlainActor::from_le_f32(
+            f.obs_dim, f.hidden, f.values,
+        )?);
+        raw.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    Ok(ToActor {
+        protobuf_safetensors: Spread::of(proto),
+        raw_frame: Spread::of(raw),
+    })
 }
 
 /// How to measure.
@@ -497,21 +555,30 @@ fn shm_broadcast_latencies(
     let (lat_tx, lat_rx) = std::sync::mpsc::channel::<f64>();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
     let names2 = names.clone();
+    // What the learner's shm thread holds (the plain actor) and what the worker does with a
+    // frame: check it and read it straight into its plain actor, where it lies.
+    let actor = maca_policy::weights::plain_actor_from_any(weights)?;
     let receiver = std::thread::spawn(move || -> Result<(), String> {
         let mut rx = PolicyReceiver::open(&names2, 4).map_err(|e| e.to_string())?;
         let _ = ready_tx.send(());
         let mut got = 0;
         let end = Instant::now() + Duration::from_secs(60);
+        let read = |b: &[u8]| -> Result<(u64, u64), String> {
+            let f = raw_actor::decode(b).map_err(|e| e.to_string())?;
+            maca_policy::PlainActor::from_le_f32(f.obs_dim, f.hidden, f.values)
+                .map_err(|e| e.to_string())?;
+            Ok((f.stamp.version, f.stamp.published_unix_ns))
+        };
         while got < count && Instant::now() < end {
-            if let Some(u) = rx
-                .wait_with(Duration::from_millis(100), |b| PolicyUpdate::decode(b))
+            if let Some(r) = rx
+                .wait_with(Duration::from_millis(100), read)
                 .map_err(|e| e.to_string())?
             {
-                let u = u.map_err(|e| e.to_string())?;
-                if u.version == 0 {
+                let (version, published) = r?;
+                if version == 0 {
                     continue;
                 }
-                let _ = lat_tx.send(now_ns().saturating_sub(u.published_unix_ns) as f64 / 1e3);
+                let _ = lat_tx.send(now_ns().saturating_sub(published) as f64 / 1e3);
                 got += 1;
             }
         }
@@ -521,18 +588,12 @@ fn shm_broadcast_latencies(
     publisher.update_connections().map_err(LearnerError::Shm)?;
     std::thread::sleep(Duration::from_millis(50));
     for v in 1..=count as u64 {
-        let u = PolicyUpdate {
+        let stamp = raw_actor::ActorStamp {
             version: v,
-            actor_safetensors: weights.to_vec(),
             env_steps: 0,
             published_unix_ns: now_ns(),
         };
-        publisher
-            .publish_with(u.encoded_len(), |mut buf| {
-                // The buffer has exactly encoded_len() bytes: encoding cannot run out of room.
-                let _ = u.encode(&mut buf);
-            })
-            .map_err(LearnerError::Shm)?;
+        crate::service::publish_actor(&mut publisher, stamp, &actor)?;
         std::thread::sleep(Duration::from_millis(2));
     }
     receiver
@@ -568,6 +629,7 @@ pub fn transport(opts: &TransportOptions) -> Result<TransportReport, LearnerErro
         None => None,
     };
     let (s_rates, s_lat) = shm(opts, &chunk, &weights)?;
+    let to_actor = weights_to_actor(&weights, opts.broadcasts.max(1))?;
     Ok(TransportReport {
         scenario: opts.scenario.name.clone(),
         chunk_transitions: per,
@@ -581,6 +643,7 @@ pub fn transport(opts: &TransportOptions) -> Result<TransportReport, LearnerErro
             shm: Percentiles::of(s_lat),
             grpc_tls: tls.map(|(_, l)| Percentiles::of(l)),
         },
+        weights_to_actor_us: to_actor,
     })
 }
 

@@ -142,6 +142,89 @@ impl PlainActor {
             .map_err(|e| PolicyError::Weights(format!("serialising safetensors: {e}")))
     }
 
+    /// Every weight in the order `l1.weight`, `l1.bias`, `l2.weight`, `l2.bias`,
+    /// `out.weight`, `out.bias` (the raw actor frame's, `maca_transport::raw_actor`).
+    fn parts(&self) -> [&[f32]; 6] {
+        [
+            &self.w1,
+            &self.b1,
+            &self.w2,
+            &self.b2,
+            &self.w3,
+            std::slice::from_ref(&self.b3),
+        ]
+    }
+
+    /// Values in [`PlainActor::write_le_f32`]'s output.
+    pub fn value_count(&self) -> usize {
+        self.parts().iter().map(|p| p.len()).sum()
+    }
+
+    /// Writes every weight as little-endian `f32` in the order of [`PlainActor::from_le_f32`]
+    /// into `out`, which must hold exactly `4 * value_count()` bytes.
+    pub fn write_le_f32(&self, out: &mut [u8]) -> Result<(), PolicyError> {
+        if out.len() != 4 * self.value_count() {
+            return Err(PolicyError::Weights(format!(
+                "{} bytes for {} actor values",
+                out.len(),
+                self.value_count()
+            )));
+        }
+        let mut rest = out;
+        for part in self.parts() {
+            let (here, after) = rest.split_at_mut(4 * part.len());
+            for (dst, v) in here.chunks_exact_mut(4).zip(part) {
+                dst.copy_from_slice(&v.to_le_bytes());
+            }
+            rest = after;
+        }
+        Ok(())
+    }
+
+    /// An actor with `obs_dim` inputs and width `hidden` from little-endian `f32` values in
+    /// the order `l1.weight [hidden, obs_dim]`, `l1.bias`, `l2.weight [hidden, hidden]`,
+    /// `l2.bias`, `out.weight`, `out.bias`; refuses a wrong length or a non-finite value.
+    pub fn from_le_f32(obs_dim: usize, hidden: usize, bytes: &[u8]) -> Result<Self, PolicyError> {
+        let (d, h) = (obs_dim, hidden);
+        let sizes = [h * d, h, h * h, h, h, 1];
+        let total: usize = sizes.iter().sum();
+        if bytes.len() != 4 * total {
+            return Err(PolicyError::Weights(format!(
+                "an actor of {d} inputs and width {h} has {total} values, got {} bytes",
+                bytes.len()
+            )));
+        }
+        let mut rest = bytes;
+        let mut take = |n: usize| -> Result<Vec<f32>, PolicyError> {
+            let (here, after) = rest.split_at(4 * n);
+            rest = after;
+            let v: Vec<f32> = here
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            // Without early exit, so that the check vectorises: an exponent of all ones is
+            // an infinity or a NaN.
+            let bad = v.iter().fold(0u32, |acc, x| {
+                acc | u32::from(x.to_bits() & 0x7f80_0000 == 0x7f80_0000)
+            });
+            if bad == 0 {
+                Ok(v)
+            } else {
+                Err(PolicyError::Weights("actor values are not finite".into()))
+            }
+        };
+        Ok(Self {
+            obs_dim: d,
+            hidden: h,
+            w1: take(sizes[0])?,
+            b1: take(sizes[1])?,
+            w2: take(sizes[2])?,
+            b2: take(sizes[3])?,
+            w3: take(sizes[4])?,
+            b3: take(1)?[0],
+        })
+    }
+
     /// Moves every weight a fraction `alpha` of the way towards `other`'s:
     /// `w <- (1 - alpha) w + alpha w_other` (an exponential moving average of weights when
     /// called repeatedly; `alpha = 1` copies). Refuses an actor of other sizes, or an `alpha`
@@ -248,6 +331,31 @@ mod tests {
         assert!(avg.blend_towards(&filled(3, 2, 1.0), 1.5).is_err());
         assert!(avg.blend_towards(&filled(3, 2, 1.0), f32::NAN).is_err());
         assert_eq!(avg, filled(3, 2, 1.0), "a refused blend changes nothing");
+    }
+
+    #[test]
+    fn raw_values_round_trip_and_bad_ones_are_refused() {
+        let mut a = filled(3, 2, 0.25);
+        a.w2[3] = -9.5;
+        a.b3 = 4.0;
+        assert_eq!(a.value_count(), 17);
+        let mut bytes = vec![0u8; 68];
+        a.write_le_f32(&mut bytes).unwrap();
+        // The order: w1 (6), b1 (2), w2 (4: the 4th at value 11), b2, w3, b3 last.
+        assert_eq!(&bytes[44..48], &(-9.5f32).to_le_bytes());
+        assert_eq!(&bytes[64..68], &4.0f32.to_le_bytes());
+        assert_eq!(PlainActor::from_le_f32(3, 2, &bytes).unwrap(), a);
+        assert!(
+            PlainActor::from_le_f32(2, 3, &bytes).is_err(),
+            "other sizes"
+        );
+        assert!(
+            PlainActor::from_le_f32(3, 2, &bytes[..64]).is_err(),
+            "short"
+        );
+        assert!(a.write_le_f32(&mut [0u8; 64]).is_err());
+        bytes[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert!(PlainActor::from_le_f32(3, 2, &bytes).is_err(), "NaN");
     }
 
     #[test]

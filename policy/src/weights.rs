@@ -102,6 +102,21 @@ pub fn plain_actor_from_bytes(cfg: &NetConfig, bytes: &[u8]) -> Result<PlainActo
     PlainActor::from_tensors(cfg, |name| tensors.get(name).cloned())
 }
 
+/// [`plain_actor_from_bytes`] with the sizes read from the tensors themselves (`l1.weight` is
+/// `[hidden, obs_dim]`): for a side that holds weights but not the network's configuration.
+pub fn plain_actor_from_any(bytes: &[u8]) -> Result<PlainActor, PolicyError> {
+    let tensors = from_bytes(bytes, &Device::Cpu)?;
+    let l1 = tensors
+        .get("l1.weight")
+        .ok_or_else(|| PolicyError::Weights("missing tensor l1.weight".into()))?;
+    let (hidden, obs_dim) = l1.dims2()?;
+    let cfg = NetConfig {
+        actor_hidden: hidden,
+        ..NetConfig::paper(obs_dim, 1)
+    };
+    PlainActor::from_tensors(&cfg, |name| tensors.get(name).cloned())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -141,6 +156,23 @@ mod tests {
         );
         assert!(from_bytes(&bytes[..bytes.len() / 2], &Device::Cpu).is_err());
         assert!(from_bytes(b"garbage", &Device::Cpu).is_err());
+    }
+
+    #[test]
+    fn the_sizes_are_read_from_the_tensors() {
+        let cfg = NetConfig {
+            actor_hidden: 24,
+            ..NetConfig::paper(56, 4)
+        };
+        let a = new_actor(&cfg, &Device::Cpu, 5).unwrap();
+        let bytes = to_bytes(&[("", &a.vars)]).unwrap();
+        let any = plain_actor_from_any(&bytes).unwrap();
+        assert_eq!((any.obs_dim(), any.hidden()), (56, 24));
+        assert_eq!(any, plain_actor_from_bytes(&cfg, &bytes).unwrap());
+        assert!(plain_actor_from_any(b"garbage").is_err());
+        let critic = new_critic(&cfg, &Device::Cpu, 2).unwrap();
+        let e = plain_actor_from_any(&to_bytes(&[("", &critic.vars)]).unwrap()).unwrap_err();
+        assert!(e.to_string().contains("l1.weight"), "{e}");
     }
 
     #[test]

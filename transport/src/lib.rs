@@ -4,7 +4,7 @@
 //! - [`chunk`]: [`TransitionChunk`], the unit of experience, and the checks it must pass;
 //! - [`wire`]: chunks to and from the `maca.v1` protobuf messages (and iceoryx2 samples);
 //! - [`shm`]: the iceoryx2 shared-memory services (experience in, weights out) and their
-//!   naming, locking and clean-up;
+//!   naming, locking and clean-up; [`raw_actor`]: the weights' frame over shared memory;
 //! - [`grpc`]: the gRPC server and client settings, the [`grpc::Transport`] choice and the
 //!   layout's wire form; [`auth`]: TLS, the run token and per-worker keys;
 //! - [`process`]: logging, signals and exclusive file locks.
@@ -19,6 +19,7 @@ pub mod chunk;
 pub mod error;
 pub mod grpc;
 pub mod process;
+pub mod raw_actor;
 pub mod shm;
 pub mod wire;
 

@@ -37,6 +37,7 @@ mod tests;
 
 pub use self::rpc::LearnerService;
 pub use self::run::{Grpc, serve};
+pub(crate) use self::shm_loops::publish_actor;
 pub use self::state::{Refusal, Refusals, State, Wiring};
 
 /// Episode seeds each registered worker gets (its pool numbers episodes from the block start).

@@ -6,7 +6,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use maca_proto::v1::{ExperienceChunk, PolicyUpdate};
+use maca_policy::{PlainActor, weights};
+use maca_proto::v1::ExperienceChunk;
+use maca_transport::raw_actor::{self, ActorStamp};
 use prost::Message;
 
 use super::now_unix_ns;
@@ -126,18 +128,20 @@ fn policy_loop(
     let mut last = u64::MAX;
     while !stop.load(Ordering::Relaxed) {
         let u = policy.borrow_and_update().clone();
-        if u.version != last {
+        if u.version != last && !u.actor_safetensors.is_empty() {
             last = u.version;
-            let fresh = PolicyUpdate {
-                published_unix_ns: now_unix_ns(),
-                ..(*u).clone()
-            };
-            // Encoded straight into the shared-memory sample.
-            let written = publisher.publish_with(fresh.encoded_len(), |mut buf| {
-                let _ = fresh.encode(&mut buf);
-            });
-            if let Err(e) = written {
-                tracing::error!("publishing weights over shared memory: {e}");
+            match weights::plain_actor_from_any(&u.actor_safetensors) {
+                Ok(actor) => {
+                    let stamp = ActorStamp {
+                        version: u.version,
+                        env_steps: u.env_steps,
+                        published_unix_ns: now_unix_ns(),
+                    };
+                    if let Err(e) = publish_actor(&mut publisher, stamp, &actor) {
+                        tracing::error!("publishing weights over shared memory: {e}");
+                    }
+                }
+                Err(e) => tracing::error!(version = u.version, "weights not published: {e}"),
             }
         }
         // A late subscriber gets the newest weights (history 1) when the publisher updates
@@ -149,4 +153,33 @@ fn policy_loop(
             tokio::time::timeout(Duration::from_millis(20), policy.changed()).await
         });
     }
+}
+
+/// Publishes `actor` as a raw frame (`maca_transport::raw_actor`), written straight into the
+/// shared-memory sample.
+pub(crate) fn publish_actor(
+    publisher: &mut PolicyPublisher,
+    stamp: ActorStamp,
+    actor: &PlainActor,
+) -> Result<(), LearnerError> {
+    let dims = (actor.obs_dim(), actor.hidden());
+    let max = raw_actor::MAX_DIM as usize;
+    if dims.0 == 0 || dims.1 == 0 || dims.0 > max || dims.1 > max {
+        // Never sent: a frame the workers would refuse.
+        return Err(LearnerError::Server {
+            what: "the shared-memory weight broadcast",
+            reason: format!(
+                "an actor of {} x {} does not fit a raw frame",
+                dims.0, dims.1
+            ),
+        });
+    }
+    let mut framed = Ok(());
+    publisher.publish_with(raw_actor::frame_len(dims.0, dims.1), |buf| {
+        framed = raw_actor::encode_into(stamp, dims, buf, |values| {
+            // The frame's value count is the actor's, so the sizes agree.
+            let _ = actor.write_le_f32(values);
+        });
+    })?;
+    Ok(framed?)
 }

@@ -131,6 +131,26 @@ impl Shared {
         self.worker_id.store(cfg.worker_id, Ordering::SeqCst);
     }
 
+    /// A raw actor frame from shared memory (`maca_transport::raw_actor`), read where it lies;
+    /// a frame that is damaged or of another network's sizes is refused and the actor kept.
+    fn set_raw_actor(&self, net: &NetConfig, frame: &[u8]) -> Result<(), String> {
+        let f = maca_transport::raw_actor::decode(frame).map_err(|e| e.to_string())?;
+        if (f.obs_dim, f.hidden) != (net.obs_dim, net.actor_hidden) {
+            return Err(format!(
+                "an actor of {} inputs and width {} where this run's is {} and {}",
+                f.obs_dim, f.hidden, net.obs_dim, net.actor_hidden
+            ));
+        }
+        let actor = maca_policy::PlainActor::from_le_f32(f.obs_dim, f.hidden, f.values)
+            .map_err(|e| e.to_string())?;
+        self.run_env_steps
+            .store(f.stamp.env_steps, Ordering::Relaxed);
+        self.known_version
+            .fetch_max(f.stamp.version, Ordering::SeqCst);
+        self.actor.set(f.stamp.version, actor);
+        Ok(())
+    }
+
     fn set_actor(&self, net: &NetConfig, u: &PolicyUpdate) {
         self.run_env_steps.store(u.env_steps, Ordering::Relaxed);
         self.known_version.fetch_max(u.version, Ordering::SeqCst);
@@ -281,5 +301,62 @@ fn sleep_unless_stopped(d: Duration, stop: &AtomicBool) {
     let end = Instant::now() + d;
     while Instant::now() < end && !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(20).min(d));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use maca_policy::weights;
+    use maca_transport::raw_actor::{self, ActorStamp};
+
+    /// A raw frame of `net`'s actor (seeded weights) at `version`.
+    fn frame(net: &NetConfig, version: u64) -> (Vec<u8>, maca_policy::PlainActor) {
+        let a = maca_policy::nets::new_actor(net, &candle_core::Device::Cpu, 3).unwrap();
+        let bytes = weights::to_bytes(&[("", &a.vars)]).unwrap();
+        let actor = weights::plain_actor_from_bytes(net, &bytes).unwrap();
+        let (d, h) = (net.obs_dim, net.actor_hidden);
+        let mut out = vec![0u8; raw_actor::frame_len(d, h)];
+        let stamp = ActorStamp {
+            version,
+            env_steps: 5000,
+            published_unix_ns: 1,
+        };
+        raw_actor::encode_into(stamp, (d, h), &mut out, |v| actor.write_le_f32(v).unwrap())
+            .unwrap();
+        (out, actor)
+    }
+
+    #[test]
+    fn a_raw_frame_becomes_the_actor_and_a_bad_one_changes_nothing() {
+        let net = NetConfig {
+            actor_hidden: 8,
+            ..NetConfig::paper(38, 3)
+        };
+        let shared = Shared::default();
+        let (good, actor) = frame(&net, 7);
+        shared.set_raw_actor(&net, &good).unwrap();
+        let (version, got) = shared.actor.current().unwrap();
+        assert_eq!((version, &*got), (7, &actor));
+        assert_eq!(shared.known_version.load(Ordering::SeqCst), 7);
+        assert_eq!(shared.run_env_steps.load(Ordering::SeqCst), 5000);
+        // Another network's frame, a damaged one: refused, the actor of version 7 kept.
+        let other = NetConfig {
+            actor_hidden: 9,
+            ..net
+        };
+        let e = shared.set_raw_actor(&net, &frame(&other, 8).0).unwrap_err();
+        assert!(e.contains("width 9"), "{e}");
+        let mut torn = frame(&net, 9).0;
+        let at = torn.len() - 3;
+        torn[at] ^= 0xff;
+        assert!(
+            shared
+                .set_raw_actor(&net, &torn)
+                .unwrap_err()
+                .contains("checksum")
+        );
+        assert_eq!(shared.actor.current().unwrap().0, 7);
+        assert_eq!(shared.known_version.load(Ordering::SeqCst), 7);
     }
 }

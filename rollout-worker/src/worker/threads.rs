@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use maca_policy::NetConfig;
-use maca_proto::v1::{ExperienceChunk, PolicyUpdate};
+use maca_proto::v1::ExperienceChunk;
 use maca_transport::grpc::Transport;
 use maca_transport::shm::{ExperienceSender, PolicyReceiver, ShmNames};
 use maca_transport::wire::ChunkBuilder;
@@ -90,28 +90,27 @@ fn shm_loop(
     let mut tx = ExperienceSender::open(names, max_workers).map_err(|e| e.to_string())?;
     let mut policy = PolicyReceiver::open(names, max_workers).map_err(|e| e.to_string())?;
     let mut held: Option<ExperienceChunk> = None;
-    // Weights are decoded where they lie in shared memory.
-    let apply = |u: Result<PolicyUpdate, prost::DecodeError>| match u {
-        Ok(u) => shared.set_actor(net, &u),
-        Err(e) => tracing::warn!("weights over shared memory unreadable: {e}"),
+    // Weights are read where they lie in shared memory, straight into the plain actor.
+    let read = |frame: &[u8]| shared.set_raw_actor(net, frame);
+    let apply = |r: Result<(), String>| {
+        if let Err(e) = r {
+            tracing::warn!("weights over shared memory refused: {e}");
+        }
     };
     while !stop.load(Ordering::Relaxed) {
-        if let Some(u) = policy
-            .latest_with(|b| PolicyUpdate::decode(b))
-            .map_err(|e| e.to_string())?
-        {
-            apply(u);
+        if let Some(r) = policy.latest_with(read).map_err(|e| e.to_string())? {
+            apply(r);
         }
         if held.is_none() {
             held = match chunks.try_recv() {
                 Ok(c) => Some(c),
                 Err(mpsc::error::TryRecvError::Empty) => {
                     // Nothing to send: wait a moment for weights instead.
-                    if let Some(u) = policy
-                        .wait_with(Duration::from_millis(2), |b| PolicyUpdate::decode(b))
+                    if let Some(r) = policy
+                        .wait_with(Duration::from_millis(2), read)
                         .map_err(|e| e.to_string())?
                     {
-                        apply(u);
+                        apply(r);
                     }
                     None
                 }
