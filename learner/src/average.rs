@@ -86,15 +86,12 @@ mod tests {
                 maca_policy::fused::io::StateTensor::f32(&v, vec![1]),
             )
         };
-        let names = [
-            "l1.weight",
-            "l1.bias",
-            "l2.weight",
-            "l2.bias",
-            "out.weight",
-            "out.bias",
-        ];
-        let bytes = maca_policy::fused::io::serialize(names.iter().map(|n| t(n)).collect());
+        let bytes = maca_policy::fused::io::serialize(
+            maca_policy::nets::ACTOR_TENSORS
+                .iter()
+                .map(|&n| t(n))
+                .collect(),
+        );
         weights::plain_actor_from_bytes(&net, &bytes.unwrap()).unwrap()
     }
 

@@ -182,7 +182,7 @@ fn the_averaged_actor_is_what_a_run_keeps_and_resumes() {
     assert_ne!(deployed, core.trainer().actor_bytes().unwrap());
     assert!(dir.path().join("eval_last_training_actor.json").is_file());
     // The final checkpoint holds both actors; every reader of its policy takes the average.
-    let net = driver.net().clone();
+    let net = *driver.net();
     let avg = weights::plain_actor_from_bytes(&net, &deployed).unwrap();
     let (_, policy) = load_checkpoint_policy(&dir.path().join("checkpoint")).unwrap();
     assert_eq!(policy.actor(), &avg);

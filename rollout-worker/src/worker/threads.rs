@@ -92,9 +92,17 @@ fn shm_loop(
     let mut held: Option<ExperienceChunk> = None;
     // Weights are read where they lie in shared memory, straight into the plain actor.
     let read = |frame: &[u8]| shared.set_raw_actor(net, frame);
+    // Refusals are logged when they change, not for every update (one every ~50 ms).
+    let last_refusal = std::cell::RefCell::new(None::<String>);
     let apply = |r: Result<(), String>| {
-        if let Err(e) = r {
-            tracing::warn!("weights over shared memory refused: {e}");
+        let mut last = last_refusal.borrow_mut();
+        match r {
+            Err(e) if last.as_deref() != Some(e.as_str()) => {
+                tracing::warn!("weights over shared memory refused: {e}");
+                *last = Some(e);
+            }
+            Err(_) => {}
+            Ok(()) => *last = None,
         }
     };
     while !stop.load(Ordering::Relaxed) {

@@ -7,8 +7,8 @@
 //! | --- | --- | --- | --- | --- |
 //! | `maca/<run>/experience` | publish-subscribe of `[u8]` | one [`ExperienceSender`] per worker | one [`ExperienceReceiver`] (the learner) | off: a full learner buffer makes the sender wait, then fail with [`ShmError::Timeout`] |
 //! | `maca/<run>/experience/ready` | event | the senders | the receiver | - |
-//! | `maca/<run>/actor-f32` | publish-subscribe of `[u8]` (raw actor frames, [`crate::raw_actor`]), history 1 | one [`PolicyPublisher`] (the learner) | one [`PolicyReceiver`] per worker | on: newer weights replace older ones |
-//! | `maca/<run>/actor-f32/ready` | event | the publisher | the receivers | - |
+//! | `maca/<run>/policy` | publish-subscribe of `[u8]` (raw actor frames, [`crate::raw_actor`]), history 1 | one [`PolicyPublisher`] (the learner) | one [`PolicyReceiver`] per worker | on: newer weights replace older ones |
+//! | `maca/<run>/policy/ready` | event | the publisher | the receivers | - |
 //!
 //! Payloads are opaque byte slices of any size: the publishers start with a modest slice length
 //! and let iceoryx2 grow their shared-memory pools in powers of two when a larger payload comes.

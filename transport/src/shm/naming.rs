@@ -7,16 +7,16 @@ use super::*;
 pub struct ShmNames {
     /// The experience publish-subscribe service (`maca/<run>/experience`).
     pub experience: String,
-    /// The policy-weights publish-subscribe service (`maca/<run>/actor-f32`).
+    /// The policy-weights publish-subscribe service (`maca/<run>/policy`).
     pub policy: String,
 }
 
 impl ShmNames {
-    /// The service names of run `run_id`: `maca/<run>/experience` and `maca/<run>/actor-f32`.
+    /// The service names of run `run_id`: `maca/<run>/experience` and `maca/<run>/policy`.
     pub fn for_run(run_id: &str) -> Self {
         Self {
             experience: format!("maca/{run_id}/experience"),
-            policy: format!("maca/{run_id}/actor-f32"),
+            policy: format!("maca/{run_id}/policy"),
         }
     }
 }

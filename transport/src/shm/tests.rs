@@ -58,8 +58,8 @@ fn header(p: &[u8]) -> (u8, u32) {
 fn names_for_run() {
     let names = ShmNames::for_run("r1");
     assert_eq!(names.experience, "maca/r1/experience");
-    assert_eq!(names.policy, "maca/r1/actor-f32");
-    assert_eq!(ready_name(&names.policy), "maca/r1/actor-f32/ready");
+    assert_eq!(names.policy, "maca/r1/policy");
+    assert_eq!(ready_name(&names.policy), "maca/r1/policy/ready");
 }
 
 #[test]
