@@ -295,17 +295,25 @@ fn bad_input_gets_a_clear_error() {
     assert_eq!(out.status.code(), Some(2));
     let out = maca(&["rollout", "--eas", "maybe"]);
     assert_eq!(out.status.code(), Some(2));
-    // Training flags out of range are refused before anything is written.
+    // The training actor of a checkpoint needs a checkpoint.
+    let out = maca(&["eval", "--training-actor"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--checkpoint"));
+    // Training flags and config values out of range are refused before anything is written.
     let out_dir = dir.path().join("run");
     let out_s = out_dir.to_str().unwrap();
+    let avg = dir.path().join("avg.toml");
+    std::fs::write(&avg, "actor_average = 3\n").unwrap();
+    let avg_s = avg.to_str().unwrap();
     for (flags, needle) in [
         (&["--n-step", "0"][..], "n_step"),
         (&["--n-step", "50"][..], "n_step"),
         (&["--replay-capacity", "10"][..], "replay_capacity"),
         (&["--replay-capacity", "49000000"][..], "replay"),
+        (&["--config", "AVG"][..], "actor_average"),
     ] {
         let mut args = vec!["train", "--steps", "10", "--out", out_s];
-        args.extend_from_slice(flags);
+        args.extend(flags.iter().map(|&f| if f == "AVG" { avg_s } else { f }));
         let err = maca_err(&args);
         assert!(err.contains(needle), "{flags:?}: {err}");
         assert!(
