@@ -196,7 +196,7 @@ impl LearnerCore {
         };
         self.last_losses = losses;
         if self.average.is_some() && self.trainer.updates().is_multiple_of(AVERAGE_EVERY) {
-            let current = self.training_actor()?;
+            let current = self.trainer.plain_actor()?;
             if let Some(avg) = &mut self.average {
                 avg.absorb(&current)?;
             }
@@ -227,37 +227,30 @@ impl LearnerCore {
         })
     }
 
-    /// The training actor's weights as a plain actor.
-    fn training_actor(&self) -> Result<PlainActor, LearnerError> {
-        Ok(weights::plain_actor_from_bytes(
-            &self.trainer.net_config(),
-            &self.trainer.actor_bytes()?,
-        )?)
+    /// The averaged actor of `actor_average`, once it has taken in an update.
+    fn averaged(&self) -> Option<&PlainActor> {
+        self.average.as_ref().and_then(ActorAverage::actor)
     }
 
-    /// The policy the run validates, keeps and reports (safetensors bytes, the names of
-    /// [`Trainer::actor_bytes`]): the averaged actor of `actor_average` once it has taken in
-    /// an update, else the training actor.
-    pub fn deployed_actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
-        match self.average.as_ref().and_then(ActorAverage::actor) {
-            Some(avg) => Ok(avg.to_safetensors(Default::default())?),
-            None => self.trainer.actor_bytes(),
+    /// The policy the run validates, keeps and reports: the averaged actor of
+    /// `actor_average` once it has taken in an update, else the training actor.
+    pub fn deployed_actor(&self) -> Result<PlainActor, LearnerError> {
+        match self.averaged() {
+            Some(avg) => Ok(avg.clone()),
+            None => self.trainer.plain_actor(),
         }
     }
 
     /// Whether the deployed policy is an average (`actor_average` on and started).
     pub fn deploys_average(&self) -> bool {
-        self.average
-            .as_ref()
-            .and_then(ActorAverage::actor)
-            .is_some()
+        self.averaged().is_some()
     }
 
     /// What a checkpoint holds: every network and optimiser ([`Trainer::all_bytes`]) and the
     /// averaged actor under `actor_avg.` when there is one.
     pub fn checkpoint_bytes(&self) -> Result<Vec<u8>, LearnerError> {
         let all = self.trainer.all_bytes()?;
-        match self.average.as_ref().and_then(ActorAverage::actor) {
+        match self.averaged() {
             Some(avg) => Ok(io::append(&all, avg.named_tensors(AVERAGE_PREFIX))?),
             None => Ok(all),
         }

@@ -185,23 +185,51 @@ impl PlainActor {
     /// the order `l1.weight [hidden, obs_dim]`, `l1.bias`, `l2.weight [hidden, hidden]`,
     /// `l2.bias`, `out.weight`, `out.bias`; refuses a wrong length or a non-finite value.
     pub fn from_le_f32(obs_dim: usize, hidden: usize, bytes: &[u8]) -> Result<Self, PolicyError> {
+        let mut rest = bytes;
+        Self::from_parts(obs_dim, hidden, bytes.len() / 4, bytes.len() % 4, |n| {
+            let (here, after) = rest.split_at(4 * n);
+            rest = after;
+            here.chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect()
+        })
+    }
+
+    /// [`PlainActor::from_le_f32`] from the values themselves (a trainer's flat actor buffer,
+    /// which holds them in this order).
+    pub fn from_flat(obs_dim: usize, hidden: usize, values: &[f32]) -> Result<Self, PolicyError> {
+        let mut rest = values;
+        Self::from_parts(obs_dim, hidden, values.len(), 0, |n| {
+            let (here, after) = rest.split_at(n);
+            rest = after;
+            here.to_vec()
+        })
+    }
+
+    /// The actor from `len` values (plus `stray` bytes that make no value), each part read by
+    /// `take(count)` in order, after the length is checked; refuses non-finite values.
+    fn from_parts(
+        obs_dim: usize,
+        hidden: usize,
+        len: usize,
+        stray: usize,
+        mut take: impl FnMut(usize) -> Vec<f32>,
+    ) -> Result<Self, PolicyError> {
         let (d, h) = (obs_dim, hidden);
         let sizes = [h * d, h, h * h, h, h, 1];
         let total: usize = sizes.iter().sum();
-        if bytes.len() != 4 * total {
+        if len != total || stray != 0 {
+            let stray = if stray == 0 {
+                String::new()
+            } else {
+                format!(" and {stray} stray bytes")
+            };
             return Err(PolicyError::Weights(format!(
-                "an actor of {d} inputs and width {h} has {total} values, got {} bytes",
-                bytes.len()
+                "an actor of {d} inputs and width {h} has {total} values, got {len}{stray}"
             )));
         }
-        let mut rest = bytes;
-        let mut take = |n: usize| -> Result<Vec<f32>, PolicyError> {
-            let (here, after) = rest.split_at(4 * n);
-            rest = after;
-            let v: Vec<f32> = here
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect();
+        let mut part = |n: usize| -> Result<Vec<f32>, PolicyError> {
+            let v = take(n);
             // Without early exit, so that the check vectorises: an exponent of all ones is
             // an infinity or a NaN.
             let bad = v.iter().fold(0u32, |acc, x| {
@@ -216,12 +244,12 @@ impl PlainActor {
         Ok(Self {
             obs_dim: d,
             hidden: h,
-            w1: take(sizes[0])?,
-            b1: take(sizes[1])?,
-            w2: take(sizes[2])?,
-            b2: take(sizes[3])?,
-            w3: take(sizes[4])?,
-            b3: take(1)?[0],
+            w1: part(sizes[0])?,
+            b1: part(sizes[1])?,
+            w2: part(sizes[2])?,
+            b2: part(sizes[3])?,
+            w3: part(sizes[4])?,
+            b3: part(1)?[0],
         })
     }
 
@@ -354,8 +382,21 @@ mod tests {
             "short"
         );
         assert!(a.write_le_f32(&mut [0u8; 64]).is_err());
+        assert!(
+            PlainActor::from_le_f32(3, 2, &bytes[..67]).is_err(),
+            "a stray byte"
+        );
+        let flat: Vec<f32> = bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        assert_eq!(PlainActor::from_flat(3, 2, &flat).unwrap(), a);
+        assert!(PlainActor::from_flat(3, 2, &flat[..16]).is_err(), "short");
         bytes[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
         assert!(PlainActor::from_le_f32(3, 2, &bytes).is_err(), "NaN");
+        let mut inf = flat;
+        inf[16] = f32::INFINITY;
+        assert!(PlainActor::from_flat(3, 2, &inf).is_err(), "infinite");
     }
 
     #[test]

@@ -20,8 +20,8 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use maca_policy::NetConfig;
 use maca_policy::plain::ActorPolicy;
-use maca_policy::{NetConfig, weights};
 use maca_sim::rollout::evaluate;
 use maca_sim::{EvalReport, Scenario};
 use serde::Serialize;
@@ -473,12 +473,11 @@ impl Driver {
         let wall = self.wall0 + summary.elapsed_s;
         self.save_checkpoint(&out.join("checkpoint"), wall)?;
         let name = self.core.config().credit.name();
-        let last_actor = self.core.deployed_actor_bytes()?;
+        let last_actor = self.core.deployed_actor()?;
         let episodes = self.opts.test_episodes.max(1);
         let last = greedy_eval(
             &self.scenario,
-            &self.net,
-            &last_actor,
+            last_actor.clone(),
             name,
             false,
             (0, episodes),
@@ -486,17 +485,13 @@ impl Driver {
         write_json_atomically(&out.join("eval_last.json"), &last)?;
         if self.core.deploys_average() {
             // What averaging bought: the training actor's own last weights beside it.
-            let raw = self.core.trainer().actor_bytes()?;
-            let raw_last =
-                greedy_eval(&self.scenario, &self.net, &raw, name, false, (0, episodes))?;
+            let raw = self.core.trainer().plain_actor()?;
+            let raw_last = greedy_eval(&self.scenario, raw, name, false, (0, episodes))?;
             write_json_atomically(&out.join("eval_last_training_actor.json"), &raw_last)?;
         }
         let mut best = match load_checkpoint_policy(&out.join("best")) {
             Ok((_, p)) => p,
-            Err(_) => ActorPolicy::new(
-                weights::plain_actor_from_bytes(&self.net, &last_actor)?,
-                name,
-            ),
+            Err(_) => ActorPolicy::new(last_actor, name),
         };
         let best_no_eas = evaluate(&self.scenario, &mut best, episodes, 0, false)?.0;
         let best_with_eas = evaluate(&self.scenario, &mut best, episodes, 0, true)?.0;

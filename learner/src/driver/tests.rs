@@ -178,18 +178,18 @@ fn the_averaged_actor_is_what_a_run_keeps_and_resumes() {
     driver.finish(&summary).unwrap();
     let core = driver.core();
     assert!(core.counters().updates >= 16 && core.deploys_average());
-    let deployed = core.deployed_actor_bytes().unwrap();
-    assert_ne!(deployed, core.trainer().actor_bytes().unwrap());
+    let avg = core.deployed_actor().unwrap();
+    assert_ne!(avg, core.trainer().plain_actor().unwrap());
     assert!(dir.path().join("eval_last_training_actor.json").is_file());
     // The final checkpoint holds both actors; every reader of its policy takes the average.
     let net = *driver.net();
-    let avg = weights::plain_actor_from_bytes(&net, &deployed).unwrap();
     let (_, policy) = load_checkpoint_policy(&dir.path().join("checkpoint")).unwrap();
     assert_eq!(policy.actor(), &avg);
     let (_, training) =
         load_checkpoint_actor(&dir.path().join("checkpoint"), CheckpointActor::Training).unwrap();
     let raw = weights::plain_actor_from_bytes(&net, &core.trainer().actor_bytes().unwrap());
     assert_eq!(training.actor(), &raw.unwrap());
+    assert_eq!(training.actor(), &core.trainer().plain_actor().unwrap());
     let best = checkpoint::load_latest(&dir.path().join("best")).unwrap();
     assert!(
         crate::core::stored_average(&best.weights, &net)
@@ -200,12 +200,12 @@ fn the_averaged_actor_is_what_a_run_keeps_and_resumes() {
     let last = checkpoint::load_latest(&dir.path().join("checkpoint")).unwrap();
     let mut resumed = small_core_with(&sc, 16);
     resumed.restore(&last.weights, last.meta.counters).unwrap();
-    assert_eq!(resumed.deployed_actor_bytes().unwrap(), deployed);
+    assert_eq!(resumed.deployed_actor().unwrap(), avg);
     let mut plain = small_core(&sc);
     plain.restore(&last.weights, last.meta.counters).unwrap();
     assert_eq!(
-        plain.deployed_actor_bytes().unwrap(),
-        core.trainer().actor_bytes().unwrap()
+        plain.deployed_actor().unwrap(),
+        core.trainer().plain_actor().unwrap()
     );
     // Without averaging a checkpoint holds no average and resuming with it on starts afresh.
     let none = small_core(&sc).checkpoint_bytes().unwrap();

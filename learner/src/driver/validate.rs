@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use maca_policy::plain::ActorPolicy;
-use maca_policy::{NetConfig, PlainActor, weights};
+use maca_policy::{PlainActor, weights};
 use maca_sim::rollout::{Policy, evaluate};
 use maca_sim::{EvalReport, MacaEnv, Scenario};
 
@@ -31,7 +31,7 @@ pub struct Validation {
     pub saturated: f64,
 }
 
-/// Evaluates the core's deployed policy ([`LearnerCore::deployed_actor_bytes`]: the training
+/// Evaluates the core's deployed policy ([`LearnerCore::deployed_actor`]: the training
 /// actor, or its average with `actor_average`) greedily (no EAS) on `episodes` seeded episodes
 /// from `first_seed`, with the critic's estimate of each first state (under the training
 /// actor's actions, the critic's own target policy).
@@ -44,9 +44,7 @@ pub fn validate(
     gamma: f64,
 ) -> Result<Validation, LearnerError> {
     let trainer = core.trainer();
-    let actor =
-        weights::plain_actor_from_bytes(&trainer.net_config(), &core.deployed_actor_bytes()?)?;
-    let mut policy = ActorPolicy::new(actor, name);
+    let mut policy = ActorPolicy::new(core.deployed_actor()?, name);
     let mut env = MacaEnv::new(scenario.clone())?;
     let n = env.n_uavs();
     let mut actions = vec![0.0f32; n];
@@ -88,16 +86,14 @@ pub fn validate(
     })
 }
 
-/// Evaluates actor weights greedily on `episodes` seeded episodes from `first_seed`.
+/// Evaluates `actor` greedily on `episodes` seeded episodes from `first_seed`.
 pub fn greedy_eval(
     scenario: &Scenario,
-    net: &NetConfig,
-    actor_bytes: &[u8],
+    actor: PlainActor,
     name: &str,
     eas: bool,
     (first_seed, episodes): (u64, usize),
 ) -> Result<EvalReport, LearnerError> {
-    let actor = weights::plain_actor_from_bytes(net, actor_bytes)?;
     let mut policy = ActorPolicy::new(actor, name);
     Ok(evaluate(scenario, &mut policy, episodes, first_seed, eas)?.0)
 }

@@ -31,7 +31,7 @@ pub use candle::{CandleTrainer, dpg_loss};
 pub use fused::FusedTrainer;
 
 use candle_core::Device;
-use maca_policy::NetConfig;
+use maca_policy::{NetConfig, PlainActor, weights};
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
@@ -155,6 +155,18 @@ impl Trainer {
     /// The actor's weights as safetensors bytes (what workers receive).
     pub fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
         dispatch!(self, t => t.actor_bytes())
+    }
+
+    /// The actor's current weights as a plain actor (the fused backend copies its flat
+    /// buffer; candle goes through [`Trainer::actor_bytes`]).
+    pub fn plain_actor(&self) -> Result<PlainActor, LearnerError> {
+        match self {
+            Trainer::Fused(t) => t.plain_actor(),
+            Trainer::Candle(t) => Ok(weights::plain_actor_from_bytes(
+                &t.net_config(),
+                &t.actor_bytes()?,
+            )?),
+        }
     }
 
     /// Every network and both optimisers' moments as one safetensors buffer (the same names

@@ -15,13 +15,13 @@
 //! gradient to `mu(o_i)` is the first-layer delta dotted with that one weight column.
 
 use candle_core::Device;
-use maca_policy::NetConfig;
 use maca_policy::fused::adam::StagedAdam;
 use maca_policy::fused::io::{self, StateTensor};
 use maca_policy::fused::{
     Activations, Deltas, FlatAdam, Mlp3, encode_joint, soft_update, tanh_in_place,
 };
 use maca_policy::nets::{new_actor, new_critic};
+use maca_policy::{NetConfig, PlainActor};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 
@@ -211,6 +211,16 @@ impl FusedTrainer {
     pub fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
         Ok(io::serialize(
             io::net_tensors("", &self.actor_net, &self.actor).collect(),
+        )?)
+    }
+
+    /// The actor as a plain actor, from the flat buffer (whose order, `l1.weight`, `l1.bias`,
+    /// `l2.weight`, `l2.bias`, `out.weight`, `out.bias`, is the plain actor's).
+    pub fn plain_actor(&self) -> Result<PlainActor, LearnerError> {
+        Ok(PlainActor::from_flat(
+            self.net.obs_dim,
+            self.net.actor_hidden,
+            &self.actor,
         )?)
     }
 

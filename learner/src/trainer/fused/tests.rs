@@ -267,6 +267,8 @@ fn checkpoints_load_across_backends() {
         &other.actor_bytes().unwrap(),
     )
     .unwrap();
+    // The flat buffer read straight into a plain actor is the same actor.
+    assert_eq!(other.plain_actor().unwrap(), plain);
     let mut scratch = maca_policy::plain::Scratch::default();
     let mut acts = Activations::default();
     other
