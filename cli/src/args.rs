@@ -253,6 +253,13 @@ pub(crate) struct ReproduceArgs {
     /// A smoke test: one seed and 60 s per cell unless --seeds / --budget say otherwise.
     #[arg(long)]
     pub(crate) quick: bool,
+    /// Cells run at once. A training cell keeps about one core busy (its acting thread and its
+    /// learner), so on a machine with C cores --jobs C finishes ~C times sooner. The budget is
+    /// wall time: cells that share the machine get fewer updates each, so compare cells run
+    /// with the same --jobs on the same machine (each cell records its updates and how many ran
+    /// beside it). Changing --jobs on a resume is allowed.
+    #[arg(long, default_value_t = 1, env = "MACA_JOBS", value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub(crate) jobs: u32,
     /// Folder of the reproduction (created; a rerun with the same flags resumes it).
     #[arg(long, default_value = "runs/repro")]
     pub(crate) out: PathBuf,

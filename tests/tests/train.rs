@@ -362,8 +362,9 @@ fn several_seeds_write_a_summary() {
 }
 
 /// `maca reproduce --quick` end to end on one scenario: real training cells (pg with MACA's
-/// credit, and dpg), E2Coop, the report with the paper's numbers, the curves, and a rerun that
-/// resumes (nothing retrained) while other settings in the same folder are refused.
+/// credit, and dpg) two at a time (`--jobs 2`), E2Coop, the report with the paper's numbers in
+/// the plan's order, the curves, and a rerun that resumes (nothing retrained) while other
+/// settings in the same folder are refused.
 #[test]
 fn reproduce_quick_writes_the_report_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
@@ -380,10 +381,13 @@ fn reproduce_quick_writes_the_report_and_resumes() {
         "12s",
         "--episodes",
         "8",
+        "--jobs",
+        "2",
         "--out",
         o,
     ];
     let md = maca_ok(&args);
+    assert!(md.contains("up to 2 cells ran at once"), "{md}");
     for needle in [
         "## Failure rate %",
         "| E2Coop | 0 (0?) |",
@@ -398,7 +402,10 @@ fn reproduce_quick_writes_the_report_and_resumes() {
     let report = json_of(&std::fs::read_to_string(out.join("report.json")).unwrap());
     let cells = report["cells"].as_array().unwrap();
     assert_eq!(cells.len(), 3, "{report}");
+    let order: Vec<_> = cells.iter().map(|c| c["method"].clone()).collect();
+    assert_eq!(order, ["e2coop", "maca", "dpg"], "{report}");
     for c in cells {
+        assert_eq!(c["jobs"], 2, "{c}");
         assert_eq!(c["no_eas"]["episodes"], 8, "{c}");
         if c["method"] != "e2coop" {
             assert!(c["updates"].as_u64().unwrap() > 0, "{c}");

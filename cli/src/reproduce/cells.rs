@@ -95,6 +95,7 @@ pub(super) fn train_cell(
         no_eas,
         with_eas: read_eval(&dir.join("eval_eas.json")),
         last: read_eval(&dir.join("eval_last.json")),
+        jobs: 1,
     })
 }
 
@@ -130,5 +131,6 @@ pub(super) fn e2coop_cell(
         no_eas,
         with_eas: Some(with_eas),
         last: None,
+        jobs: 1,
     })
 }

@@ -28,8 +28,8 @@ mod stats;
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -120,6 +120,15 @@ struct Cell {
     with_eas: Option<EvalReport>,
     /// The last policy without EAS.
     last: Option<EvalReport>,
+    /// How many cells the reproduction ran at once (`--jobs`) when this one ran: its share of
+    /// the machine during its wall-time budget (1 in reports written before the flag).
+    #[serde(default = "one")]
+    jobs: u32,
+}
+
+/// The `jobs` of a cell written before `--jobs` existed.
+fn one() -> u32 {
+    1
 }
 
 /// Checks the flags and resolves every scenario before anything runs.
@@ -274,11 +283,12 @@ impl Reproduction<'_> {
         todo
     }
 
-    /// Runs one cell into `dir`: trains a learned method, or evaluates E2Coop.
-    fn run_cell(&self, todo: Todo, dir: &Path) -> Result<Cell> {
+    /// Runs one cell into `dir`: trains a learned method, or evaluates E2Coop. `stop` is the
+    /// cell's own flag (a training run raises it when it ends, to stop its acting thread).
+    fn run_cell(&self, todo: Todo, dir: &Path, stop: &Arc<AtomicBool>) -> Result<Cell> {
         let s = &self.s;
         let budget = Duration::from_secs_f64(s.budget_s);
-        match todo.method.training(self.args.actor_update) {
+        let mut cell = match todo.method.training(self.args.actor_update) {
             Some(training) => cells::train_cell(
                 dir,
                 &s.scenarios[todo.scenario],
@@ -286,13 +296,109 @@ impl Reproduction<'_> {
                 training,
                 todo.seed.unwrap_or(0),
                 (budget, s.episodes),
-                &self.stop,
-            ),
+                stop,
+            )?,
             None => {
                 fs::create_dir_all(dir)?;
-                cells::e2coop_cell(&self.scenarios[todo.scenario], s.episodes, &self.stop)
+                cells::e2coop_cell(&self.scenarios[todo.scenario], s.episodes, stop)?
+            }
+        };
+        cell.jobs = self.args.jobs;
+        Ok(cell)
+    }
+
+    /// Runs one cell with its own stop flag, raised when Ctrl-C arrives or `abort` is set
+    /// (another cell failed), and writes its `cell.json` when it finishes. `None`: the cell
+    /// was stopped that way before it finished (a rerun starts it again).
+    fn run_guarded(
+        &self,
+        todo: Todo,
+        bar: &indicatif::ProgressBar,
+        abort: &AtomicBool,
+    ) -> Result<Option<Cell>> {
+        let name = &self.s.scenarios[todo.scenario];
+        let dir = todo.dir(&self.args.out, name);
+        let label = todo.label(name);
+        bar.set_message(label.clone());
+        bar.suspend(|| eprintln!("cell: {label}"));
+        let cell_stop = Arc::new(AtomicBool::new(false));
+        let (finished, stopped) = (AtomicBool::new(false), AtomicBool::new(false));
+        let cell = std::thread::scope(|scope| {
+            scope.spawn(|| {
+                while !finished.load(Ordering::SeqCst) {
+                    if self.stop.load(Ordering::Relaxed) || abort.load(Ordering::Relaxed) {
+                        stopped.store(true, Ordering::SeqCst);
+                        cell_stop.store(true, Ordering::SeqCst);
+                        return;
+                    }
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+            });
+            let cell = self.run_cell(todo, &dir, &cell_stop);
+            finished.store(true, Ordering::SeqCst);
+            cell
+        });
+        if stopped.load(Ordering::SeqCst) {
+            // Stopped from outside: whatever the run returned, the cell is not done.
+            return Ok(None);
+        }
+        let cell = cell.with_context(|| format!("cell {label}"))?;
+        bar.suspend(|| {
+            eprintln!("{label}:");
+            print_done(&cell);
+        });
+        maca_learner::driver::write_json_atomically(&dir.join("cell.json"), &cell)?;
+        bar.inc(1);
+        Ok(Some(cell))
+    }
+
+    /// Runs the cells `pending` (indices into `plan`) `--jobs` at a time, in plan order, into
+    /// `slots`. Stops taking new cells at Ctrl-C or at the first failure; the cells running
+    /// then are stopped and left undone (a rerun starts them again). Returns the first
+    /// failure.
+    fn run_pending(
+        &self,
+        plan: &[Todo],
+        pending: &[usize],
+        bar: &indicatif::ProgressBar,
+        slots: &mut [Option<Cell>],
+    ) -> Result<()> {
+        let next = AtomicUsize::new(0);
+        let abort = AtomicBool::new(false);
+        let results = Mutex::new(Vec::new());
+        let jobs = (self.args.jobs as usize).clamp(1, pending.len().max(1));
+        std::thread::scope(|scope| {
+            for _ in 0..jobs {
+                scope.spawn(|| {
+                    while !abort.load(Ordering::Relaxed) && !self.stop.load(Ordering::Relaxed) {
+                        let Some(&k) = pending.get(next.fetch_add(1, Ordering::SeqCst)) else {
+                            return;
+                        };
+                        let r = self.run_guarded(plan[k], bar, &abort);
+                        if r.is_err() {
+                            abort.store(true, Ordering::SeqCst);
+                        }
+                        results
+                            .lock()
+                            .unwrap_or_else(std::sync::PoisonError::into_inner)
+                            .push((k, r));
+                    }
+                });
+            }
+        });
+        let mut first_error = None;
+        let results = results
+            .into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        for (k, r) in results {
+            match r {
+                Ok(cell) => slots[k] = cell,
+                Err(e) => {
+                    first_error.get_or_insert(e);
+                }
             }
         }
+        first_error.map_or(Ok(()), Err)
     }
 }
 
@@ -378,41 +484,38 @@ pub(crate) fn run(args: &ReproduceArgs) -> Result<()> {
         scenarios,
         stop,
     };
-    let todo = r.plan();
-    let bar = progress_bar(todo.len())?;
-    let mut cells = Vec::new();
-    for todo in todo {
-        let name = &r.s.scenarios[todo.scenario];
-        let dir = todo.dir(&args.out, name);
-        let done = dir.join("cell.json");
-        if let Some(cell) = finished_cell(&done)? {
-            cells.push(cell);
-            bar.inc(1);
-            continue;
-        }
-        let label = todo.label(name);
-        bar.set_message(label.clone());
-        bar.suspend(|| eprintln!("cell: {label}"));
-        let cell = match r.run_cell(todo, &dir) {
-            Ok(c) => c,
-            Err(e) if r.stop.load(Ordering::Relaxed) => {
-                bar.abandon_with_message("interrupted");
-                eprintln!(
-                    "interrupted in {label} ({e:#}); rerun the same command to resume: the {} \
-                     finished cells are kept",
-                    cells.len()
-                );
-                write_report(&args.out, &r.s, &cells)?;
-                return Ok(());
+    let plan = r.plan();
+    let bar = progress_bar(plan.len())?;
+    let mut slots: Vec<Option<Cell>> = vec![None; plan.len()];
+    let mut pending = Vec::new();
+    for (k, todo) in plan.iter().enumerate() {
+        let done = todo
+            .dir(&args.out, &r.s.scenarios[todo.scenario])
+            .join("cell.json");
+        match finished_cell(&done)? {
+            Some(cell) => {
+                slots[k] = Some(cell);
+                bar.inc(1);
             }
-            Err(e) => return Err(e),
-        };
-        bar.suspend(|| print_done(&cell));
-        maca_learner::driver::write_json_atomically(&done, &cell)?;
-        cells.push(cell);
-        bar.inc(1);
-        // A finished training run raised the flag to stop its own acting thread.
-        r.stop.store(false, Ordering::SeqCst);
+            None => pending.push(k),
+        }
+    }
+    let outcome = r.run_pending(&plan, &pending, &bar, &mut slots);
+    let cells: Vec<Cell> = slots.into_iter().flatten().collect();
+    if let Err(e) = outcome {
+        bar.abandon_with_message("failed");
+        write_report(&args.out, &r.s, &cells)?;
+        return Err(e);
+    }
+    if cells.len() < plan.len() {
+        bar.abandon_with_message("interrupted");
+        eprintln!(
+            "interrupted: {} of {} cells are done and kept; rerun the same command to resume",
+            cells.len(),
+            plan.len()
+        );
+        write_report(&args.out, &r.s, &cells)?;
+        return Ok(());
     }
     bar.finish_and_clear();
     let md = write_report(&args.out, &r.s, &cells)?;

@@ -171,7 +171,7 @@ fn preamble(md: &mut String, s: &Settings, cells: &[Cell]) -> std::fmt::Result {
         "# Reproduction of the MACA paper's comparison\n\nScenarios {}; methods {}; {} seed(s) per \
          learned method; {:.0} s of training per cell (actor update `{}` for maca/coma/shapley/none, \
          `dpg` for the dpg column); {} test episodes (seeds 0..{}) per evaluation; {} cells, {:.1} h \
-         of wall time.\n",
+         of cell time{}.\n",
         s.scenarios.join(", "),
         s.methods
             .iter()
@@ -184,7 +184,14 @@ fn preamble(md: &mut String, s: &Settings, cells: &[Cell]) -> std::fmt::Result {
         s.episodes,
         s.episodes.saturating_sub(1),
         cells.len(),
-        total / 3600.0
+        total / 3600.0,
+        match cells.iter().map(|c| c.jobs).max() {
+            Some(j) if j > 1 => format!(
+                " (up to {j} cells ran at once, sharing the machine: the column \"at once\" of \
+                 the cell table says how many ran beside each)"
+            ),
+            _ => String::new(),
+        }
     )
 }
 
@@ -350,7 +357,7 @@ fn paper_gain(m: Method, scenario: &str) -> String {
 /// The table of every cell: steps, updates, wall time, and the best, best + EAS and last
 /// policies' failure rate and return.
 fn cells_section(md: &mut String, cells: &[Cell]) -> std::fmt::Result {
-    md.push_str("## Cells\n\n| scenario | method | seed | env steps | updates | wall (s) | best: failure % / return | best + EAS: failure % | last: failure % / return |\n|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str("## Cells\n\n| scenario | method | seed | env steps | updates | wall (s) | at once | best: failure % / return | best + EAS: failure % | last: failure % / return |\n|---|---|---|---|---|---|---|---|---|---|\n");
     for c in cells {
         let last = c.last.as_ref().map_or("-".to_owned(), |r| {
             format!("{:.0} / {:+.1}", 100.0 * r.failure_rate, r.mean_return)
@@ -361,13 +368,14 @@ fn cells_section(md: &mut String, cells: &[Cell]) -> std::fmt::Result {
             .map_or("-".to_owned(), |r| format!("{:.0}", 100.0 * r.failure_rate));
         writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {:.0} | {:.0} / {:+.1} | {eas} | {last} |",
+            "| {} | {} | {} | {} | {} | {:.0} | {} | {:.0} / {:+.1} | {eas} | {last} |",
             c.scenario,
             c.method.name(),
             c.seed.map_or("-".to_owned(), |s| s.to_string()),
             c.env_steps,
             c.updates,
             c.wall_s,
+            c.jobs,
             100.0 * c.no_eas.failure_rate,
             c.no_eas.mean_return,
         )?;
