@@ -232,9 +232,14 @@ impl TrainConfig {
 
     /// Why `actor_search` is not applied on `backend` (the one the trainer chose), if it is
     /// set and not applied: the search is built into the fused backend's `dpg` update with
-    /// the replayed others only; elsewhere the update is the textbook one.
+    /// the replayed others only; elsewhere the update is the textbook one. A `pg` run with
+    /// the default `actor_search` gets no notice: the search belongs to the deterministic
+    /// gradient, and the default is `dpg`'s (`maca reproduce` would print it for every cell).
     pub fn actor_search_unused(&self, backend: Backend) -> Option<String> {
-        if self.actor_search == 0 {
+        if self.actor_search == 0
+            || (self.actor_update == ActorUpdate::Pg
+                && self.actor_search == Self::default().actor_search)
+        {
             return None;
         }
         let mut why = Vec::new();

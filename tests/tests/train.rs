@@ -390,6 +390,7 @@ fn reproduce_quick_writes_the_report_and_resumes() {
     assert!(md.contains("up to 2 cells ran at once"), "{md}");
     for needle in [
         "## Failure rate %",
+        "## Mean test return (ours; not in the paper's table)",
         "| E2Coop | 0 (0?) |",
         "MACA (no EAS)",
         "MACA (EAS)",

@@ -66,13 +66,21 @@ fn row_specs() -> Vec<RowSpec> {
 }
 
 /// The Fig. 5 tables: one per measure of the paper's table.
-fn table_specs() -> [TableSpec; 5] {
+fn table_specs() -> [TableSpec; 6] {
     [
         (
             "Failure rate %",
             |r| 100.0 * r.failure_rate,
             |p| p.failure_pct,
             0,
+        ),
+        (
+            // Not in the paper's table: without it a policy that flees its lane (no
+            // collision, a return far below flying straight) reads as the safest.
+            "Mean test return (ours; not in the paper's table)",
+            |r| r.mean_return,
+            |_| f64::NAN,
+            1,
         ),
         (
             "Mean min. UAV-obstacle distance d_obs (m)",
@@ -201,7 +209,9 @@ fn fig5_section(md: &mut String, s: &Settings, cells: &[Cell]) -> std::fmt::Resu
         "Learned methods: the kept best policy of each run (chosen on validation seeds), median \
          [min, max] over seeds. Paper values (docs/model.md, The paper's numbers) in parentheses; `?` marks cells the paper \
          prints inconsistently. Energy is our model (docs/model.md, Energy model), not the paper's; E2Coop's includes \
-         2 W of radio per UAV.\n\n",
+         2 W of radio per UAV. The return table is ours: a failure rate means little without it (a \
+         policy that leaves its lane for good collides with nothing and earns far less than flying \
+         straight).\n\n",
     );
     for g in fig5_grids(s, cells) {
         md.push_str(&g.markdown());
@@ -241,10 +251,12 @@ fn fig5_grid(
                 .map(ours)
                 .collect();
             let p = prow.and_then(|r| paper(r, name));
-            let pt = p.map_or(String::new(), |p| {
-                let q = if p.caution { "?" } else { "" };
-                format!(" ({:.digits$}{q})", theirs(&p))
-            });
+            let pt = p
+                .filter(|p| theirs(p).is_finite())
+                .map_or(String::new(), |p| {
+                    let q = if p.caution { "?" } else { "" };
+                    format!(" ({:.digits$}{q})", theirs(&p))
+                });
             row.push(format!("{}{pt}", spread(&xs, digits)));
         }
         rows.push(row);

@@ -503,7 +503,7 @@ fn actor_search_range_and_where_it_is_not_applied() {
         assert!(e.contains("actor_search") && e.contains("2..=33"), "{e}");
     }
     let on = TrainConfig {
-        actor_search: 5,
+        actor_search: 3,
         ..TrainConfig::default()
     };
     assert_eq!(on.actor_search_unused(Backend::Fused), None);
@@ -514,6 +514,12 @@ fn actor_search_range_and_where_it_is_not_applied() {
         ..on.clone()
     };
     assert!(say(&pg, Backend::Candle).contains("candle backend and actor_update = \"pg\""));
+    // pg with the default search (dpg's): nothing to say, the search is not pg's.
+    let pg_default = TrainConfig {
+        actor_update: ActorUpdate::Pg,
+        ..TrainConfig::default()
+    };
+    assert_eq!(pg_default.actor_search_unused(Backend::Candle), None);
     let policy = TrainConfig {
         dpg_others: DpgOthers::Policy,
         ..on.clone()
