@@ -283,9 +283,8 @@ impl Reproduction<'_> {
         todo
     }
 
-    /// Runs one cell into `dir`: trains a learned method, or evaluates E2Coop. `stop` is the
-    /// cell's own flag (a training run raises it when it ends, to stop its acting thread).
-    fn run_cell(&self, todo: Todo, dir: &Path, stop: &Arc<AtomicBool>) -> Result<Cell> {
+    /// Runs one cell into `dir`: trains a learned method, or evaluates E2Coop.
+    fn run_cell(&self, todo: Todo, dir: &Path) -> Result<Cell> {
         let s = &self.s;
         let budget = Duration::from_secs_f64(s.budget_s);
         let mut cell = match todo.method.training(self.args.actor_update) {
@@ -296,53 +295,30 @@ impl Reproduction<'_> {
                 training,
                 todo.seed.unwrap_or(0),
                 (budget, s.episodes),
-                stop,
+                &self.stop,
             )?,
             None => {
                 fs::create_dir_all(dir)?;
-                cells::e2coop_cell(&self.scenarios[todo.scenario], s.episodes, stop)?
+                cells::e2coop_cell(&self.scenarios[todo.scenario], s.episodes, &self.stop)?
             }
         };
         cell.jobs = self.args.jobs;
         Ok(cell)
     }
 
-    /// Runs one cell with its own stop flag, raised when Ctrl-C arrives or `abort` is set
-    /// (another cell failed), and writes its `cell.json` when it finishes. `None`: the cell
-    /// was stopped that way before it finished (a rerun starts it again).
-    fn run_guarded(
-        &self,
-        todo: Todo,
-        bar: &indicatif::ProgressBar,
-        abort: &AtomicBool,
-    ) -> Result<Option<Cell>> {
+    /// Runs one cell and writes its `cell.json` when it finishes. `None`: the stop flag
+    /// (Ctrl-C, or another cell's failure) ended it before it finished (a rerun starts it
+    /// again).
+    fn run_logged(&self, todo: Todo, bar: &indicatif::ProgressBar) -> Result<Option<Cell>> {
         let name = &self.s.scenarios[todo.scenario];
         let dir = todo.dir(&self.args.out, name);
         let label = todo.label(name);
         bar.set_message(label.clone());
         bar.suspend(|| eprintln!("cell: {label}"));
-        let cell_stop = Arc::new(AtomicBool::new(false));
-        let (finished, stopped) = (AtomicBool::new(false), AtomicBool::new(false));
-        let cell = std::thread::scope(|scope| {
-            scope.spawn(|| {
-                while !finished.load(Ordering::SeqCst) {
-                    if self.stop.load(Ordering::Relaxed) || abort.load(Ordering::Relaxed) {
-                        stopped.store(true, Ordering::SeqCst);
-                        cell_stop.store(true, Ordering::SeqCst);
-                        return;
-                    }
-                    std::thread::sleep(Duration::from_millis(50));
-                }
-            });
-            let cell = self.run_cell(todo, &dir, &cell_stop);
-            finished.store(true, Ordering::SeqCst);
-            cell
-        });
-        if stopped.load(Ordering::SeqCst) {
-            // Stopped from outside: whatever the run returned, the cell is not done.
-            return Ok(None);
-        }
-        let cell = cell.with_context(|| format!("cell {label}"))?;
+        let cell = match self.run_cell(todo, &dir) {
+            Err(_) if self.stop.load(Ordering::SeqCst) => return Ok(None),
+            r => r.with_context(|| format!("cell {label}"))?,
+        };
         bar.suspend(|| {
             eprintln!("{label}:");
             print_done(&cell);
@@ -364,19 +340,19 @@ impl Reproduction<'_> {
         slots: &mut [Option<Cell>],
     ) -> Result<()> {
         let next = AtomicUsize::new(0);
-        let abort = AtomicBool::new(false);
         let results = Mutex::new(Vec::new());
         let jobs = (self.args.jobs as usize).clamp(1, pending.len().max(1));
         std::thread::scope(|scope| {
             for _ in 0..jobs {
                 scope.spawn(|| {
-                    while !abort.load(Ordering::Relaxed) && !self.stop.load(Ordering::Relaxed) {
+                    while !self.stop.load(Ordering::Relaxed) {
                         let Some(&k) = pending.get(next.fetch_add(1, Ordering::SeqCst)) else {
                             return;
                         };
-                        let r = self.run_guarded(plan[k], bar, &abort);
+                        let r = self.run_logged(plan[k], bar);
                         if r.is_err() {
-                            abort.store(true, Ordering::SeqCst);
+                            // The cells running beside it stop as at Ctrl-C.
+                            self.stop.store(true, Ordering::SeqCst);
                         }
                         results
                             .lock()

@@ -300,6 +300,10 @@ fn in_process(
     )
     .with_progress(progress);
     let (tx, rx) = sync_channel::<Experience>(8);
+    // The acting thread has its own flag, raised when the driver returns (Ctrl-C, the time
+    // limit or an error): the caller's `stop` is only read, so the next run of a series
+    // (`--seeds`, `maca reproduce`) can share it.
+    let acting_stop = Arc::new(AtomicBool::new(false));
     let acting = spawn_acting(ActingThread {
         scenario,
         cfg,
@@ -308,11 +312,11 @@ fn in_process(
         first_steps: resume.env_steps,
         policy: shared,
         next_seed,
-        stop: Arc::clone(stop),
+        stop: Arc::clone(&acting_stop),
         tx,
     })?;
     let result = driver.run(&rx, stop);
-    stop.store(true, Ordering::SeqCst);
+    acting_stop.store(true, Ordering::SeqCst);
     drop(rx);
     let acted = acting
         .join()

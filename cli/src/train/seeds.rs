@@ -48,14 +48,13 @@ fn run_each_seed(args: &TrainArgs, base: &Path, stop: &Arc<AtomicBool>) -> Resul
         flags.seed = Some(seed);
         flags.out = Some(base.join(format!("seed-{seed}")));
         let r = run_one(args, &flags, stop, true)?;
-        let interrupted = r.reason == StopReason::Interrupted;
+        // A Ctrl-C during the final test lets that seed finish and ends the series too.
+        let interrupted = r.reason == StopReason::Interrupted || stop.load(Ordering::SeqCst);
         results.push(r);
         if interrupted {
             eprintln!("interrupted: the summary covers the seeds run so far");
             break;
         }
-        // The finished run raised the flag to stop its own acting thread.
-        stop.store(false, Ordering::SeqCst);
     }
     Ok(results)
 }
