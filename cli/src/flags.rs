@@ -31,7 +31,10 @@ impl Toggle {
 pub fn credit_parser() -> impl TypedValueParser<Value = Credit> {
     let help = |c: &str| match c {
         "maca" => "MACA's null-agent counterfactual baseline",
-        "coma" => "COMA's sampled baseline (K = 10)",
+        "coma" => {
+            "COMA's sampled baseline (K = 10, around the taken action as in the paper; a \
+             training config's credit.centre = \"policy_mean\" centres it on the policy)"
+        }
         "shapley" => "Shapley values (exact for N <= 6)",
         _ => "no baseline (control)",
     };
@@ -136,7 +139,8 @@ pub struct TrainFlags {
     #[arg(long, env = "MACA_REPLAY_CAPACITY")]
     pub replay_capacity: Option<usize>,
     /// Implementation of the updates: auto (fused where it supports the configuration:
-    /// critic_arch mlp and actor_update dpg; candle otherwise), fused or candle (the same
+    /// critic_arch mlp, and dpg or pg with maca or none credit; candle otherwise), fused or
+    /// candle (the same
     /// maths) [default: auto; with --resume, the checkpoint's].
     #[arg(long, value_parser = backend_parser(), env = "MACA_BACKEND")]
     pub backend: Option<Backend>,

@@ -24,8 +24,9 @@ pub enum DpgOthers {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Backend {
-    /// `fused` when it supports the configuration (`critic_arch = "mlp"`, `actor_update =
-    /// "dpg"`) and the device is the CPU, `candle` otherwise.
+    /// `fused` when it supports the configuration (`critic_arch = "mlp"`, and `actor_update =
+    /// "dpg"` or `"pg"` with `maca` or `none` credit) and the device is the CPU, `candle`
+    /// otherwise.
     #[default]
     Auto,
     /// Flat buffers with hand-written backward passes on one CPU thread.
@@ -128,6 +129,11 @@ pub struct TrainConfig {
     pub pg_samples: usize,
     /// `pg`: normalise the advantages of a batch to zero mean and unit variance.
     pub pg_normalize: bool,
+    /// `pg`: subtract from each agent's advantage its mean over the `pg_samples` joint actions
+    /// drawn at the same state (a per-state baseline, before `pg_normalize`; needs
+    /// `pg_samples >= 2`). Without it the advantages keep the state's level (for `none`, all
+    /// of `Q(s, a)`), which the batch normalisation cannot remove.
+    pub pg_centre: bool,
     /// `dpg`: the actor also looks at this many actions spread evenly over [-1, 1] for each
     /// agent (the others' replayed actions kept); where the first critic rates one higher
     /// than `mu(o_i)`, agent i's action gradient is the secant slope towards it instead of
@@ -149,6 +155,13 @@ pub struct TrainConfig {
     /// policy (`maca eval`, `export`, `rollout`) takes the average. Meant to remove the
     /// update-to-update swing of the last policy.
     pub actor_average: u64,
+    /// Fraction of each critic batch (0 = none, below 1) trained with one random agent removed:
+    /// its slot absent (presence flags, observation and action 0) in `s` and `s'`, and its share
+    /// of the reward (`maca_sim::layout::reward_share`) taken out of `r`. Those are the inputs
+    /// of MACA's null-agent baseline `Q(s (-) o_i, a (-) a_i)`, which otherwise never occur in
+    /// replay. The episode's end is kept as it was (a collision of the removed agent still
+    /// ends it). Fused backend only; needs `n_step = 1`.
+    pub critic_dropout: f64,
     /// The implementation of the updates: `auto` (fused where supported), `fused` or
     /// `candle`.
     pub backend: Backend,
@@ -202,12 +215,16 @@ impl Default for TrainConfig {
             reward_scale: 1.0,
             pg_samples: 4,
             pg_normalize: true,
+            // Measured (BENCHMARKS.md "pg: centring the advantages per state"): 3U1O in
+            // 5 minutes, best policy 41 % without, 0-2 % with (with the fused pg update).
+            pg_centre: true,
             // BENCHMARKS.md, "4U2O: searching the action": with 5 actions searched the 4U2O
             // best policies failed in a median 12.5 % over six seeds (19 % without, five
             // seeds), learning the escape from two overlapping obstacles that a local gradient
             // misses on 4 of 6 seeds (1 of 5 without); 3U1O and 2U1O met their goals as before.
             actor_search: 5,
             lr_anneal_to: 1.0,
+            critic_dropout: 0.0,
             actor_average: 0,
             backend: Backend::Auto,
         }
@@ -266,8 +283,10 @@ impl TrainConfig {
     /// all of it).
     pub fn fused_unsupported(&self) -> Option<String> {
         let mut what = Vec::new();
-        if self.actor_update != ActorUpdate::Dpg {
-            what.push("actor_update = \"pg\"");
+        if self.actor_update == ActorUpdate::Pg
+            && !matches!(self.credit, Credit::Maca | Credit::None)
+        {
+            what.push("actor_update = \"pg\" with coma or shapley credit");
         }
         if self.critic_arch != CriticArch::Mlp {
             what.push("critic_arch = \"paper\"");
@@ -408,6 +427,16 @@ impl TrainConfig {
                 format!("must be in 1..=64, got {}", self.pg_samples),
             );
         }
+        if self.pg_centre && self.pg_samples < 2 {
+            return bad(
+                "pg_centre",
+                format!(
+                    "needs pg_samples >= 2 (one sample per state has nothing to centre on), got \
+                     pg_samples = {}",
+                    self.pg_samples
+                ),
+            );
+        }
         if !(self.target_noise.is_finite() && (0.0..=1.0).contains(&self.target_noise)) {
             return bad(
                 "target_noise",
@@ -420,6 +449,25 @@ impl TrainConfig {
                 format!(
                     "must be in (0, 1] (1 = constant rates), got {}",
                     self.lr_anneal_to
+                ),
+            );
+        }
+        if !(self.critic_dropout.is_finite() && (0.0..1.0).contains(&self.critic_dropout)) {
+            return bad(
+                "critic_dropout",
+                format!(
+                    "must be in [0, 1) (the fraction of a batch with one agent removed), got {}",
+                    self.critic_dropout
+                ),
+            );
+        }
+        if self.critic_dropout > 0.0 && self.n_step != 1 {
+            return bad(
+                "critic_dropout",
+                format!(
+                    "needs n_step = 1 (an agent's share is taken out of one step's reward), got \
+                     n_step = {}",
+                    self.n_step
                 ),
             );
         }
@@ -467,7 +515,7 @@ impl TrainConfig {
             );
         }
         match self.credit {
-            Credit::Coma { k, sigma } if k == 0 || !(sigma.is_finite() && sigma > 0.0) => {
+            Credit::Coma { k, sigma, .. } if k == 0 || !(sigma.is_finite() && sigma > 0.0) => {
                 bad("credit", "coma needs k >= 1 and sigma > 0".to_owned())
             }
             Credit::Shapley { samples: 0, .. } => {
@@ -563,5 +611,30 @@ mod tests {
         let mut cfg = TrainConfig::default();
         cfg.explore.correlation = 0.9;
         assert!(cfg.validate().is_ok());
+    }
+
+    #[test]
+    fn pg_centre_needs_two_samples_per_state() {
+        let cfg = |pg_samples, pg_centre| TrainConfig {
+            actor_update: ActorUpdate::Pg,
+            pg_samples,
+            pg_centre,
+            ..TrainConfig::default()
+        };
+        let e = cfg(1, true).validate().unwrap_err().to_string();
+        assert!(
+            e.contains("pg_centre") && e.contains("pg_samples >= 2"),
+            "{e}"
+        );
+        assert!(cfg(1, false).validate().is_ok());
+        assert!(cfg(2, true).validate().is_ok());
+        for bad in [0, 65] {
+            let e = cfg(bad, false).validate().unwrap_err().to_string();
+            assert!(e.contains("pg_samples") && e.contains("1..=64"), "{e}");
+        }
+        // The key parses in TOML; unknown keys are refused.
+        let c: TrainConfig = toml::from_str("pg_centre = true").unwrap();
+        assert!(c.pg_centre);
+        assert!(toml::from_str::<TrainConfig>("pg_center = true").is_err());
     }
 }

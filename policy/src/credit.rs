@@ -51,8 +51,11 @@ pub enum Credit {
     Coma {
         /// Samples per agent (K).
         k: usize,
-        /// Standard deviation of the samples around the taken action.
+        /// Standard deviation of the samples around their centre.
         sigma: f64,
+        /// Where agent i's samples are centred.
+        #[serde(default)]
+        centre: ComaCentre,
     },
     /// Shapley values over coalitions.
     Shapley {
@@ -65,9 +68,27 @@ pub enum Credit {
     None,
 }
 
+/// Where COMA draws agent i's counterfactual actions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ComaCentre {
+    /// Around the action taken, `a'_k ~ N(a_i, sigma^2)`: the MACA paper's continuous form
+    /// (the default). In the score-function update its baseline is `Q(s, a)` plus a
+    /// second-order term, so the advantage keeps almost none of the critic's slope in `a_i`.
+    #[default]
+    Taken,
+    /// Around the policy's mean action, `a'_k ~ N(mu(o_i), sigma^2)`: the original COMA's
+    /// expectation of `Q` under agent i's policy (with `sigma = pg_sigma`, the policy itself).
+    PolicyMean,
+}
+
 impl Credit {
     /// COMA with its defaults: K = 10 samples of sigma 0.1 around the taken action.
-    pub const COMA: Credit = Credit::Coma { k: 10, sigma: 0.1 };
+    pub const COMA: Credit = Credit::Coma {
+        k: 10,
+        sigma: 0.1,
+        centre: ComaCentre::Taken,
+    };
     /// Shapley values with their defaults: exact up to 6 agents, 16 coalitions per agent above.
     pub const SHAPLEY: Credit = Credit::Shapley {
         exact_max_n: 6,
@@ -144,12 +165,15 @@ fn masks_over_batch(masks: &Tensor, b: usize) -> Result<Tensor> {
 
 /// Per-agent advantages `[B, N]` of the joint actions `a [B, N]` in joint observations
 /// `obs [B, N, D]`, with `Q(s, a)` `[B]`. Gradients flow through `a` (used by the
-/// deterministic actor update); detach `a` for the score-function update.
+/// deterministic actor update); detach `a` for the score-function update. `mean` is the
+/// policy's mean action `[B, N]`, where COMA with [`ComaCentre::PolicyMean`] centres its
+/// samples (without it, they are centred on `a`).
 pub fn advantages<R: Rng + ?Sized>(
     credit: &Credit,
     qf: &dyn QFunction,
     obs: &Tensor,
     a: &Tensor,
+    mean: Option<&Tensor>,
     rng: &mut R,
 ) -> Result<(Tensor, Tensor)> {
     let (b, n, _) = obs.dims3()?;
@@ -161,12 +185,16 @@ pub fn advantages<R: Rng + ?Sized>(
             let base = maca_baseline(qf, obs, a)?;
             q_sa.unsqueeze(1)?.broadcast_sub(&base)?
         }
-        Credit::Coma { k, sigma } => {
+        Credit::Coma { k, sigma, centre } => {
             let noise: Vec<f32> = (0..n * k * b)
                 .map(|_| (sigma * maca_sim::rng::standard_normal(rng)) as f32)
                 .collect();
             let noise = Tensor::from_vec(noise, (n, *k, b), obs.device())?;
-            let base = coma_baseline(qf, obs, a, &noise)?;
+            let at = match (centre, mean) {
+                (ComaCentre::PolicyMean, Some(mu)) => mu,
+                _ => a,
+            };
+            let base = coma_baseline(qf, obs, a, at, &noise)?;
             q_sa.unsqueeze(1)?.broadcast_sub(&base)?
         }
         Credit::Shapley {
@@ -196,19 +224,21 @@ pub fn maca_baseline(qf: &dyn QFunction, obs: &Tensor, a: &Tensor) -> Result<Ten
 }
 
 /// COMA's baselines with the given noise `[N, K, B]`: for agent i the mean over k of
-/// `Q(s, (a_-i, clip(a_i + noise[i, k])))`, `[B, N]`, one critic pass of `N K B` rows. The
-/// centre `a_i` is held constant (detached), so in the deterministic update the baseline only
-/// moves with the other agents' actions.
+/// `Q(s, (a_-i, clip(c_i + noise[i, k])))`, `[B, N]`, one critic pass of `N K B` rows, with
+/// the centres `c` `[B, N]` (the taken actions `a`, or the policy's mean). The centre is held
+/// constant (detached), so in the deterministic update the baseline only moves with the other
+/// agents' actions.
 pub fn coma_baseline(
     qf: &dyn QFunction,
     obs: &Tensor,
     a: &Tensor,
+    centre: &Tensor,
     noise: &Tensor,
 ) -> Result<Tensor> {
     let (b, n, _) = obs.dims3()?;
     let (_, k, _) = noise.dims3()?;
     let dev = obs.device();
-    let centre = a.detach().t()?.unsqueeze(1)?.broadcast_as((n, k, b))?; // [N, K, B]
+    let centre = centre.detach().t()?.unsqueeze(1)?.broadcast_as((n, k, b))?; // [N, K, B]
     let replaced = (centre + noise)?.clamp(-1.0f32, 1.0f32)?.unsqueeze(3)?; // [N, K, B, 1]
     let eye = Tensor::eye(n, DType::F32, dev)?.reshape((n, 1, 1, n))?;
     let keep = (1.0 - &eye)?;
@@ -352,7 +382,7 @@ mod tests {
         // Lemma 1: with Q = sum_j f(o_j, a_j), A_i = f(o_i, a_i).
         let (obs, a) = obs_and_actions();
         let mut rng = rand::rngs::StdRng::seed_from_u64(0);
-        let (adv, q_sa) = advantages(&Credit::Maca, &additive, &obs, &a, &mut rng).unwrap();
+        let (adv, q_sa) = advantages(&Credit::Maca, &additive, &obs, &a, None, &mut rng).unwrap();
         let adv: Vec<Vec<f32>> = adv.to_vec2().unwrap();
         // Terms by hand: sample 0: 1*0.5+4 = 4.5, 0.5*-0.25-2 = -2.125, 3*1+0 = 3.
         // sample 1: -2*-1+2 = 4, 1*0+2 = 2, 0*0.75+8 = 8.
@@ -376,7 +406,7 @@ mod tests {
         let sq = |_o: &Tensor, _p: &Tensor, a: &Tensor, _q: &Tensor| a.sqr()?.sum(1);
         let noise_v: Vec<f32> = (0..3 * 4 * 2).map(|k| (k as f32 - 11.0) * 0.05).collect();
         let noise = Tensor::from_vec(noise_v.clone(), (3, 4, 2), &Device::Cpu).unwrap();
-        let base: Vec<Vec<f32>> = coma_baseline(&sq, &obs, &a, &noise)
+        let base: Vec<Vec<f32>> = coma_baseline(&sq, &obs, &a, &a, &noise)
             .unwrap()
             .to_vec2()
             .unwrap();
@@ -398,6 +428,80 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn coma_centred_on_the_policy_mean_samples_around_it() {
+        // Q = sum_j a_j^2. Centred on mu, agent i's samples are mu_i + noise, the others keep
+        // their taken actions; through `advantages`, the policy-mean centre is used only when
+        // the method asks for it.
+        let (obs, a) = obs_and_actions();
+        let mu = (a.clone() * 0.5).unwrap();
+        let sq = |_o: &Tensor, _p: &Tensor, a: &Tensor, _q: &Tensor| a.sqr()?.sum(1);
+        let noise_v: Vec<f32> = (0..3 * 4 * 2).map(|k| (k as f32 - 11.0) * 0.05).collect();
+        let noise = Tensor::from_vec(noise_v.clone(), (3, 4, 2), &Device::Cpu).unwrap();
+        let base: Vec<Vec<f32>> = coma_baseline(&sq, &obs, &a, &mu, &noise)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        let (av, mv): (Vec<Vec<f32>>, Vec<Vec<f32>>) =
+            (a.to_vec2().unwrap(), mu.to_vec2().unwrap());
+        for b in 0..2 {
+            let total: f32 = av[b].iter().map(|x| x * x).sum();
+            for i in 0..3 {
+                let mean = (0..4)
+                    .map(|k| {
+                        let r = (mv[b][i] + noise_v[(i * 4 + k) * 2 + b]).clamp(-1.0, 1.0);
+                        total - av[b][i] * av[b][i] + r * r
+                    })
+                    .sum::<f32>()
+                    / 4.0;
+                assert!((base[b][i] - mean).abs() < 1e-5, "b {b} i {i}");
+            }
+        }
+        // Sigma tiny: the taken-action baseline is Q(s, a) (advantage ~0), the policy-mean
+        // one is Q with a_i replaced by mu_i (advantage a_i^2 - mu_i^2 = 0.75 a_i^2).
+        let adv = |centre| {
+            let credit = Credit::Coma {
+                k: 4,
+                sigma: 1e-6,
+                centre,
+            };
+            let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+            let (adv, _) = advantages(&credit, &sq, &obs, &a, Some(&mu), &mut rng).unwrap();
+            adv.to_vec2::<f32>().unwrap()
+        };
+        let (taken, policy) = (adv(ComaCentre::Taken), adv(ComaCentre::PolicyMean));
+        for b in 0..2 {
+            for i in 0..3 {
+                assert!(taken[b][i].abs() < 1e-4, "{taken:?}");
+                let want = 0.75 * av[b][i] * av[b][i];
+                assert!((policy[b][i] - want).abs() < 1e-4, "{policy:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn coma_centre_parses_and_defaults_to_the_taken_action() {
+        // A credit written before the field existed (checkpoints, configs) still reads.
+        let old: Credit = serde_json::from_str(r#"{"method":"coma","k":10,"sigma":0.1}"#).unwrap();
+        assert_eq!(old, Credit::COMA);
+        let new: Credit =
+            serde_json::from_str(r#"{"method":"coma","k":10,"sigma":0.1,"centre":"policy_mean"}"#)
+                .unwrap();
+        assert!(matches!(
+            new,
+            Credit::Coma {
+                centre: ComaCentre::PolicyMean,
+                ..
+            }
+        ));
+        assert!(
+            serde_json::from_str::<Credit>(
+                r#"{"method":"coma","k":10,"sigma":0.1,"centre":"mean"}"#
+            )
+            .is_err()
+        );
     }
 
     /// v(S) by table, read from the action flags q (obs ignored).
@@ -429,7 +533,7 @@ mod tests {
             exact_max_n: 6,
             samples: 16,
         };
-        let (phi, _) = advantages(&credit, &game, &obs, &a, &mut rng).unwrap();
+        let (phi, _) = advantages(&credit, &game, &obs, &a, None, &mut rng).unwrap();
         let phi: Vec<Vec<f32>> = phi.to_vec2().unwrap();
         for row in &phi {
             for (x, y) in row.iter().zip([7.0f32 / 3.0, 10.0 / 3.0, 13.0 / 3.0]) {

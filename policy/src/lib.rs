@@ -21,7 +21,7 @@ pub mod optim;
 pub mod plain;
 pub mod weights;
 
-pub use credit::{Credit, QFunction};
+pub use credit::{ComaCentre, Credit, QFunction};
 pub use error::PolicyError;
 pub use nets::{Actor, Critic, CriticArch, NetConfig};
 pub use plain::PlainActor;

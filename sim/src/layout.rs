@@ -14,6 +14,16 @@ pub const SLOT_DIM: usize = 6;
 /// Version of the layout definition; bump it when the meaning of any value changes.
 pub const LAYOUT_VERSION: u32 = 1;
 
+/// UAV i's share of one step's reward (Eq. 1), `cos(heading error) - |a_i| - deviation / D_max`,
+/// read back from its ego block after the step (`cos psi` at offset 2, the deviation from the
+/// planned slot over D_max at offsets 6 and 7; the x part is 0 in `lateral` mode) and the action
+/// it took. The step's reward is the sum of the shares minus the collision penalty when a
+/// collision happened (tested against `MacaEnv::step`). A learner uses it to take one UAV's
+/// term out of a replayed reward.
+pub fn reward_share(ego: &[f32; EGO_DIM], action: f32) -> f32 {
+    ego[2] - action.abs() - ego[6].hypot(ego[7])
+}
+
 /// Shape of one UAV's observation vector.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct ObsLayout {

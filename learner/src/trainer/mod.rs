@@ -15,8 +15,9 @@
 //!     advantages): the counterfactual rows, whose inputs (presence flags 0) never occur in
 //!     replay, are not evaluated at all.
 //!   - `pg` (paper Eq. 3): `pg_samples` fresh joint actions per replayed state from
-//!     `N(mu(o), pg_sigma^2)`, the credit method's advantages at each, optionally normalised
-//!     over the batch, loss `-mean(sum_i log pi(a_i|o_i) stopgrad(A_i))`.
+//!     `N(mu(o), pg_sigma^2)`, the credit method's advantages at each, optionally centred
+//!     per state over the samples (`pg_centre`) and normalised over the batch, loss
+//!     `-mean(sum_i log pi(a_i|o_i) stopgrad(A_i))`.
 
 //!
 //! Two backends compute it ([`Backend`]): [`FusedTrainer`] (flat buffers, hand-written

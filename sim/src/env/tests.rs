@@ -125,6 +125,47 @@ fn reward_matches_eq1_on_a_hand_made_step() {
 }
 
 #[test]
+fn the_reward_is_the_sum_of_the_shares_read_back_from_the_observations() {
+    // Random actions in both deviation modes; every step until the episode ends.
+    use crate::layout::{EGO_DIM, reward_share};
+    for (name, lateral) in [("3u1o", false), ("4u2o", false), ("3u1o", true)] {
+        let mut sc = Scenario::named(name).unwrap();
+        if lateral {
+            sc.reward.deviation = crate::scenario::Deviation::Lateral;
+        }
+        let n = sc.n_uavs;
+        let mut e = MacaEnv::new(sc).unwrap();
+        let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(7);
+        let mut checked = 0;
+        for seed in 0..5 {
+            e.reset(seed);
+            loop {
+                let a: Vec<f32> = (0..n)
+                    .map(|_| rand::Rng::random_range(&mut rng, -1.0f32..=1.0))
+                    .collect();
+                let s = e.step(&a).unwrap();
+                let total: f64 = (0..n)
+                    .map(|i| {
+                        let ego: &[f32; EGO_DIM] = s.obs_of(i)[..EGO_DIM].try_into().unwrap();
+                        f64::from(reward_share(ego, a[i]))
+                    })
+                    .sum();
+                assert!(
+                    (total - s.reward).abs() < 1e-4,
+                    "{name}: {total} vs {}",
+                    s.reward
+                );
+                checked += 1;
+                if s.done() {
+                    break;
+                }
+            }
+        }
+        assert!(checked > 50, "{checked}");
+    }
+}
+
+#[test]
 fn collision_penalty_is_subtracted() {
     let mut sc = Scenario::named("1u1o").unwrap();
     sc.reward.collision_penalty = 10.0;

@@ -76,6 +76,15 @@ impl CandleTrainer {
         device: Device,
     ) -> Result<Self, LearnerError> {
         cfg.validate()?;
+        if cfg.critic_dropout > 0.0 {
+            return Err(LearnerError::Config {
+                field: "critic_dropout".to_owned(),
+                reason: "is built in the fused backend only (critic_arch = \"mlp\" with dpg, or \
+                         pg with maca or none credit); set critic_dropout = 0 for this \
+                         configuration"
+                    .to_owned(),
+            });
+        }
         let net = NetConfig {
             actor_hidden: cfg.actor_hidden,
             critic_hidden: cfg.critic_hidden,
@@ -310,9 +319,23 @@ impl CandleTrainer {
                 let noise = Tensor::from_vec(noise, (k * b, n), &dev)?;
                 let sample = (mu_k.detach() + (noise * sigma)?)?;
                 let executed = sample.clamp(-1.0f32, 1.0f32)?;
-                let (adv, _) =
-                    advantages(&self.cfg.credit, &critic, &obs_k, &executed, &mut self.rng)?;
+                // The policy's mean, where COMA with centre = "policy_mean" draws its samples.
+                let mean = mu_k.detach();
+                let (adv, _) = advantages(
+                    &self.cfg.credit,
+                    &critic,
+                    &obs_k,
+                    &executed,
+                    Some(&mean),
+                    &mut self.rng,
+                )?;
                 let mut adv = adv.detach();
+                if self.cfg.pg_centre && k > 1 {
+                    // Rows are copy-major (repeat_rows): [k, b, n].
+                    let per_state = adv.reshape((k, b, n))?;
+                    let mean = per_state.mean_keepdim(0)?;
+                    adv = per_state.broadcast_sub(&mean)?.reshape((k * b, n))?;
+                }
                 if self.cfg.pg_normalize {
                     let mean = adv.mean_all()?;
                     let centred = adv.broadcast_sub(&mean)?;

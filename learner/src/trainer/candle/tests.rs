@@ -121,7 +121,7 @@ fn explicit_dpg_gradient(
             .collect();
         let m = Tensor::from_vec(mask, (b, n), &Device::Cpu).unwrap();
         let a_i = ((act * (1.0 - &m).unwrap()).unwrap() + (&mu * &m).unwrap()).unwrap();
-        let (adv, _) = advantages(credit, &critic, obs, &a_i, &mut rng).unwrap();
+        let (adv, _) = advantages(credit, &critic, obs, &a_i, None, &mut rng).unwrap();
         let term = adv.narrow(1, i, 1).unwrap().mean_all().unwrap();
         total = Some(match total {
             None => term,

@@ -1,18 +1,25 @@
-//! The fused backend's deterministic actor step: the loss through the critic's first layer in
+//! The fused backend's actor step (the score-function one is in `pg.rs`), and its deterministic
+//! update: the loss through the critic's first layer in
 //! factored form (see the parent module), its gradient into `mu`, and the action search.
 
 use maca_policy::fused::mlp::dot;
 use maca_policy::fused::{action_column, encode_joint, tanh_backward, tanh_in_place};
 
 use super::{FusedTrainer, grow};
-use crate::config::DpgOthers;
+use crate::config::{ActorUpdate, DpgOthers};
 use crate::error::LearnerError;
 use crate::replay::Batch;
 
 impl FusedTrainer {
     /// The deterministic actor step on the gradient of [`FusedTrainer::actor_gradient`].
     pub(super) fn actor_step(&mut self, batch: &Batch) -> Result<(), LearnerError> {
-        let (actor_l, saturated, share) = self.actor_gradient(batch)?;
+        let (actor_l, saturated, share) = match self.cfg.actor_update {
+            ActorUpdate::Dpg => self.actor_gradient(batch)?,
+            ActorUpdate::Pg => {
+                let (loss, saturated) = self.pg_gradient(batch)?;
+                (loss, saturated, 0.0)
+            }
+        };
         let (len, clip) = (self.actor_net.len(), self.grad_clip());
         let norm =
             self.opt_actor
@@ -68,7 +75,7 @@ impl FusedTrainer {
     /// `mu(o)` for every (sample, agent) into `ws.act`, the critic's first layer at the
     /// replayed actions into `ws.base` and each agent's action column into `ws.cols`; returns
     /// the fraction of saturated actions (|mu| >= 0.95).
-    fn greedy_actions(&mut self, batch: &Batch) -> f32 {
+    pub(super) fn greedy_actions(&mut self, batch: &Batch) -> f32 {
         let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
         let ws = &mut self.ws;
         encode_joint(&batch.obs, &batch.actions, b, n, d, &mut ws.x);

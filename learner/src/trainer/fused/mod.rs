@@ -1,6 +1,7 @@
 //! The fused backend of [`super::Trainer`]: the same update as [`super::CandleTrainer`] for
 //! `critic_arch = "mlp"` and `actor_update = "dpg"` (either `dpg_others`, one or two critics,
-//! target noise, reward scaling, gradient clipping), over flat `f32` buffers with the
+//! target noise, reward scaling, gradient clipping) or `"pg"` with `maca` or `none` credit
+//! (`pg.rs`), over flat `f32` buffers with the
 //! hand-written passes of [`maca_policy::fused`] and workspaces reused across updates.
 //!
 //! It starts from the weights the candle trainer builds for the same seed and draws the target
@@ -22,8 +23,9 @@ use maca_policy::fused::{
 };
 use maca_policy::nets::{new_actor, new_critic};
 use maca_policy::{NetConfig, PlainActor};
-use rand::SeedableRng;
+use maca_sim::layout::{EGO_DIM, reward_share};
 use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 
 use super::{ADAM_ACTOR, ADAM_CRITIC, Losses, noise};
 use crate::config::TrainConfig;
@@ -31,6 +33,7 @@ use crate::error::LearnerError;
 use crate::replay::Batch;
 
 mod actor;
+mod pg;
 #[cfg(test)]
 mod tests;
 
@@ -53,6 +56,7 @@ pub struct FusedTrainer {
     updates: u64,
     last_actor: (f32, f32, f32, f32),
     ws: Workspace,
+    pg: pg::PgWorkspace,
 }
 
 impl std::fmt::Debug for FusedTrainer {
@@ -94,6 +98,8 @@ struct Workspace {
     search: Activations,
     best_q: Vec<f32>,
     best_a: Vec<f32>,
+    /// `critic_dropout`: the agent each batch row trains without (`n` = none), `[b]`.
+    drop: Vec<usize>,
 }
 
 fn grow(v: &mut Vec<f32>, len: usize) {
@@ -126,6 +132,24 @@ fn bad_batch(what: String) -> LearnerError {
     LearnerError::BadBatch(what)
 }
 
+/// Removes agent `j` from one encoded critic input row of `n` agents of dimension `d`: its
+/// presence flags, observation and action become 0 (the null agent of MACA's baseline).
+fn remove_slot(row: &mut [f32], n: usize, d: usize, j: usize) {
+    row[j * (d + 1)..(j + 1) * (d + 1)].fill(0.0);
+    let a = n * (d + 1) + 2 * j;
+    row[a..a + 2].fill(0.0);
+}
+
+/// [`remove_slot`] for every row of `x` whose entry in `drop` names an agent (`< n`).
+fn remove_dropped(x: &mut [f32], drop: &[usize], n: usize, d: usize) {
+    let width = n * (d + 1) + 2 * n;
+    for (row, &j) in x.chunks_exact_mut(width).zip(drop) {
+        if j < n {
+            remove_slot(row, n, d, j);
+        }
+    }
+}
+
 impl FusedTrainer {
     /// Fresh networks for `n` UAVs with `obs_dim` observation values, initialised exactly as
     /// [`super::CandleTrainer::new`] does for `cfg.seed`; targets start as copies.
@@ -145,6 +169,15 @@ impl FusedTrainer {
             critic_arch: cfg.critic_arch,
             ..NetConfig::paper(obs_dim, n)
         };
+        if cfg.critic_dropout > 0.0 && obs_dim < EGO_DIM {
+            return Err(LearnerError::Config {
+                field: "critic_dropout".to_owned(),
+                reason: format!(
+                    "needs observations with the ego block ({EGO_DIM} values), these have \
+                     {obs_dim}"
+                ),
+            });
+        }
         let (actor_net, critic_net) = (Mlp3::actor(&net), Mlp3::critic(&net));
         // The candle trainer's initial weights (seeded per variable), copied.
         let dev = Device::Cpu;
@@ -182,6 +215,7 @@ impl FusedTrainer {
             updates: 0,
             last_actor: (0.0, 0.0, 0.0, 0.0),
             ws: Workspace::default(),
+            pg: pg::PgWorkspace::default(),
         })
     }
 
@@ -347,6 +381,7 @@ impl FusedTrainer {
         grow(&mut ws.y, b);
         grow(&mut ws.q, b);
         grow(&mut ws.dq, b);
+        self.choose_dropped(b);
         self.td_target(batch);
         let critic = self.critic_step(batch)?;
 
@@ -373,8 +408,25 @@ impl FusedTrainer {
         })
     }
 
+    /// `critic_dropout`: the agent each row of this batch trains without into `ws.drop` (`n`
+    /// for none): the first `round(critic_dropout b)` rows, each a uniform agent (the batch
+    /// is drawn uniformly, so which rows does not matter). Draws nothing when it is off.
+    fn choose_dropped(&mut self, b: usize) {
+        let n = self.n;
+        let ws = &mut self.ws;
+        ws.drop.clear();
+        ws.drop.resize(b, n);
+        if self.cfg.critic_dropout > 0.0 {
+            let k = ((self.cfg.critic_dropout * b as f64).round() as usize).min(b);
+            for j in &mut ws.drop[..k] {
+                *j = self.rng.random_range(0..n);
+            }
+        }
+    }
+
     /// The TD target into `ws.y`: `y = s_r r + w min_k Q'_k(s', a')` with the target actions
-    /// `a' = mu'(o') + clipped noise`, clamped to [-1, 1].
+    /// `a' = mu'(o') + clipped noise`, clamped to [-1, 1]. A row that trains without agent j
+    /// (`ws.drop`) has j's slot removed from `s'` and j's share of the reward taken out of `r`.
     fn td_target(&mut self, batch: &Batch) {
         let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
         let ws = &mut self.ws;
@@ -397,6 +449,7 @@ impl FusedTrainer {
             }
         }
         encode_joint(&batch.next_obs, next_a, b, n, d, &mut ws.x_next);
+        remove_dropped(&mut ws.x_next, &ws.drop[..b], n, d);
         self.critic_net
             .forward(&self.target_critic, &ws.x_next, b, &mut ws.critic);
         let y = &mut ws.y[..b];
@@ -416,6 +469,14 @@ impl FusedTrainer {
             };
             *y = r + w * *y;
         }
+        for (s, (&j, y)) in ws.drop[..b].iter().zip(y.iter_mut()).enumerate() {
+            let ego = batch
+                .next_obs
+                .get((s * n + j) * d..(s * n + j) * d + EGO_DIM);
+            if let (true, Some(Ok(ego))) = (j < n, ego.map(<&[f32; EGO_DIM]>::try_from)) {
+                *y -= scale * reward_share(ego, batch.actions[s * n + j]);
+            }
+        }
     }
 
     /// One Adam step of the critic(s) towards `ws.y` at the replayed `(s, a)`.
@@ -425,6 +486,7 @@ impl FusedTrainer {
         let ws = &mut self.ws;
         let y = &ws.y[..b];
         encode_joint(&batch.obs, &batch.actions, b, n, d, &mut ws.x);
+        remove_dropped(&mut ws.x, &ws.drop[..b], n, d);
         self.critic_net
             .forward(&self.critic, &ws.x, b, &mut ws.critic);
         let q = &ws.critic.out()[..b];

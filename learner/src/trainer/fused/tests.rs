@@ -9,6 +9,7 @@ use crate::config::DpgOthers;
 use crate::trainer::{CandleTrainer, Trainer, dpg_loss};
 use candle_core::Tensor;
 use candle_nn::VarMap;
+use maca_policy::Credit;
 use maca_policy::nets::{Actor, Critic, Owned};
 use rand::Rng;
 
@@ -223,6 +224,139 @@ fn twenty_updates_match_candle_single_critic_policy_others_clipped_scaled() {
 }
 
 #[test]
+fn twenty_pg_updates_match_candle_for_maca_and_none() {
+    // The score-function update: sampled rows and MACA's null-agent rows built from the
+    // replayed first layer, against candle's full critic passes.
+    for (credit, centre) in [
+        (Credit::Maca, true),
+        (Credit::Maca, false),
+        (Credit::None, true),
+    ] {
+        twenty_updates(&TrainConfig {
+            actor_update: ActorUpdate::Pg,
+            credit,
+            pg_centre: centre,
+            pg_samples: 3,
+            pg_sigma: 0.3,
+            ..cfg()
+        });
+    }
+    // Without normalisation the advantages keep their scale (and MACA's rows their values).
+    twenty_updates(&TrainConfig {
+        actor_update: ActorUpdate::Pg,
+        pg_normalize: false,
+        actor_every: 1,
+        ..cfg()
+    });
+}
+
+#[test]
+fn critic_dropout_removes_a_slot_and_its_reward_share() {
+    // Every row drops an agent (0.99 of 16 rounds to 16). After the first update (no actor
+    // step yet), ws.act holds the target actions: rebuild each row's target by hand.
+    let dropping = TrainConfig {
+        critic_dropout: 0.99,
+        ..cfg()
+    };
+    let mut t = FusedTrainer::new(&dropping, N, D).unwrap();
+    let target = (t.target_critic.clone(), t.twin.as_ref().unwrap().1.clone());
+    let mut rng = StdRng::seed_from_u64(8);
+    let batch = random_batch(&mut rng, dropping.batch);
+    t.update(&batch).unwrap();
+    let (b, width) = (batch.b, t.critic_net.input());
+    let drop = t.ws.drop[..b].to_vec();
+    assert!(drop.iter().all(|&j| j < N), "{drop:?}");
+    assert!(
+        drop.iter().any(|&j| j != drop[0]),
+        "random agents: {drop:?}"
+    );
+    let next_a = t.ws.act[..b * N].to_vec();
+    let mut x = Vec::new();
+    encode_joint(&batch.next_obs, &next_a, b, N, D, &mut x);
+    let mut acts = Activations::default();
+    for s in 0..b {
+        let j = drop[s];
+        let row = &mut x[s * width..(s + 1) * width];
+        row[j * (D + 1)..(j + 1) * (D + 1)].fill(0.0);
+        row[N * (D + 1) + 2 * j..N * (D + 1) + 2 * j + 2].fill(0.0);
+        // The replayed input of the critic step lost the same slot.
+        let xr = &t.ws.x[s * width..(s + 1) * width];
+        assert!(xr[j * (D + 1)..(j + 1) * (D + 1)].iter().all(|v| *v == 0.0));
+        assert_eq!(xr[(j + 1) % N * (D + 1)], 1.0, "another agent is present");
+    }
+    t.critic_net.forward(&target.0, &x, b, &mut acts);
+    let q1 = acts.out()[..b].to_vec();
+    t.critic_net.forward(&target.1, &x, b, &mut acts);
+    for s in 0..b {
+        let j = drop[s];
+        let ego = &batch.next_obs[(s * N + j) * D..(s * N + j) * D + 8];
+        let share = ego[2] - batch.actions[s * N + j].abs() - ego[6].hypot(ego[7]);
+        let want = batch.rewards[s] - share + batch.discount[s] * q1[s].min(acts.out()[s]);
+        assert!(
+            (t.ws.y[s] - want).abs() < 1e-5,
+            "row {s}: {} vs {want}",
+            t.ws.y[s]
+        );
+    }
+    // Off: no row drops an agent and no draw is made (the same first update as without it).
+    let mut off = FusedTrainer::new(&cfg(), N, D).unwrap();
+    off.update(&random_batch(&mut rng, 16)).unwrap();
+    assert!(off.ws.drop[..16].iter().all(|&j| j == N));
+}
+
+#[test]
+fn critic_dropout_range_and_where_it_is_refused() {
+    let with = |p: f64| TrainConfig {
+        critic_dropout: p,
+        ..cfg()
+    };
+    for bad in [-0.1, 1.0, f64::NAN] {
+        let e = with(bad).validate().unwrap_err().to_string();
+        assert!(e.contains("critic_dropout") && e.contains("[0, 1)"), "{e}");
+    }
+    let e = TrainConfig {
+        n_step: 3,
+        ..with(0.25)
+    }
+    .validate()
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("critic_dropout") && e.contains("n_step = 1"),
+        "{e}"
+    );
+    // candle does not have it: refused by name, whichever way candle was chosen.
+    for cfg in [
+        TrainConfig {
+            backend: Backend::Candle,
+            ..with(0.25)
+        },
+        TrainConfig {
+            actor_update: ActorUpdate::Pg,
+            credit: Credit::COMA,
+            ..with(0.25)
+        },
+    ] {
+        let e = Trainer::new(&cfg, N, D, Device::Cpu)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("critic_dropout") && e.contains("fused"), "{e}");
+    }
+    let pg = TrainConfig {
+        actor_update: ActorUpdate::Pg,
+        ..with(0.25)
+    };
+    assert_eq!(
+        Trainer::new(&pg, N, D, Device::Cpu).unwrap().backend(),
+        Backend::Fused
+    );
+    let e = FusedTrainer::new(&with(0.25), N, 5)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("ego block"), "{e}");
+}
+
+#[test]
 fn checkpoints_load_across_backends() {
     let cfg = cfg();
     let mut rng = StdRng::seed_from_u64(6);
@@ -344,7 +478,20 @@ fn the_backend_is_chosen_by_the_config() {
         actor_update: ActorUpdate::Pg,
         ..cfg()
     };
-    assert_eq!(pick(pg.clone()).unwrap(), Backend::Candle);
+    assert_eq!(
+        pick(pg.clone()).unwrap(),
+        Backend::Fused,
+        "pg with maca credit"
+    );
+    let pg = TrainConfig {
+        credit: Credit::COMA,
+        ..pg
+    };
+    assert_eq!(
+        pick(pg.clone()).unwrap(),
+        Backend::Candle,
+        "pg with coma credit"
+    );
     let paper = TrainConfig {
         critic_arch: maca_policy::CriticArch::Paper,
         ..cfg()
