@@ -56,7 +56,15 @@ impl FusedTrainer {
         }
         self.mu_gradient(batch, rows);
         let share = self.search(batch);
-        let (n, ws, an) = (self.n, &mut self.ws, &self.actor_net);
+        self.actor_backward(batch);
+        Ok((actor_l, saturated, share))
+    }
+
+    /// The actor's gradient into `ws.g_actor` from the loss's gradient to every greedy action
+    /// `mu(o_{s,i})` in `ws.dmu`, taken back through the tanh at `ws.act` and the actor pass
+    /// of [`FusedTrainer::greedy_actions`].
+    pub(super) fn actor_backward(&mut self, batch: &Batch) {
+        let (b, n, ws, an) = (batch.b, self.n, &mut self.ws, &self.actor_net);
         let (mu, dmu) = (&ws.act[..b * n], &mut ws.dmu[..b * n]);
         tanh_backward(dmu, mu);
         let len = an.len();
@@ -69,7 +77,6 @@ impl FusedTrainer {
             &mut ws.g_actor[..len],
             &mut ws.deltas,
         );
-        Ok((actor_l, saturated, share))
     }
 
     /// `mu(o)` for every (sample, agent) into `ws.act`, the critic's first layer at the

@@ -9,7 +9,7 @@
 //! rows per agent slot plus a few vector additions, and then the two dense layers above.
 
 use maca_policy::Credit;
-use maca_policy::fused::{Activations, tanh_backward};
+use maca_policy::fused::Activations;
 
 use super::{FusedTrainer, grow, noise};
 use crate::error::LearnerError;
@@ -196,17 +196,7 @@ impl FusedTrainer {
                 dmu[s * n + i] += (scale * f64::from(a[i]) * f64::from(e[i])) as f32;
             }
         }
-        tanh_backward(dmu, &ws.act[..b * n]);
-        let len = self.actor_net.len();
-        grow(&mut ws.g_actor, len);
-        self.actor_net.backward(
-            &self.actor,
-            &batch.obs,
-            &ws.actor,
-            dmu,
-            &mut ws.g_actor[..len],
-            &mut ws.deltas,
-        );
+        self.actor_backward(batch);
         Ok((loss, saturated))
     }
 }
