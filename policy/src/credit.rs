@@ -399,24 +399,27 @@ mod tests {
         );
     }
 
-    #[test]
-    fn coma_baseline_is_the_sample_mean() {
+    /// COMA's baselines with agent i's samples around `centre` (`[2, 3]`, as the actions of
+    /// [`obs_and_actions`]) against the mean by hand, on Q = sum_j a_j^2 (nonlinear in the
+    /// replaced action): agent i's samples are `centre_i + noise`, the others keep their taken
+    /// actions.
+    fn coma_baseline_is_the_sample_mean_around(centre: &Tensor) {
         let (obs, a) = obs_and_actions();
-        // Q = sum_j a_j^2 (nonlinear in the replaced action).
         let sq = |_o: &Tensor, _p: &Tensor, a: &Tensor, _q: &Tensor| a.sqr()?.sum(1);
         let noise_v: Vec<f32> = (0..3 * 4 * 2).map(|k| (k as f32 - 11.0) * 0.05).collect();
         let noise = Tensor::from_vec(noise_v.clone(), (3, 4, 2), &Device::Cpu).unwrap();
-        let base: Vec<Vec<f32>> = coma_baseline(&sq, &obs, &a, &a, &noise)
+        let base: Vec<Vec<f32>> = coma_baseline(&sq, &obs, &a, centre, &noise)
             .unwrap()
             .to_vec2()
             .unwrap();
-        let av: Vec<Vec<f32>> = a.to_vec2().unwrap();
+        let (av, cv): (Vec<Vec<f32>>, Vec<Vec<f32>>) =
+            (a.to_vec2().unwrap(), centre.to_vec2().unwrap());
         for b in 0..2 {
             let total: f32 = av[b].iter().map(|x| x * x).sum();
             for i in 0..3 {
                 let mean = (0..4)
                     .map(|k| {
-                        let r = (av[b][i] + noise_v[(i * 4 + k) * 2 + b]).clamp(-1.0, 1.0);
+                        let r = (cv[b][i] + noise_v[(i * 4 + k) * 2 + b]).clamp(-1.0, 1.0);
                         total - av[b][i] * av[b][i] + r * r
                     })
                     .sum::<f32>()
@@ -431,34 +434,20 @@ mod tests {
     }
 
     #[test]
+    fn coma_baseline_is_the_sample_mean() {
+        let (_, a) = obs_and_actions();
+        coma_baseline_is_the_sample_mean_around(&a);
+    }
+
+    #[test]
     fn coma_centred_on_the_policy_mean_samples_around_it() {
-        // Q = sum_j a_j^2. Centred on mu, agent i's samples are mu_i + noise, the others keep
-        // their taken actions; through `advantages`, the policy-mean centre is used only when
-        // the method asks for it.
+        // Centred on mu; through `advantages`, the policy-mean centre is used only when the
+        // method asks for it.
         let (obs, a) = obs_and_actions();
         let mu = (a.clone() * 0.5).unwrap();
+        coma_baseline_is_the_sample_mean_around(&mu);
         let sq = |_o: &Tensor, _p: &Tensor, a: &Tensor, _q: &Tensor| a.sqr()?.sum(1);
-        let noise_v: Vec<f32> = (0..3 * 4 * 2).map(|k| (k as f32 - 11.0) * 0.05).collect();
-        let noise = Tensor::from_vec(noise_v.clone(), (3, 4, 2), &Device::Cpu).unwrap();
-        let base: Vec<Vec<f32>> = coma_baseline(&sq, &obs, &a, &mu, &noise)
-            .unwrap()
-            .to_vec2()
-            .unwrap();
-        let (av, mv): (Vec<Vec<f32>>, Vec<Vec<f32>>) =
-            (a.to_vec2().unwrap(), mu.to_vec2().unwrap());
-        for b in 0..2 {
-            let total: f32 = av[b].iter().map(|x| x * x).sum();
-            for i in 0..3 {
-                let mean = (0..4)
-                    .map(|k| {
-                        let r = (mv[b][i] + noise_v[(i * 4 + k) * 2 + b]).clamp(-1.0, 1.0);
-                        total - av[b][i] * av[b][i] + r * r
-                    })
-                    .sum::<f32>()
-                    / 4.0;
-                assert!((base[b][i] - mean).abs() < 1e-5, "b {b} i {i}");
-            }
-        }
+        let av: Vec<Vec<f32>> = a.to_vec2().unwrap();
         // Sigma tiny: the taken-action baseline is Q(s, a) (advantage ~0), the policy-mean
         // one is Q with a_i replaced by mu_i (advantage a_i^2 - mu_i^2 = 0.75 a_i^2).
         let adv = |centre| {

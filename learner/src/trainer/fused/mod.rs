@@ -470,10 +470,9 @@ impl FusedTrainer {
             *y = r + w * *y;
         }
         for (s, (&j, y)) in ws.drop[..b].iter().zip(y.iter_mut()).enumerate() {
-            let ego = batch
-                .next_obs
-                .get((s * n + j) * d..(s * n + j) * d + EGO_DIM);
-            if let (true, Some(Ok(ego))) = (j < n, ego.map(<&[f32; EGO_DIM]>::try_from)) {
+            // `check` sized next_obs to b n d, and d >= EGO_DIM (`new`).
+            let ego = (j < n).then(|| batch.next_obs[(s * n + j) * d..].first_chunk::<EGO_DIM>());
+            if let Some(Some(ego)) = ego {
                 *y -= scale * reward_share(ego, batch.actions[s * n + j]);
             }
         }

@@ -11,7 +11,7 @@
 use maca_policy::Credit;
 use maca_policy::fused::Activations;
 
-use super::{FusedTrainer, grow, noise};
+use super::{FusedTrainer, grow, noise, remove_slot};
 use crate::error::LearnerError;
 use crate::replay::Batch;
 
@@ -96,9 +96,7 @@ impl FusedTrainer {
                 grow(&mut pg.x_absent, b * width);
                 pg.x_absent[..b * width].copy_from_slice(&ws.x[..b * width]);
                 for row in pg.x_absent.chunks_exact_mut(width).take(b) {
-                    row[i * (d + 1)..(i + 1) * (d + 1)].fill(0.0);
-                    let a0 = n * (d + 1) + 2 * i;
-                    row[a0..a0 + 2].fill(0.0);
+                    remove_slot(row, n, d, i);
                 }
                 self.critic_net
                     .pre_hidden1(&self.critic, &pg.x_absent, b, &mut pg.absent);
