@@ -61,6 +61,11 @@ pub struct Losses {
     /// `actor_search`: fraction of the (sample, agent) rows of the last actor step where a
     /// searched action beat `mu(o_i)` under the first critic (0 when the search is off).
     pub search_share: f32,
+    /// `pg`: the standard deviation of the advantages of the last actor step, after centring
+    /// per state (`pg_centre`) and before the batch normalisation: how noisy the credit
+    /// signal is (lower is better at the same learning signal). 0 for `dpg`, and on the
+    /// candle backend (not measured there).
+    pub adv_std: f32,
 }
 
 /// Prefixes of the optimisers' state in a checkpoint buffer.

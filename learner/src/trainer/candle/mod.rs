@@ -291,6 +291,7 @@ impl CandleTrainer {
             actor_grad_norm,
             saturated,
             search_share: 0.0,
+            adv_std: 0.0,
         })
     }
 

@@ -13,18 +13,21 @@ use crate::replay::Batch;
 impl FusedTrainer {
     /// The deterministic actor step on the gradient of [`FusedTrainer::actor_gradient`].
     pub(super) fn actor_step(&mut self, batch: &Batch) -> Result<(), LearnerError> {
-        let (actor_l, saturated, share) = match self.cfg.actor_update {
-            ActorUpdate::Dpg => self.actor_gradient(batch)?,
+        let (actor_l, saturated, share, adv_std) = match self.cfg.actor_update {
+            ActorUpdate::Dpg => {
+                let (loss, saturated, share) = self.actor_gradient(batch)?;
+                (loss, saturated, share, 0.0)
+            }
             ActorUpdate::Pg => {
-                let (loss, saturated) = self.pg_gradient(batch)?;
-                (loss, saturated, 0.0)
+                let (loss, saturated, adv_std) = self.pg_gradient(batch)?;
+                (loss, saturated, 0.0, adv_std)
             }
         };
         let (len, clip) = (self.actor_net.len(), self.grad_clip());
         let norm =
             self.opt_actor
                 .step(&mut [&mut self.actor], &[&self.ws.g_actor[..len]], clip) as f32;
-        self.last_actor = (actor_l, norm, saturated, share);
+        self.last_actor = (actor_l, norm, saturated, share, adv_std);
         Ok(())
     }
 

@@ -54,7 +54,7 @@ pub struct FusedTrainer {
     opt_critic: FlatAdam,
     rng: StdRng,
     updates: u64,
-    last_actor: (f32, f32, f32, f32),
+    last_actor: (f32, f32, f32, f32, f32),
     ws: Workspace,
     pg: pg::PgWorkspace,
 }
@@ -213,7 +213,7 @@ impl FusedTrainer {
             opt_critic,
             rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
             updates: 0,
-            last_actor: (0.0, 0.0, 0.0, 0.0),
+            last_actor: (0.0, 0.0, 0.0, 0.0, 0.0),
             ws: Workspace::default(),
             pg: pg::PgWorkspace::default(),
         })
@@ -395,7 +395,7 @@ impl FusedTrainer {
             soft_update(&mut self.target_actor, &self.actor, tau);
         }
         self.updates += 1;
-        let (actor, actor_grad_norm, saturated, search_share) = self.last_actor;
+        let (actor, actor_grad_norm, saturated, search_share, adv_std) = self.last_actor;
         Ok(Losses {
             critic: critic.loss,
             actor,
@@ -405,6 +405,7 @@ impl FusedTrainer {
             actor_grad_norm,
             saturated,
             search_share,
+            adv_std,
         })
     }
 

@@ -41,7 +41,7 @@ impl FusedTrainer {
     /// actions, detached, centred per state with `pg_centre`, normalised over the batch with
     /// `pg_normalize`) and its gradient into `ws.g_actor`; returns the loss and the fraction of
     /// saturated greedy actions.
-    pub(super) fn pg_gradient(&mut self, batch: &Batch) -> Result<(f32, f32), LearnerError> {
+    pub(super) fn pg_gradient(&mut self, batch: &Batch) -> Result<(f32, f32, f32), LearnerError> {
         let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
         let (k, sigma) = (self.cfg.pg_samples, self.cfg.pg_sigma);
         let maca = match self.cfg.credit {
@@ -154,15 +154,16 @@ impl FusedTrainer {
                 }
             }
         }
+        let len = adv.len() as f64;
+        let mean = adv.iter().map(|a| f64::from(*a)).sum::<f64>() / len;
+        let var = adv
+            .iter()
+            .map(|a| (f64::from(*a) - mean).powi(2))
+            .sum::<f64>()
+            / len;
+        let adv_std = var.sqrt() as f32;
         if self.cfg.pg_normalize {
-            let len = adv.len() as f64;
-            let mean = adv.iter().map(|a| f64::from(*a)).sum::<f64>() / len;
-            let var = adv
-                .iter()
-                .map(|a| (f64::from(*a) - mean).powi(2))
-                .sum::<f64>()
-                / len;
-            let std = var.sqrt() as f32 + 1e-6;
+            let std = adv_std + 1e-6;
             for a in adv.iter_mut() {
                 *a = (*a - mean as f32) / std;
             }
@@ -195,6 +196,6 @@ impl FusedTrainer {
             }
         }
         self.actor_backward(batch);
-        Ok((loss, saturated))
+        Ok((loss, saturated, adv_std))
     }
 }

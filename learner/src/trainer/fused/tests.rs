@@ -251,6 +251,50 @@ fn twenty_pg_updates_match_candle_for_maca_and_none() {
 }
 
 #[test]
+fn pg_reports_the_spread_its_normalisation_divides_by() {
+    // Centred per state, the advantages have mean 0 over the batch, so normalising them only
+    // divides by their standard deviation (plus the 1e-6 that guards a zero spread): the
+    // normalised run's actor gradient times that is the unnormalised run's gradient (same
+    // seeds, same batch).
+    for credit in [Credit::Maca, Credit::None] {
+        let run = |normalize: bool| {
+            let c = TrainConfig {
+                actor_update: ActorUpdate::Pg,
+                credit,
+                pg_normalize: normalize,
+                actor_every: 1,
+                ..cfg()
+            };
+            let mut t = FusedTrainer::new(&c, N, D).unwrap();
+            let batch = random_batch(&mut StdRng::seed_from_u64(5), c.batch);
+            let l = t.update(&batch).unwrap();
+            (t.ws.g_actor[..t.actor_net.len()].to_vec(), l.adv_std)
+        };
+        let ((g_norm, s_norm), (g_raw, s_raw)) = (run(true), run(false));
+        assert!(s_norm > 0.0 && s_norm == s_raw, "{s_norm} {s_raw}");
+        let scale = g_raw.iter().map(|g| g.abs()).fold(0.0f32, f32::max);
+        for (n, r) in g_norm.iter().zip(&g_raw) {
+            assert!(
+                (n * (s_norm + 1e-6) - r).abs() <= 1e-4 * scale,
+                "{n} x {s_norm} vs {r}"
+            );
+        }
+    }
+    // dpg has no advantages.
+    let mut t = FusedTrainer::new(
+        &TrainConfig {
+            actor_every: 1,
+            ..cfg()
+        },
+        N,
+        D,
+    )
+    .unwrap();
+    let batch = random_batch(&mut StdRng::seed_from_u64(5), cfg().batch);
+    assert_eq!(t.update(&batch).unwrap().adv_std, 0.0);
+}
+
+#[test]
 fn critic_dropout_removes_a_slot_and_its_reward_share() {
     // Every row drops an agent (0.99 of 16 rounds to 16). After the first update (no actor
     // step yet), ws.act holds the target actions: rebuild each row's target by hand.
