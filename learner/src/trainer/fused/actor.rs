@@ -9,6 +9,7 @@ use super::{FusedTrainer, grow};
 use crate::config::{ActorUpdate, DpgOthers};
 use crate::error::LearnerError;
 use crate::replay::Batch;
+use crate::trainer::Losses;
 
 impl FusedTrainer {
     /// The deterministic actor step on the gradient of [`FusedTrainer::actor_gradient`].
@@ -27,7 +28,14 @@ impl FusedTrainer {
         let norm =
             self.opt_actor
                 .step(&mut [&mut self.actor], &[&self.ws.g_actor[..len]], clip) as f32;
-        self.last_actor = (actor_l, norm, saturated, share, adv_std);
+        self.last_actor = Losses {
+            actor: actor_l,
+            actor_grad_norm: norm,
+            saturated,
+            search_share: share,
+            adv_std,
+            ..Losses::default()
+        };
         Ok(())
     }
 

@@ -54,7 +54,9 @@ pub struct FusedTrainer {
     opt_critic: FlatAdam,
     rng: StdRng,
     updates: u64,
-    last_actor: (f32, f32, f32, f32, f32),
+    /// The actor step's fields of [`Losses`] (loss, gradient norm, saturation, search share,
+    /// advantage spread) from the last update that had one; the critic's fields unused.
+    last_actor: Losses,
     ws: Workspace,
     pg: pg::PgWorkspace,
 }
@@ -213,7 +215,7 @@ impl FusedTrainer {
             opt_critic,
             rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
             updates: 0,
-            last_actor: (0.0, 0.0, 0.0, 0.0, 0.0),
+            last_actor: Losses::default(),
             ws: Workspace::default(),
             pg: pg::PgWorkspace::default(),
         })
@@ -395,17 +397,12 @@ impl FusedTrainer {
             soft_update(&mut self.target_actor, &self.actor, tau);
         }
         self.updates += 1;
-        let (actor, actor_grad_norm, saturated, search_share, adv_std) = self.last_actor;
         Ok(Losses {
             critic: critic.loss,
-            actor,
             q_mean: critic.q_mean,
             td_abs: critic.td_abs,
             critic_grad_norm: critic.grad_norm,
-            actor_grad_norm,
-            saturated,
-            search_share,
-            adv_std,
+            ..self.last_actor
         })
     }
 

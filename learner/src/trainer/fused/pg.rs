@@ -39,8 +39,8 @@ impl FusedTrainer {
     /// The `pg` actor loss `-mean_{k,s} sum_i log pi(a^k_i | o_i) A^k_i` at `pg_samples` joint
     /// actions `a^k = mu(o) + pg_sigma eps` per replayed state (the advantages at the clipped
     /// actions, detached, centred per state with `pg_centre`, normalised over the batch with
-    /// `pg_normalize`) and its gradient into `ws.g_actor`; returns the loss and the fraction of
-    /// saturated greedy actions.
+    /// `pg_normalize`) and its gradient into `ws.g_actor`; returns the loss, the fraction of
+    /// saturated greedy actions and the advantages' standard deviation before normalisation.
     pub(super) fn pg_gradient(&mut self, batch: &Batch) -> Result<(f32, f32, f32), LearnerError> {
         let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
         let (k, sigma) = (self.cfg.pg_samples, self.cfg.pg_sigma);
