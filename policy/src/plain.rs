@@ -2,8 +2,18 @@
 //!
 //! This is the per-UAV decision path (the paper's onboard response time): a single
 //! observation through candle costs tens of microseconds of dispatch overhead, while this
-//! forward is a few microseconds. The dot products run over eight independent accumulators so
-//! the compiler vectorises them.
+//! forward is a few microseconds.
+//!
+//! The hidden layers run as `h += x_j * W[:, j]` over the inputs `j` in order, with the
+//! weights also kept transposed (`[in][out]`, contiguous outputs) so that a block of 64 outputs
+//! stays in vector registers while the inputs stream past: every output is then a plain
+//! sequential sum, which the compiler vectorises across outputs without reordering any
+//! addition. A row-by-row dot product needs its own reordering (several partial sums) to
+//! vectorise and is bound by the latency of its few accumulators; this form measured about
+//! twice as fast (BENCHMARKS.md "Decision latency"). Because each output's sum has one fixed
+//! order, the result is the same bit for bit whatever the block width or instruction set: the
+//! AVX build chosen at run time (8 lanes) and the portable one (4 lanes of SSE2, or scalar)
+//! give identical actions, and no multiply-add is fused (Rust never contracts `a * b + c`).
 
 use candle_core::Tensor;
 
@@ -11,7 +21,8 @@ use crate::error::PolicyError;
 use crate::fused::io::StateTensor;
 use crate::nets::NetConfig;
 
-/// Actor weights in row-major `[out][in]` order, as candle's `Linear` stores them.
+/// Actor weights in row-major `[out][in]` order, as candle's `Linear` stores them, plus the
+/// hidden layers' transposes the forward reads.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlainActor {
     obs_dim: usize,
@@ -22,6 +33,10 @@ pub struct PlainActor {
     b2: Vec<f32>,
     w3: Vec<f32>,
     b3: f32,
+    /// `w1` as `[obs_dim][hidden]`.
+    w1t: Vec<f32>,
+    /// `w2` as `[hidden][hidden]` (input-major).
+    w2t: Vec<f32>,
 }
 
 /// Scratch buffers for [`PlainActor::forward`].
@@ -31,6 +46,8 @@ pub struct Scratch {
     h2: Vec<f32>,
 }
 
+/// The output layer's dot product over eight partial sums (one output: nothing to vectorise
+/// across).
 #[inline]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
@@ -48,14 +65,86 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
-fn dense_relu(w: &[f32], b: &[f32], x: &[f32], out: &mut Vec<f32>) {
+/// `[rows][cols]` row-major to `[cols][rows]`.
+fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0; w.len()];
+    for (r, row) in w.chunks_exact(cols).enumerate().take(rows) {
+        for (c, &v) in row.iter().enumerate() {
+            t[c * rows + r] = v;
+        }
+    }
+    t
+}
+
+/// Outputs kept in registers per pass: 8 AVX registers of 8 lanes (16 of SSE2's 4 would spill,
+/// and the sums would not change: see the module doc).
+const BLOCK: usize = 64;
+
+/// `out[o] = relu(sum_j x[j] * wt[j][o] + b[o])`, the sum taken over `j` in order, for
+/// `wt` of `[x.len()][b.len()]`; `out` is resized to `b.len()`.
+#[inline(always)]
+fn dense_relu_t_body(wt: &[f32], b: &[f32], x: &[f32], out: &mut Vec<f32>) {
+    let n_out = b.len();
     out.clear();
-    let n_in = x.len();
-    out.extend(
-        b.iter()
-            .zip(w.chunks_exact(n_in))
-            .map(|(bias, row)| (dot(row, x) + bias).max(0.0)),
-    );
+    out.resize(n_out, 0.0);
+    let rows = wt.chunks_exact(n_out).take(x.len());
+    let full = n_out - n_out % BLOCK;
+    for start in (0..full).step_by(BLOCK) {
+        let mut acc = [0.0f32; BLOCK];
+        for (row, &xj) in rows.clone().zip(x) {
+            if let Some(w) = row[start..].first_chunk::<BLOCK>() {
+                for (a, &wv) in acc.iter_mut().zip(w) {
+                    *a += xj * wv;
+                }
+            }
+        }
+        for ((o, a), bias) in out[start..start + BLOCK]
+            .iter_mut()
+            .zip(acc)
+            .zip(&b[start..start + BLOCK])
+        {
+            *o = (a + bias).max(0.0);
+        }
+    }
+    // The last n_out % BLOCK outputs: the same sums, in the same order, one row slice at a time.
+    if full < n_out {
+        let tail = &mut out[full..];
+        for (row, &xj) in rows.zip(x) {
+            for (a, &wv) in tail.iter_mut().zip(&row[full..]) {
+                *a += xj * wv;
+            }
+        }
+        for (o, bias) in tail.iter_mut().zip(&b[full..]) {
+            *o = (*o + bias).max(0.0);
+        }
+    }
+}
+
+/// [`dense_relu_t_body`] compiled for 8-lane AVX (plain multiplies and adds: the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn dense_relu_t_avx(wt: &[f32], b: &[f32], x: &[f32], out: &mut Vec<f32>) {
+    dense_relu_t_body(wt, b, x, out)
+}
+
+/// [`dense_relu_t_body`] for the build's baseline instruction set.
+fn dense_relu_t_portable(wt: &[f32], b: &[f32], x: &[f32], out: &mut Vec<f32>) {
+    dense_relu_t_body(wt, b, x, out)
+}
+
+/// One hidden layer with the widest instruction set this CPU has.
+fn dense_relu_t(wt: &[f32], b: &[f32], x: &[f32], out: &mut Vec<f32>) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        #[allow(unsafe_code)]
+        // SAFETY: the only requirement of a `target_feature` function is that the CPU has
+        // the feature, checked just above; the function itself is safe code.
+        unsafe {
+            dense_relu_t_avx(wt, b, x, out)
+        };
+        return;
+    }
+    dense_relu_t_portable(wt, b, x, out)
 }
 
 impl PlainActor {
@@ -83,16 +172,44 @@ impl PlainActor {
             Ok(v)
         };
         let (d, h) = (cfg.obs_dim, cfg.actor_hidden);
-        Ok(Self {
-            obs_dim: d,
-            hidden: h,
-            w1: fetch("l1.weight", h * d)?,
-            b1: fetch("l1.bias", h)?,
-            w2: fetch("l2.weight", h * h)?,
-            b2: fetch("l2.bias", h)?,
-            w3: fetch("out.weight", h)?,
-            b3: fetch("out.bias", 1)?[0],
-        })
+        Ok(Self::assemble(
+            d,
+            h,
+            fetch("l1.weight", h * d)?,
+            fetch("l1.bias", h)?,
+            fetch("l2.weight", h * h)?,
+            fetch("l2.bias", h)?,
+            fetch("out.weight", h)?,
+            fetch("out.bias", 1)?[0],
+        ))
+    }
+
+    /// The actor from its row-major parts (sizes already checked), with the transposes built.
+    #[allow(clippy::too_many_arguments)]
+    fn assemble(
+        obs_dim: usize,
+        hidden: usize,
+        w1: Vec<f32>,
+        b1: Vec<f32>,
+        w2: Vec<f32>,
+        b2: Vec<f32>,
+        w3: Vec<f32>,
+        b3: f32,
+    ) -> Self {
+        let w1t = transpose(&w1, hidden, obs_dim);
+        let w2t = transpose(&w2, hidden, hidden);
+        Self {
+            obs_dim,
+            hidden,
+            w1,
+            b1,
+            w2,
+            b2,
+            w3,
+            b3,
+            w1t,
+            w2t,
+        }
     }
 
     /// Observation dimension.
@@ -103,8 +220,8 @@ impl PlainActor {
     /// Mean action `tanh(...)` for one observation of length `obs_dim`.
     pub fn forward(&self, obs: &[f32], scratch: &mut Scratch) -> f32 {
         debug_assert_eq!(obs.len(), self.obs_dim);
-        dense_relu(&self.w1, &self.b1, obs, &mut scratch.h1);
-        dense_relu(&self.w2, &self.b2, &scratch.h1, &mut scratch.h2);
+        dense_relu_t(&self.w1t, &self.b1, obs, &mut scratch.h1);
+        dense_relu_t(&self.w2t, &self.b2, &scratch.h1, &mut scratch.h2);
         (dot(&self.w3, &scratch.h2) + self.b3).tanh()
     }
 
@@ -241,16 +358,16 @@ impl PlainActor {
                 Err(PolicyError::Weights("actor values are not finite".into()))
             }
         };
-        Ok(Self {
-            obs_dim: d,
-            hidden: h,
-            w1: part(sizes[0])?,
-            b1: part(sizes[1])?,
-            w2: part(sizes[2])?,
-            b2: part(sizes[3])?,
-            w3: part(sizes[4])?,
-            b3: part(1)?[0],
-        })
+        Ok(Self::assemble(
+            d,
+            h,
+            part(sizes[0])?,
+            part(sizes[1])?,
+            part(sizes[2])?,
+            part(sizes[3])?,
+            part(sizes[4])?,
+            part(1)?[0],
+        ))
     }
 
     /// Moves every weight a fraction `alpha` of the way towards `other`'s:
@@ -280,6 +397,10 @@ impl PlainActor {
         mix(&mut self.b2, &other.b2);
         mix(&mut self.w3, &other.w3);
         mix(std::slice::from_mut(&mut self.b3), &[other.b3]);
+        // The same element-wise blend on the transposes gives exactly the transposes of the
+        // blended weights.
+        mix(&mut self.w1t, &other.w1t);
+        mix(&mut self.w2t, &other.w2t);
         Ok(())
     }
 }
@@ -327,15 +448,105 @@ mod tests {
     use super::*;
 
     fn filled(obs_dim: usize, hidden: usize, x: f32) -> PlainActor {
-        PlainActor {
+        PlainActor::assemble(
             obs_dim,
             hidden,
-            w1: vec![x; hidden * obs_dim],
-            b1: vec![x; hidden],
-            w2: vec![x; hidden * hidden],
-            b2: vec![x; hidden],
-            w3: vec![x; hidden],
-            b3: x,
+            vec![x; hidden * obs_dim],
+            vec![x; hidden],
+            vec![x; hidden * hidden],
+            vec![x; hidden],
+            vec![x; hidden],
+            x,
+        )
+    }
+
+    impl PlainActor {
+        /// The same weights with the transposes rebuilt (after a test edits `w1` or `w2`).
+        fn rebuilt(self) -> Self {
+            Self::assemble(
+                self.obs_dim,
+                self.hidden,
+                self.w1,
+                self.b1,
+                self.w2,
+                self.b2,
+                self.w3,
+                self.b3,
+            )
+        }
+    }
+
+    /// Every output of a hidden layer as the plain sequential sum over the inputs, from the
+    /// row-major weights: what the transposed kernel must reproduce bit for bit.
+    fn naive_forward(a: &PlainActor, obs: &[f32]) -> f32 {
+        let layer = |w: &[f32], b: &[f32], x: &[f32]| -> Vec<f32> {
+            w.chunks_exact(x.len())
+                .zip(b)
+                .map(|(row, bias)| {
+                    let mut s = 0.0f32;
+                    for (wv, xv) in row.iter().zip(x) {
+                        s += wv * xv;
+                    }
+                    (s + bias).max(0.0)
+                })
+                .collect()
+        };
+        let h1 = layer(&a.w1, &a.b1, obs);
+        let h2 = layer(&a.w2, &a.b2, &h1);
+        (dot(&a.w3, &h2) + a.b3).tanh()
+    }
+
+    fn pseudo_random(obs_dim: usize, hidden: usize, seed: u32) -> PlainActor {
+        let mut s = seed.wrapping_mul(2_654_435_761) | 1;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        let n = hidden * obs_dim + 2 * hidden + hidden * hidden + hidden + 1;
+        let v: Vec<f32> = (0..n).map(|_| next() * 0.3).collect();
+        PlainActor::from_flat(obs_dim, hidden, &v).unwrap()
+    }
+
+    #[test]
+    fn a_hand_computed_forward() {
+        // obs_dim 2, hidden 2. l1: rows [1, -1], [0.5, 2], biases 0, -1; x = (3, 1):
+        // h1 = relu(3 - 1, 1.5 + 2 - 1) = (2, 2.5). l2: rows [1, 1], [-1, 0], biases 0.5, 0:
+        // h2 = relu(4.5 + 0.5, -2) = (5, 0). out: [0.1, 7], bias -0.2: tanh(0.5 - 0.2).
+        let a = PlainActor::from_flat(
+            2,
+            2,
+            &[
+                1.0, -1.0, 0.5, 2.0, 0.0, -1.0, 1.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.1, 7.0, -0.2,
+            ],
+        )
+        .unwrap();
+        let y = a.forward(&[3.0, 1.0], &mut Scratch::default());
+        assert!((y - 0.3f32.tanh()).abs() < 1e-6, "{y}");
+    }
+
+    #[test]
+    fn the_transposed_kernel_is_the_sequential_sum_bit_for_bit() {
+        // 256 (whole blocks), 70 (a block and a tail), 5 (only a tail), with the
+        // instruction set this CPU dispatches to and with the portable build.
+        for (d, h) in [(39, 256), (56, 70), (3, 5)] {
+            let a = pseudo_random(d, h, (d * h) as u32);
+            let mut scratch = Scratch::default();
+            for k in 0..20 {
+                let obs: Vec<f32> = (0..d)
+                    .map(|j| ((j * 7 + k * 13) % 23) as f32 * 0.37 - 4.0)
+                    .collect();
+                let want = naive_forward(&a, &obs);
+                let got = a.forward(&obs, &mut scratch);
+                assert_eq!(got.to_bits(), want.to_bits(), "d {d} h {h} obs {k}");
+                let mut h1 = Vec::new();
+                dense_relu_t_portable(&a.w1t, &a.b1, &obs, &mut h1);
+                assert_eq!(
+                    h1, scratch.h1,
+                    "portable and dispatched layer 1, d {d} h {h}"
+                );
+            }
         }
     }
 
@@ -349,6 +560,10 @@ mod tests {
         assert_eq!(avg, filled(3, 2, -2.0), "alpha = 1 copies");
         avg.blend_towards(&filled(3, 2, 7.0), 0.0).unwrap();
         assert_eq!(avg, filled(3, 2, -2.0), "alpha = 0 keeps");
+        // Uneven weights: the blended transposes are the transposes of the blended weights.
+        let mut avg = pseudo_random(3, 70, 1);
+        avg.blend_towards(&pseudo_random(3, 70, 2), 0.3).unwrap();
+        assert_eq!(avg.clone().rebuilt(), avg);
     }
 
     #[test]
@@ -366,6 +581,7 @@ mod tests {
         let mut a = filled(3, 2, 0.25);
         a.w2[3] = -9.5;
         a.b3 = 4.0;
+        let a = a.rebuilt();
         assert_eq!(a.value_count(), 17);
         let mut bytes = vec![0u8; 68];
         a.write_le_f32(&mut bytes).unwrap();
@@ -406,6 +622,7 @@ mod tests {
             *w = k as f32 * 0.5 - 1.0;
         }
         a.b3 = -0.75;
+        let a = a.rebuilt();
         let bytes = a.to_safetensors(Default::default()).unwrap();
         let cfg = NetConfig {
             actor_hidden: 2,
