@@ -162,6 +162,14 @@ pub struct TrainConfig {
     /// replay. The episode's end is kept as it was (a collision of the removed agent still
     /// ends it). Fused backend only; needs `n_step = 1`.
     pub critic_dropout: f64,
+    /// Share of each batch (0 = none, the textbook uniform replay; below 1) drawn from the
+    /// last `collision_focus_steps` transitions of episodes that ended in a collision
+    /// (`crate::replay`, module docs). At 4U2O the failures that decide a run are a few
+    /// steps of one episode in six (docs/training.md "Where a policy fails"); uniform replay
+    /// shows them rarely.
+    pub collision_focus: f64,
+    /// Transitions before and including a collision that the focus keeps (1..=100).
+    pub collision_focus_steps: usize,
     /// The implementation of the updates: `auto` (fused where supported), `fused` or
     /// `candle`.
     pub backend: Backend,
@@ -191,11 +199,7 @@ impl Default for TrainConfig {
             // (to 29 % once) and, with the large ring, settled on lower returns (+118-125):
             // the exploration noise inside the window makes the targets pessimistic.
             n_step: 1,
-            limiter: LimiterConfig {
-                samples_per_insert: 8.0,
-                min_size: 2_000,
-                error_buffer: 4096.0,
-            },
+            limiter: LimiterConfig::default(),
             pg_sigma: 0.1,
             explore: ExploreConfig::default(),
             // BENCHMARKS.md, "Training quality": EAS filtering the executed actions during
@@ -226,6 +230,8 @@ impl Default for TrainConfig {
             lr_anneal_to: 1.0,
             critic_dropout: 0.0,
             actor_average: 0,
+            collision_focus: 0.0,
+            collision_focus_steps: 8,
             backend: Backend::Auto,
         }
     }
@@ -480,6 +486,22 @@ impl TrainConfig {
                 ),
             );
         }
+        if !(self.collision_focus.is_finite() && (0.0..1.0).contains(&self.collision_focus)) {
+            return bad(
+                "collision_focus",
+                format!(
+                    "must be in [0, 1) (the share of a batch drawn from the transitions before \
+                     collisions), got {}",
+                    self.collision_focus
+                ),
+            );
+        }
+        if !(1..=100).contains(&self.collision_focus_steps) {
+            return bad(
+                "collision_focus_steps",
+                format!("must be in 1..=100, got {}", self.collision_focus_steps),
+            );
+        }
         if self.actor_search == 1 || self.actor_search > 33 {
             return bad(
                 "actor_search",
@@ -595,6 +617,36 @@ mod tests {
         let json = serde_json::to_string(&cfg).unwrap_or_default();
         let acting: Result<ActingConfig, _> = serde_json::from_str(&json);
         assert_eq!(acting.ok(), Some(ActingConfig::from(&cfg)));
+    }
+
+    #[test]
+    fn the_collision_focus_must_be_a_share_and_its_steps_bounded() {
+        for bad in [-0.1, 1.0, f64::INFINITY, f64::NAN] {
+            let cfg = TrainConfig {
+                collision_focus: bad,
+                ..TrainConfig::default()
+            };
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(e.contains("collision_focus") && e.contains("[0, 1)"), "{e}");
+        }
+        for bad in [0, 101] {
+            let cfg = TrainConfig {
+                collision_focus: 0.25,
+                collision_focus_steps: bad,
+                ..TrainConfig::default()
+            };
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(
+                e.contains("collision_focus_steps") && e.contains("1..=100"),
+                "{e}"
+            );
+        }
+        let cfg = TrainConfig {
+            collision_focus: 0.25,
+            collision_focus_steps: 100,
+            ..TrainConfig::default()
+        };
+        assert!(cfg.validate().is_ok());
     }
 
     #[test]

@@ -99,6 +99,24 @@ impl LearnerCore {
         })
     }
 
+    /// Turns on the configuration's `collision_focus` (if it is above 0) for observations of
+    /// `layout`: the replay recognises a collision by the obstacle slots' presence flags.
+    pub fn set_observation_layout(&mut self, layout: &maca_sim::ObsLayout) {
+        let flags = (0..layout.k_obstacles)
+            .map(|k| layout.obstacle_offset(k))
+            .collect();
+        self.replay.set_collision_focus(
+            self.cfg.collision_focus,
+            self.cfg.collision_focus_steps,
+            flags,
+        );
+    }
+
+    /// Collisions the replay's focus recognised and transitions it tagged (0, 0 without it).
+    pub fn collision_focus_counts(&self) -> (u64, usize) {
+        self.replay.collision_focus_counts()
+    }
+
     /// Refuses, from now on, chunks with a reward or an observation outside `bounds` (those
     /// of the run's scenario, [`maca_sim::Scenario::value_bounds`]).
     pub fn set_value_bounds(&mut self, bounds: maca_sim::ValueBounds) {

@@ -20,9 +20,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Limiter settings.
+/// Limiter settings. A config's `[limiter]` table may name only the fields it changes.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct LimiterConfig {
     /// Transitions sampled per transition inserted (the replay ratio).
     pub samples_per_insert: f64,
@@ -30,6 +30,17 @@ pub struct LimiterConfig {
     pub min_size: u64,
     /// Slack of `inserts * spi - samples` around its target, in sampled transitions.
     pub error_buffer: f64,
+}
+
+impl Default for LimiterConfig {
+    /// One update of 64 per 8 environment steps (docs/training.md "Replay ratio").
+    fn default() -> Self {
+        Self {
+            samples_per_insert: 8.0,
+            min_size: 2_000,
+            error_buffer: 4096.0,
+        }
+    }
 }
 
 impl LimiterConfig {

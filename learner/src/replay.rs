@@ -10,8 +10,16 @@
 //! and the bootstrap weight `g^m (1 - terminated)`. The walk stops at the end of an episode
 //! (terminated: no bootstrap; truncated: bootstrap from the cut) and where the successor is not
 //! (yet) in the ring. With `n = 1` this is the one-step transition.
+//!
+//! Collision focus (`collision_focus`, off by default): the ring also remembers the slots of
+//! the last few transitions of every episode that ended in a collision, and a fixed share of
+//! each batch is drawn from them (the rest uniformly). The chunk carries no outcome, so a
+//! collision is recognised as an episode that terminates while some UAV senses an obstacle in
+//! its next observation: a cleared episode ends with every obstacle outside the arena, far
+//! beyond the 50 m sensing range of UAVs that fly inside it (with `share_detections` on, every
+//! termination would count).
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 
 use rand::Rng;
 
@@ -68,6 +76,26 @@ pub struct Replay {
     last_of_stream: HashMap<(u64, usize), (u32, u64)>,
     n_step: usize,
     gamma: f32,
+    focus: Option<Focus>,
+}
+
+/// What [`Replay::set_collision_focus`] keeps.
+#[derive(Debug, Clone)]
+struct Focus {
+    /// Share of each batch drawn from the tagged slots.
+    share: f64,
+    /// Transitions before (and including) a collision that are tagged.
+    steps: usize,
+    /// Offsets of the obstacle slots' presence flags in one UAV's observation.
+    flags: Vec<usize>,
+    /// Per stream: the current episode's last `steps` transitions (slot, insertion number).
+    recent: HashMap<(u64, usize), VecDeque<(u32, u64)>>,
+    /// Tagged transitions, a ring of at most the replay's capacity (slot, insertion number);
+    /// an entry whose slot was overwritten since is skipped.
+    tagged: Vec<(u32, u64)>,
+    tagged_head: usize,
+    /// Episodes that ended in a collision.
+    collisions: u64,
 }
 
 impl Replay {
@@ -94,6 +122,77 @@ impl Replay {
             last_of_stream: HashMap::new(),
             n_step: 1,
             gamma: 0.99,
+            focus: None,
+        }
+    }
+
+    /// Draws `share` (in (0, 1)) of every batch from the last `steps` transitions of episodes
+    /// that ended in a collision (module docs); `obstacle_flags` are the offsets of the
+    /// obstacle slots' presence flags in one UAV's observation
+    /// (`maca_sim::ObsLayout::obstacle_offset`). A share of 0 (or no flags) leaves sampling
+    /// uniform.
+    pub fn set_collision_focus(&mut self, share: f64, steps: usize, obstacle_flags: Vec<usize>) {
+        let flags: Vec<usize> = obstacle_flags
+            .into_iter()
+            .filter(|&f| f < self.dim)
+            .collect();
+        self.focus = (share > 0.0 && !flags.is_empty()).then(|| Focus {
+            share: share.min(1.0),
+            steps: steps.max(1),
+            flags,
+            recent: HashMap::new(),
+            tagged: Vec::new(),
+            tagged_head: 0,
+            collisions: 0,
+        });
+    }
+
+    /// Episodes recognised as ending in a collision and transitions tagged for the focus
+    /// (both 0 without it).
+    pub fn collision_focus_counts(&self) -> (u64, usize) {
+        self.focus
+            .as_ref()
+            .map_or((0, 0), |f| (f.collisions, f.tagged.len()))
+    }
+
+    /// Remembers row `k` of `c`, stored at `slot` with insertion number `seq`, for the
+    /// collision focus, and tags its episode's last transitions if it ended in a collision.
+    fn note_for_focus(&mut self, c: &TransitionChunk, k: usize, slot: u32, seq: u64) {
+        let (n, dim, cap) = (self.n, self.dim, self.cap);
+        let Some(f) = self.focus.as_mut() else {
+            return;
+        };
+        let key = (
+            c.worker_id,
+            if c.envs > 0 { k % c.envs } else { usize::MAX },
+        );
+        let recent = f.recent.entry(key).or_default();
+        if c.envs == 0 {
+            // Rows of an unknown interleaving: only the row itself can be tagged.
+            recent.clear();
+        }
+        recent.push_back((slot, seq));
+        while recent.len() > f.steps {
+            recent.pop_front();
+        }
+        let ended = c.terminated[k] || c.truncated[k];
+        let next = &c.next_obs[k * n * dim..(k + 1) * n * dim];
+        let senses = next
+            .chunks_exact(dim)
+            .any(|o| f.flags.iter().any(|&off| o[off] > 0.5));
+        if c.terminated[k] && senses {
+            f.collisions += 1;
+            for &entry in recent.iter() {
+                if f.tagged.len() < cap {
+                    f.tagged.push(entry);
+                } else {
+                    f.tagged[f.tagged_head] = entry;
+                    f.tagged_head = (f.tagged_head + 1) % cap;
+                }
+            }
+        }
+        if ended {
+            f.recent.remove(&key);
         }
     }
 
@@ -155,6 +254,7 @@ impl Replay {
                     self.successor[p as usize] = slot;
                 }
             }
+            self.note_for_focus(c, k, h as u32, self.inserted);
             self.head = (h + 1) % self.cap;
             self.len = (self.len + 1).min(self.cap);
         }
@@ -164,6 +264,10 @@ impl Replay {
             let seq = &self.seq;
             self.last_of_stream
                 .retain(|_, (slot, s)| seq[*slot as usize] == *s);
+            if let Some(f) = self.focus.as_mut() {
+                f.recent
+                    .retain(|_, q| q.back().is_some_and(|(slot, s)| seq[*slot as usize] == *s));
+            }
         }
     }
 
@@ -173,10 +277,10 @@ impl Replay {
         (nx != NONE && self.seq[nx as usize] > self.seq[slot]).then_some(nx as usize)
     }
 
-    /// Samples `b` transitions uniformly with replacement into `out`, each as an up to
-    /// `n_step`-step return (module docs).
+    /// Samples `b` transitions with replacement into `out`, each as an up to `n_step`-step
+    /// return (module docs): uniformly, except for the collision focus's share (at random
+    /// positions in the batch) while it has tagged transitions.
     pub fn sample_into<R: Rng + ?Sized>(&self, b: usize, rng: &mut R, out: &mut Batch) {
-        let (nd, n) = (self.n * self.dim, self.n);
         out.b = b;
         out.obs.clear();
         out.next_obs.clear();
@@ -188,29 +292,49 @@ impl Replay {
             out.b = 0;
             return;
         }
-        for _ in 0..b {
-            let i = rng.random_range(0..self.len);
-            out.obs.extend_from_slice(&self.obs[i * nd..(i + 1) * nd]);
-            out.actions
-                .extend_from_slice(&self.actions[i * n..(i + 1) * n]);
-            let (mut j, mut ret, mut g) = (i, 0.0f32, 1.0f32);
-            for step in 0..self.n_step {
-                ret += g * self.rewards[j];
-                g *= self.gamma;
-                if self.ended[j] || step + 1 == self.n_step {
-                    break;
+        let focus = self.focus.as_ref().filter(|f| !f.tagged.is_empty());
+        // Exactly `round(share b)` focused rows at uniformly chosen positions (selection
+        // sampling), so that a rule over the first rows of a batch (`critic_dropout`) still
+        // sees a uniform sample.
+        let mut focused = focus.map_or(0, |f| (((b as f64) * f.share).round() as usize).min(b));
+        for k in 0..b {
+            let tagged = match focus {
+                Some(f) if focused > 0 && rng.random_range(0..b - k) < focused => {
+                    focused -= 1;
+                    let (slot, seq) = f.tagged[rng.random_range(0..f.tagged.len())];
+                    // A tagged slot overwritten since holds another transition: draw uniformly.
+                    (self.seq[slot as usize] == seq).then_some(slot as usize)
                 }
-                match self.next_of(j) {
-                    Some(nx) => j = nx,
-                    None => break,
-                }
-            }
-            out.next_obs
-                .extend_from_slice(&self.next_obs[j * nd..(j + 1) * nd]);
-            out.rewards.push(ret);
-            out.terminated.push(self.terminated[j]);
-            out.discount.push(g * (1.0 - self.terminated[j]));
+                _ => None,
+            };
+            let i = tagged.unwrap_or_else(|| rng.random_range(0..self.len));
+            self.push_sample(i, out);
         }
+    }
+
+    /// Appends the transition at slot `i` as an up to `n_step`-step return.
+    fn push_sample(&self, i: usize, out: &mut Batch) {
+        let (nd, n) = (self.n * self.dim, self.n);
+        out.obs.extend_from_slice(&self.obs[i * nd..(i + 1) * nd]);
+        out.actions
+            .extend_from_slice(&self.actions[i * n..(i + 1) * n]);
+        let (mut j, mut ret, mut g) = (i, 0.0f32, 1.0f32);
+        for step in 0..self.n_step {
+            ret += g * self.rewards[j];
+            g *= self.gamma;
+            if self.ended[j] || step + 1 == self.n_step {
+                break;
+            }
+            match self.next_of(j) {
+                Some(nx) => j = nx,
+                None => break,
+            }
+        }
+        out.next_obs
+            .extend_from_slice(&self.next_obs[j * nd..(j + 1) * nd]);
+        out.rewards.push(ret);
+        out.terminated.push(self.terminated[j]);
+        out.discount.push(g * (1.0 - self.terminated[j]));
     }
 }
 
@@ -411,6 +535,102 @@ mod tests {
         assert_eq!(m[&52], (2.0 + 1.0, 54.0, 0.0, 0.25));
         assert_eq!(m[&1], (1.0, 2.0, 0.0, 0.5));
         assert!(!m.contains_key(&0) && !m.contains_key(&50));
+    }
+
+    /// One environment of worker 3, 1 UAV, observation `[t, flag]`: episodes of the given
+    /// lengths back to back, each ending `terminated`; the last next observation of episode
+    /// `e` has the obstacle flag `collided[e]`. Observations number the steps over all
+    /// episodes.
+    fn episodes_chunk(lengths: &[usize], collided: &[bool]) -> TransitionChunk {
+        let mut c = TransitionChunk {
+            worker_id: 3,
+            n: 1,
+            dim: 2,
+            envs: 1,
+            ..Default::default()
+        };
+        let mut t = 0;
+        for (&len, &hit) in lengths.iter().zip(collided) {
+            for k in 0..len {
+                let last = k + 1 == len;
+                c.obs.extend([t as f32, 0.0]);
+                c.next_obs
+                    .extend([(t + 1) as f32, if last && hit { 1.0 } else { 0.0 }]);
+                c.actions.push(0.0);
+                c.eas.push(false);
+                c.rewards.push(1.0);
+                c.terminated.push(last);
+                c.truncated.push(false);
+                t += 1;
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn collision_focus_draws_its_share_from_the_steps_before_collisions() {
+        // Episodes of 10, 6 and 10 steps (observations 0-9, 10-15, 16-25): the first and the
+        // last end in a collision (the obstacle flag at offset 1 set), the middle one clears.
+        let mut r = Replay::new(64, 1, 2);
+        r.set_collision_focus(0.5, 3, vec![1]);
+        r.insert(&episodes_chunk(&[10, 6, 10], &[true, false, true]));
+        assert_eq!(r.collision_focus_counts(), (2, 6));
+        let tagged = [7, 8, 9, 23, 24, 25];
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut b = Batch::default();
+        r.sample_into(1000, &mut rng, &mut b);
+        assert_eq!(b.b, 1000);
+        let is_tagged = |k: usize| tagged.contains(&(b.obs[2 * k] as i32));
+        // 500 focused rows plus the uniform half's 6 / 26 of 500 (115 expected).
+        let n_tagged = (0..1000).filter(|&k| is_tagged(k)).count();
+        assert!((560..680).contains(&n_tagged), "{n_tagged}");
+        // At random positions: both halves of the batch hold their part.
+        let first_half = (0..500).filter(|&k| is_tagged(k)).count();
+        assert!((230..380).contains(&first_half), "{first_half}");
+        // Every tagged step is drawn, the cleared episode's end only as often as uniform
+        // sampling draws it (1 / 26 of 500, about 19).
+        for t in tagged {
+            assert!((0..1000).any(|k| b.obs[2 * k] as i32 == t), "step {t}");
+        }
+        let cleared_end = (0..1000).filter(|&k| b.obs[2 * k] as i32 == 15).count();
+        assert!(cleared_end < 45, "{cleared_end}");
+    }
+
+    #[test]
+    fn collision_focus_off_or_without_flags_samples_exactly_as_uniform() {
+        let chunk = episodes_chunk(&[10, 6], &[true, false]);
+        let draw = |r: &Replay| {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+            let mut b = Batch::default();
+            r.sample_into(256, &mut rng, &mut b);
+            b.obs
+        };
+        let mut plain = Replay::new(64, 1, 2);
+        plain.insert(&chunk);
+        for (share, flags) in [(0.0, vec![1]), (0.5, vec![]), (0.5, vec![7])] {
+            let mut r = Replay::new(64, 1, 2);
+            r.set_collision_focus(share, 3, flags);
+            r.insert(&chunk);
+            assert_eq!(r.collision_focus_counts(), (0, 0));
+            assert_eq!(draw(&r), draw(&plain));
+        }
+    }
+
+    #[test]
+    fn collision_focus_skips_tagged_slots_the_ring_has_overwritten() {
+        // Capacity 8: a 4-step collision episode, then 8 steps of a clearing one overwrite it.
+        let mut r = Replay::new(8, 1, 2);
+        r.set_collision_focus(0.9, 4, vec![1]);
+        r.insert(&episodes_chunk(&[4], &[true]));
+        assert_eq!(r.collision_focus_counts(), (1, 4));
+        r.insert(&episodes_chunk(&[8], &[false]));
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let mut b = Batch::default();
+        r.sample_into(200, &mut rng, &mut b);
+        // Every row is a transition of the ring now (the second chunk's, observations 0-7 of
+        // its own numbering, next observation flag 0): none of the overwritten episode.
+        assert_eq!(b.b, 200);
+        assert!(b.next_obs.chunks(2).all(|o| o[1] == 0.0));
     }
 
     #[test]

@@ -358,6 +358,7 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
 
     let mut core = LearnerCore::new(cfg.clone(), n, dim)?;
     core.set_value_bounds(scenario.value_bounds());
+    core.set_observation_layout(&scenario.layout());
     if let Some(why) = cfg.actor_search_unused(core.trainer().backend()) {
         notices.push(format!("note: {why}"));
     }
@@ -559,6 +560,17 @@ mod tests {
             err.contains("btach") && err.contains("examples/train.toml"),
             "{err}"
         );
+        // A nested table may name only what it changes; the rest keeps its defaults.
+        std::fs::write(
+            &path,
+            "[limiter]\nsamples_per_insert = 4.0\n[explore]\nsigma = 0.2\n",
+        )
+        .unwrap();
+        let (partial, _) = read_config_file(&path).unwrap();
+        let mut want = TrainConfig::default();
+        want.limiter.samples_per_insert = 4.0;
+        want.explore.sigma = 0.2;
+        assert_eq!(partial, want);
         let _ = std::fs::remove_dir_all(&dir);
     }
 
