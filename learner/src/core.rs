@@ -112,11 +112,6 @@ impl LearnerCore {
         );
     }
 
-    /// Collisions the replay's focus recognised and transitions it tagged (0, 0 without it).
-    pub fn collision_focus_counts(&self) -> (u64, usize) {
-        self.replay.collision_focus_counts()
-    }
-
     /// Refuses, from now on, chunks with a reward or an observation outside `bounds` (those
     /// of the run's scenario, [`maca_sim::Scenario::value_bounds`]).
     pub fn set_value_bounds(&mut self, bounds: maca_sim::ValueBounds) {

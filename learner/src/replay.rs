@@ -176,11 +176,12 @@ impl Replay {
             recent.pop_front();
         }
         let ended = c.terminated[k] || c.truncated[k];
-        let next = &c.next_obs[k * n * dim..(k + 1) * n * dim];
-        let senses = next
-            .chunks_exact(dim)
-            .any(|o| f.flags.iter().any(|&off| o[off] > 0.5));
-        if c.terminated[k] && senses {
+        let senses = || {
+            c.next_obs[k * n * dim..(k + 1) * n * dim]
+                .chunks_exact(dim)
+                .any(|o| f.flags.iter().any(|&off| o[off] > 0.5))
+        };
+        if c.terminated[k] && senses() {
             f.collisions += 1;
             for &entry in recent.iter() {
                 if f.tagged.len() < cap {

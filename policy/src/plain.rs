@@ -172,44 +172,27 @@ impl PlainActor {
             Ok(v)
         };
         let (d, h) = (cfg.obs_dim, cfg.actor_hidden);
-        Ok(Self::assemble(
-            d,
-            h,
-            fetch("l1.weight", h * d)?,
-            fetch("l1.bias", h)?,
-            fetch("l2.weight", h * h)?,
-            fetch("l2.bias", h)?,
-            fetch("out.weight", h)?,
-            fetch("out.bias", 1)?[0],
-        ))
+        Ok(Self {
+            obs_dim: d,
+            hidden: h,
+            w1: fetch("l1.weight", h * d)?,
+            b1: fetch("l1.bias", h)?,
+            w2: fetch("l2.weight", h * h)?,
+            b2: fetch("l2.bias", h)?,
+            w3: fetch("out.weight", h)?,
+            b3: fetch("out.bias", 1)?[0],
+            w1t: Vec::new(),
+            w2t: Vec::new(),
+        }
+        .with_transposes())
     }
 
-    /// The actor from its row-major parts (sizes already checked), with the transposes built.
-    #[allow(clippy::too_many_arguments)]
-    fn assemble(
-        obs_dim: usize,
-        hidden: usize,
-        w1: Vec<f32>,
-        b1: Vec<f32>,
-        w2: Vec<f32>,
-        b2: Vec<f32>,
-        w3: Vec<f32>,
-        b3: f32,
-    ) -> Self {
-        let w1t = transpose(&w1, hidden, obs_dim);
-        let w2t = transpose(&w2, hidden, hidden);
-        Self {
-            obs_dim,
-            hidden,
-            w1,
-            b1,
-            w2,
-            b2,
-            w3,
-            b3,
-            w1t,
-            w2t,
-        }
+    /// The same actor with `w1t` and `w2t` built from the row-major `w1` and `w2` (every
+    /// constructor ends here).
+    fn with_transposes(mut self) -> Self {
+        self.w1t = transpose(&self.w1, self.hidden, self.obs_dim);
+        self.w2t = transpose(&self.w2, self.hidden, self.hidden);
+        self
     }
 
     /// Observation dimension.
@@ -358,16 +341,19 @@ impl PlainActor {
                 Err(PolicyError::Weights("actor values are not finite".into()))
             }
         };
-        Ok(Self::assemble(
-            d,
-            h,
-            part(sizes[0])?,
-            part(sizes[1])?,
-            part(sizes[2])?,
-            part(sizes[3])?,
-            part(sizes[4])?,
-            part(1)?[0],
-        ))
+        Ok(Self {
+            obs_dim: d,
+            hidden: h,
+            w1: part(sizes[0])?,
+            b1: part(sizes[1])?,
+            w2: part(sizes[2])?,
+            b2: part(sizes[3])?,
+            w3: part(sizes[4])?,
+            b3: part(1)?[0],
+            w1t: Vec::new(),
+            w2t: Vec::new(),
+        }
+        .with_transposes())
     }
 
     /// Moves every weight a fraction `alpha` of the way towards `other`'s:
@@ -448,32 +434,19 @@ mod tests {
     use super::*;
 
     fn filled(obs_dim: usize, hidden: usize, x: f32) -> PlainActor {
-        PlainActor::assemble(
+        PlainActor {
             obs_dim,
             hidden,
-            vec![x; hidden * obs_dim],
-            vec![x; hidden],
-            vec![x; hidden * hidden],
-            vec![x; hidden],
-            vec![x; hidden],
-            x,
-        )
-    }
-
-    impl PlainActor {
-        /// The same weights with the transposes rebuilt (after a test edits `w1` or `w2`).
-        fn rebuilt(self) -> Self {
-            Self::assemble(
-                self.obs_dim,
-                self.hidden,
-                self.w1,
-                self.b1,
-                self.w2,
-                self.b2,
-                self.w3,
-                self.b3,
-            )
+            w1: vec![x; hidden * obs_dim],
+            b1: vec![x; hidden],
+            w2: vec![x; hidden * hidden],
+            b2: vec![x; hidden],
+            w3: vec![x; hidden],
+            b3: x,
+            w1t: Vec::new(),
+            w2t: Vec::new(),
         }
+        .with_transposes()
     }
 
     /// Every output of a hidden layer as the plain sequential sum over the inputs, from the
@@ -563,7 +536,7 @@ mod tests {
         // Uneven weights: the blended transposes are the transposes of the blended weights.
         let mut avg = pseudo_random(3, 70, 1);
         avg.blend_towards(&pseudo_random(3, 70, 2), 0.3).unwrap();
-        assert_eq!(avg.clone().rebuilt(), avg);
+        assert_eq!(avg.clone().with_transposes(), avg);
     }
 
     #[test]
@@ -581,7 +554,7 @@ mod tests {
         let mut a = filled(3, 2, 0.25);
         a.w2[3] = -9.5;
         a.b3 = 4.0;
-        let a = a.rebuilt();
+        let a = a.with_transposes();
         assert_eq!(a.value_count(), 17);
         let mut bytes = vec![0u8; 68];
         a.write_le_f32(&mut bytes).unwrap();
@@ -622,7 +595,7 @@ mod tests {
             *w = k as f32 * 0.5 - 1.0;
         }
         a.b3 = -0.75;
-        let a = a.rebuilt();
+        let a = a.with_transposes();
         let bytes = a.to_safetensors(Default::default()).unwrap();
         let cfg = NetConfig {
             actor_hidden: 2,
