@@ -170,6 +170,12 @@ pub struct TrainConfig {
     pub collision_focus: f64,
     /// Transitions before and including a collision that the focus keeps (1..=100).
     pub collision_focus_steps: usize,
+    /// Loss-adjusted prioritised replay (LAP, `crate::priority`): 0 = off (uniform replay and
+    /// the squared TD loss, the default); in (0, 1], batches are drawn in proportion to
+    /// `max(|TD error|, 1)^lap_alpha` (the larger of the twin critics' latest errors) and the
+    /// critics minimise a Huber loss of threshold 1 instead of the squared error. The LAP
+    /// paper's value is 0.4. Fused backend only.
+    pub lap_alpha: f64,
     /// The implementation of the updates: `auto` (fused where supported), `fused` or
     /// `candle`.
     pub backend: Backend,
@@ -232,6 +238,7 @@ impl Default for TrainConfig {
             actor_average: 0,
             collision_focus: 0.0,
             collision_focus_steps: 8,
+            lap_alpha: 0.0,
             backend: Backend::Auto,
         }
     }
@@ -502,6 +509,15 @@ impl TrainConfig {
                 format!("must be in 1..=100, got {}", self.collision_focus_steps),
             );
         }
+        if !(self.lap_alpha.is_finite() && (0.0..=1.0).contains(&self.lap_alpha)) {
+            return bad(
+                "lap_alpha",
+                format!(
+                    "must be in [0, 1] (0 = uniform replay; the LAP paper uses 0.4), got {}",
+                    self.lap_alpha
+                ),
+            );
+        }
         if self.actor_search == 1 || self.actor_search > 33 {
             return bad(
                 "actor_search",
@@ -647,6 +663,25 @@ mod tests {
             ..TrainConfig::default()
         };
         assert!(cfg.validate().is_ok());
+    }
+
+    #[test]
+    fn the_lap_exponent_must_be_in_the_unit_interval() {
+        for bad in [-0.1, 1.5, f64::INFINITY, f64::NAN] {
+            let cfg = TrainConfig {
+                lap_alpha: bad,
+                ..TrainConfig::default()
+            };
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(e.contains("lap_alpha") && e.contains("[0, 1]"), "{e}");
+        }
+        for good in [0.0, 0.4, 1.0] {
+            let cfg = TrainConfig {
+                lap_alpha: good,
+                ..TrainConfig::default()
+            };
+            assert!(cfg.validate().is_ok(), "{good}");
+        }
     }
 
     #[test]

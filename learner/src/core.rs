@@ -82,8 +82,11 @@ impl LearnerCore {
     /// A fresh core for `n` UAVs with `dim` observation values.
     pub fn new(cfg: TrainConfig, n: usize, dim: usize) -> Result<Self, LearnerError> {
         let trainer = Trainer::new(&cfg, n, dim, Device::Cpu)?;
+        let mut replay =
+            Replay::new(cfg.replay_capacity, n, dim).with_n_step(cfg.n_step, cfg.gamma);
+        replay.set_priority(cfg.lap_alpha);
         Ok(Self {
-            replay: Replay::new(cfg.replay_capacity, n, dim).with_n_step(cfg.n_step, cfg.gamma),
+            replay,
             limiter: RateLimiter::new(cfg.limiter),
             rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 23])),
             trainer,
@@ -208,6 +211,9 @@ impl LearnerCore {
             Err(e) => return Err(e),
         };
         self.last_losses = losses;
+        if let Some(errors) = self.trainer.td_errors() {
+            self.replay.update_priorities(&self.batch.slots, errors);
+        }
         if self.average.is_some() && self.trainer.updates().is_multiple_of(AVERAGE_EVERY) {
             let current = self.trainer.plain_actor()?;
             if let Some(avg) = &mut self.average {
@@ -418,5 +424,56 @@ mod tests {
         assert!(core.ingest(&bad).is_err());
         assert_eq!(core.counters().chunks_refused, 1);
         assert_eq!(core.replay_len(), before);
+    }
+
+    /// `lap_alpha`: every trained row's slot gets the priority of its TD error, through the
+    /// core, before anything else is inserted.
+    #[test]
+    fn lap_priorities_follow_the_trained_rows() {
+        let sc = Scenario::named("3u1o").unwrap();
+        let (n, dim) = (sc.n_uavs, sc.layout().dim);
+        let cfg = TrainConfig {
+            batch: 32,
+            replay_capacity: 4096,
+            limiter: LimiterConfig {
+                samples_per_insert: 4.0,
+                min_size: 256,
+                error_buffer: 512.0,
+            },
+            actor_hidden: 32,
+            critic_hidden: 32,
+            lap_alpha: 0.5,
+            ..TrainConfig::default()
+        };
+        let mut core = LearnerCore::new(cfg, n, dim).unwrap();
+        let mut pool = EnvPool::new(sc, 4, 7).unwrap();
+        let mut checked = 0;
+        for _ in 0..200 {
+            let obs = pool.obs().to_vec();
+            let actions = vec![0.3f32; 4 * n];
+            let s = pool.step(&actions).unwrap();
+            let eas = vec![false; actions.len()];
+            let chunk = TransitionChunk::from_pool_step(0, 0, obs, actions, eas, &s);
+            if core.ingest(&chunk).unwrap() == Ingest::Backpressure {
+                continue;
+            }
+            while core.train_step().unwrap().is_some() {
+                let errors = core.trainer.td_errors().unwrap().to_vec();
+                let slots = &core.batch.slots;
+                let p = core.replay.priorities().unwrap();
+                assert_eq!((errors.len(), slots.len()), (32, 32));
+                for (k, (&slot, &e)) in slots.iter().zip(&errors).enumerate() {
+                    // A slot drawn twice keeps its last row's error.
+                    if slots[k + 1..].contains(&slot) {
+                        continue;
+                    }
+                    assert_eq!(p.get(slot), p.priority(e), "slot {slot}");
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 1000, "{checked}");
+        let p = core.replay.priorities().unwrap();
+        assert!(p.max() > 1.0, "no error above the floor: {}", p.max());
     }
 }

@@ -24,6 +24,7 @@ pub mod driver;
 pub mod error;
 pub mod guard;
 pub mod limiter;
+pub mod priority;
 pub mod prom;
 pub mod replay;
 pub mod run;

@@ -18,10 +18,17 @@
 //! its next observation: a cleared episode ends with every obstacle outside the arena, far
 //! beyond the 50 m sensing range of UAVs that fly inside it (with `share_detections` on, every
 //! termination would count).
+//!
+//! Prioritised replay (`lap_alpha`, off by default): the uniform draws become draws in
+//! proportion to each slot's priority ([`crate::priority`]); the learner reports every
+//! trained row's TD error back through [`Replay::update_priorities`], by the slots the batch
+//! records.
 
 use std::collections::{HashMap, VecDeque};
 
 use rand::Rng;
+
+use crate::priority::Priorities;
 
 pub use maca_transport::chunk::TransitionChunk;
 
@@ -43,6 +50,9 @@ pub struct Batch {
     /// `[b]`, the weight of the bootstrap value in the TD target: `g^m (1 - terminated)` for
     /// an `m`-step return (`gamma (1 - terminated)` for one step).
     pub discount: Vec<f32>,
+    /// `[b]`, the ring slot each row was drawn from (for [`Replay::update_priorities`]; empty
+    /// in a batch built by hand).
+    pub slots: Vec<usize>,
 }
 
 /// No successor (yet).
@@ -77,6 +87,8 @@ pub struct Replay {
     n_step: usize,
     gamma: f32,
     focus: Option<Focus>,
+    /// `lap_alpha`: per-slot priorities (uniform draws without them).
+    prio: Option<Priorities>,
 }
 
 /// What [`Replay::set_collision_focus`] keeps.
@@ -123,6 +135,7 @@ impl Replay {
             n_step: 1,
             gamma: 0.99,
             focus: None,
+            prio: None,
         }
     }
 
@@ -145,6 +158,37 @@ impl Replay {
             tagged_head: 0,
             collisions: 0,
         });
+    }
+
+    /// Draws slots in proportion to their priority `max(|TD error|, 1)^alpha` from now on
+    /// (alpha in (0, 1]; [`crate::priority`]); 0 keeps (or makes) the draws uniform. Slots
+    /// already filled start at priority 1.
+    pub fn set_priority(&mut self, alpha: f64) {
+        self.prio = (alpha > 0.0).then(|| {
+            let mut p = Priorities::new(self.cap, alpha.min(1.0));
+            for slot in 0..self.len {
+                p.inserted(slot);
+            }
+            p
+        });
+    }
+
+    /// The priority of every slot's latest TD error: `slots[k]` was trained with error
+    /// `errors[k]` (as many as both hold; nothing without priorities). Call it before the
+    /// next insert, which may reuse a slot.
+    pub fn update_priorities(&mut self, slots: &[usize], errors: &[f32]) {
+        if let Some(p) = self.prio.as_mut() {
+            for (&slot, &e) in slots.iter().zip(errors) {
+                if slot < self.len {
+                    p.update(slot, e);
+                }
+            }
+        }
+    }
+
+    /// The priorities, if prioritised replay is on.
+    pub fn priorities(&self) -> Option<&Priorities> {
+        self.prio.as_ref()
     }
 
     /// Episodes recognised as ending in a collision and transitions tagged for the focus
@@ -256,6 +300,9 @@ impl Replay {
                 }
             }
             self.note_for_focus(c, k, h as u32, self.inserted);
+            if let Some(p) = self.prio.as_mut() {
+                p.inserted(h);
+            }
             self.head = (h + 1) % self.cap;
             self.len = (self.len + 1).min(self.cap);
         }
@@ -279,8 +326,9 @@ impl Replay {
     }
 
     /// Samples `b` transitions with replacement into `out`, each as an up to `n_step`-step
-    /// return (module docs): uniformly, except for the collision focus's share (at random
-    /// positions in the batch) while it has tagged transitions.
+    /// return (module docs): uniformly (in proportion to the priorities with `lap_alpha`),
+    /// except for the collision focus's share (at random positions in the batch) while it has
+    /// tagged transitions.
     pub fn sample_into<R: Rng + ?Sized>(&self, b: usize, rng: &mut R, out: &mut Batch) {
         out.b = b;
         out.obs.clear();
@@ -289,6 +337,7 @@ impl Replay {
         out.rewards.clear();
         out.terminated.clear();
         out.discount.clear();
+        out.slots.clear();
         if self.len == 0 {
             out.b = 0;
             return;
@@ -308,14 +357,24 @@ impl Replay {
                 }
                 _ => None,
             };
-            let i = tagged.unwrap_or_else(|| rng.random_range(0..self.len));
+            let i = tagged.unwrap_or_else(|| self.draw(rng));
             self.push_sample(i, out);
+        }
+    }
+
+    /// One slot: by priority with `lap_alpha`, else uniformly (`len > 0`).
+    fn draw<R: Rng + ?Sized>(&self, rng: &mut R) -> usize {
+        match self.prio.as_ref().and_then(|p| p.draw(rng)) {
+            // Slots past `len` have priority 0, so this holds unless the sums round oddly.
+            Some(i) if i < self.len => i,
+            _ => rng.random_range(0..self.len),
         }
     }
 
     /// Appends the transition at slot `i` as an up to `n_step`-step return.
     fn push_sample(&self, i: usize, out: &mut Batch) {
         let (nd, n) = (self.n * self.dim, self.n);
+        out.slots.push(i);
         out.obs.extend_from_slice(&self.obs[i * nd..(i + 1) * nd]);
         out.actions
             .extend_from_slice(&self.actions[i * n..(i + 1) * n]);
@@ -632,6 +691,68 @@ mod tests {
         // its own numbering, next observation flag 0): none of the overwritten episode.
         assert_eq!(b.b, 200);
         assert!(b.next_obs.chunks(2).all(|o| o[1] == 0.0));
+    }
+
+    #[test]
+    fn priorities_off_sample_exactly_as_before_and_slots_name_the_rows() {
+        let chunk = stream_chunk(1, 1, 0, 40, |_, t| t as f32, |_, _| (false, false));
+        let draw = |r: &Replay| {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+            let mut b = Batch::default();
+            r.sample_into(128, &mut rng, &mut b);
+            b
+        };
+        let mut plain = Replay::new(64, 1, 1);
+        plain.insert(&chunk);
+        let mut off = Replay::new(64, 1, 1);
+        off.set_priority(0.0);
+        off.insert(&chunk);
+        assert!(off.priorities().is_none());
+        let (a, b) = (draw(&plain), draw(&off));
+        assert_eq!(a.obs, b.obs);
+        assert_eq!(a.slots, b.slots);
+        // Slot k holds observation k (one stream, 40 rows into an empty ring).
+        assert_eq!(a.slots.len(), 128);
+        for (slot, obs) in a.slots.iter().zip(&a.obs) {
+            assert_eq!(*slot as f32, *obs);
+        }
+    }
+
+    #[test]
+    fn priorities_steer_the_draws_and_new_rows_enter_at_the_largest() {
+        let mut r = Replay::new(8, 1, 1);
+        r.set_priority(1.0);
+        r.insert(&stream_chunk(
+            1,
+            1,
+            0,
+            4,
+            |_, t| t as f32,
+            |_, _| (false, false),
+        ));
+        let p = |r: &Replay, s: usize| r.priorities().map_or(-1.0, |p| p.get(s));
+        assert_eq!((p(&r, 0), p(&r, 3), p(&r, 4)), (1.0, 1.0, 0.0));
+        // Errors 0.2 (floored to 1), 1, 1, 7: slot 3 is drawn 7 times in 10.
+        r.update_priorities(&[0, 1, 2, 3], &[0.2, -1.0, 1.0, 7.0]);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(2);
+        let mut b = Batch::default();
+        r.sample_into(20_000, &mut rng, &mut b);
+        let threes = b.slots.iter().filter(|&&s| s == 3).count() as f64 / 20_000.0;
+        assert!((threes - 0.7).abs() < 0.015, "{threes}");
+        assert!(b.slots.iter().all(|&s| s < 4));
+        // A new row enters at 7, the largest so far; a slot past the ring's rows is ignored.
+        r.insert(&stream_chunk(1, 1, 4, 1, |_, _| 0.0, |_, _| (false, false)));
+        assert_eq!(p(&r, 4), 7.0);
+        r.update_priorities(&[6], &[100.0]);
+        assert_eq!(
+            (p(&r, 6), r.priorities().map(Priorities::max)),
+            (0.0, Some(7.0))
+        );
+        // Turned on over a filled ring: every stored row at 1.
+        let mut late = Replay::new(8, 1, 1);
+        late.insert(&stream_chunk(1, 1, 0, 3, |_, _| 0.0, |_, _| (false, false)));
+        late.set_priority(0.4);
+        assert_eq!((p(&late, 2), p(&late, 3)), (1.0, 0.0));
     }
 
     #[test]

@@ -197,6 +197,15 @@ impl Trainer {
     pub fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
         dispatch!(self, t => t.update(batch))
     }
+
+    /// `lap_alpha`: each row's TD error of the last update, for the replay's priorities
+    /// (`None` when prioritised replay is off; candle refuses it).
+    pub fn td_errors(&self) -> Option<&[f32]> {
+        match self {
+            Trainer::Fused(t) => Some(t.td_errors()).filter(|e| !e.is_empty()),
+            Trainer::Candle(_) => None,
+        }
+    }
 }
 
 /// The small fast-learning configuration of both backends' TD-target tests: batches of 8 of

@@ -85,6 +85,15 @@ impl CandleTrainer {
                     .to_owned(),
             });
         }
+        if cfg.lap_alpha > 0.0 {
+            return Err(LearnerError::Config {
+                field: "lap_alpha".to_owned(),
+                reason: "(prioritised replay) is built in the fused backend only (critic_arch = \
+                         \"mlp\" with dpg, or pg with maca or none credit); set lap_alpha = 0 \
+                         for this configuration"
+                    .to_owned(),
+            });
+        }
         let net = NetConfig {
             actor_hidden: cfg.actor_hidden,
             critic_hidden: cfg.critic_hidden,

@@ -14,6 +14,7 @@ fn batch(b: usize, n: usize, d: usize, discount: f32, reward: f32) -> Batch {
         next_obs: vec![0.1; b * n * d],
         terminated: vec![if discount == 0.0 { 1.0 } else { 0.0 }; b],
         discount: vec![discount; b],
+        slots: Vec::new(),
     }
 }
 

@@ -102,6 +102,9 @@ struct Workspace {
     best_a: Vec<f32>,
     /// `critic_dropout`: the agent each batch row trains without (`n` = none), `[b]`.
     drop: Vec<usize>,
+    /// `lap_alpha`: each row's TD error of the last critic step, the larger of the twin
+    /// critics' `|q - y|`, `[b]` (empty when it is off).
+    td_rows: Vec<f32>,
 }
 
 fn grow(v: &mut Vec<f32>, len: usize) {
@@ -127,6 +130,16 @@ fn mse_grad(q: &[f32], y: &[f32], dq: &mut [f32]) {
     let k = 2.0 / q.len() as f32;
     for ((d, q), y) in dq.iter_mut().zip(q).zip(y) {
         *d = k * (q - y);
+    }
+}
+
+/// `dq = clamp(q - y, -1, 1) / b`: the gradient of `mean(huber(q - y))` with threshold
+/// [`crate::priority::MIN_ERROR`] (`e^2 / 2` below it, `|e| - 1/2` above), LAP's loss.
+fn huber_grad(q: &[f32], y: &[f32], dq: &mut [f32]) {
+    let k = 1.0 / q.len() as f32;
+    let t = crate::priority::MIN_ERROR as f32;
+    for ((d, q), y) in dq.iter_mut().zip(q).zip(y) {
+        *d = k * (q - y).clamp(-t, t);
     }
 }
 
@@ -406,6 +419,12 @@ impl FusedTrainer {
         })
     }
 
+    /// `lap_alpha`: each row's TD error of the last update (the larger of the twin critics'
+    /// `|q - y|`, before their step), for the replay's priorities; empty when it is off.
+    pub fn td_errors(&self) -> &[f32] {
+        &self.ws.td_rows
+    }
+
     /// `critic_dropout`: the agent each row of this batch trains without into `ws.drop` (`n`
     /// for none): the first `round(critic_dropout b)` rows, each a uniform agent (the batch
     /// is drawn uniformly, so which rows does not matter). Draws nothing when it is off.
@@ -500,9 +519,21 @@ impl FusedTrainer {
                 update: self.updates,
             });
         }
+        let lap = self.cfg.lap_alpha > 0.0;
+        let loss_grad = if lap { huber_grad } else { mse_grad };
+        ws.td_rows.clear();
+        if lap {
+            ws.td_rows
+                .extend(q.iter().zip(y).map(|(q, y)| (q - y).abs()));
+            if self.twin.is_some() {
+                for ((e, q2), y) in ws.td_rows.iter_mut().zip(ws.critic2.out()).zip(y) {
+                    *e = e.max((q2 - y).abs());
+                }
+            }
+        }
         let len = self.critic_net.len();
         grow(&mut ws.g_critic, len);
-        mse_grad(q, y, &mut ws.dq[..b]);
+        loss_grad(q, y, &mut ws.dq[..b]);
         self.critic_net.backward(
             &self.critic,
             &ws.x,
@@ -513,7 +544,7 @@ impl FusedTrainer {
         );
         let grad_norm = if let Some((c2, _)) = &mut self.twin {
             grow(&mut ws.g_critic2, len);
-            mse_grad(&ws.critic2.out()[..b], y, &mut ws.dq[..b]);
+            loss_grad(&ws.critic2.out()[..b], y, &mut ws.dq[..b]);
             self.critic_net.backward(
                 c2,
                 &ws.x,

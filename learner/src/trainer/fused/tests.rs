@@ -51,6 +51,7 @@ fn random_batch(rng: &mut StdRng, b: usize) -> Batch {
         next_obs,
         terminated,
         discount,
+        slots: Vec::new(),
     }
 }
 
@@ -575,6 +576,7 @@ fn td_target_converges_on_a_constant_transition() {
             next_obs: vec![0.1; 64],
             terminated: vec![if w == 0.0 { 1.0 } else { 0.0 }; 8],
             discount: vec![w; 8],
+            slots: Vec::new(),
         };
         let mut l = Losses::default();
         for _ in 0..1500 {
@@ -759,4 +761,118 @@ fn lr_anneal_to_range_and_the_scale_of_both_rates() {
     assert_eq!(t.opt_critic.lr, c.lr_critic * 0.25);
     t.set_lr_scale(1.0);
     assert_eq!(t.opt_actor.lr, c.lr_actor);
+}
+
+#[test]
+fn huber_gradient_by_hand() {
+    // Errors q - y: 0.5, -0.25, 3, -2 -> clamped 0.5, -0.25, 1, -1, over b = 4.
+    let (q, y) = ([1.5f32, 0.0, 5.0, -1.0], [1.0f32, 0.25, 2.0, 1.0]);
+    let mut dq = [0.0f32; 4];
+    huber_grad(&q, &y, &mut dq);
+    assert_eq!(dq, [0.125, -0.0625, 0.25, -0.25]);
+    mse_grad(&q, &y, &mut dq);
+    assert_eq!(dq, [0.25, -0.125, 1.5, -1.0]);
+}
+
+#[test]
+fn lap_reports_each_rows_td_error_and_candle_refuses_it() {
+    let mut rng = StdRng::seed_from_u64(5);
+    let batch = random_batch(&mut rng, 16);
+    // One critic: the rows' errors average to the reported mean |q - y|.
+    let single = TrainConfig {
+        lap_alpha: 0.4,
+        twin_critics: false,
+        ..cfg()
+    };
+    let mut t = FusedTrainer::new(&single, N, D).unwrap();
+    let l = t.update(&batch).unwrap();
+    let e = t.td_errors().to_vec();
+    assert_eq!(e.len(), 16);
+    let mean = e.iter().sum::<f32>() / 16.0;
+    assert!((mean - l.td_abs).abs() < 1e-5, "{mean} vs {}", l.td_abs);
+    // Twins: each row's error is the larger of the two, so never below the first critic's.
+    let twin = TrainConfig {
+        lap_alpha: 0.4,
+        ..cfg()
+    };
+    let mut t = FusedTrainer::new(&twin, N, D).unwrap();
+    let l = t.update(&batch).unwrap();
+    let e = t.td_errors().to_vec();
+    let mean = e.iter().sum::<f32>() / 16.0;
+    assert!(mean >= l.td_abs - 1e-6 && e.iter().all(|x| x.is_finite() && *x >= 0.0));
+    assert!(
+        mean > l.td_abs,
+        "the second critic never larger: {mean} vs {}",
+        l.td_abs
+    );
+    // Off: no errors, and the trainer says so.
+    let mut off = Trainer::new(&cfg(), N, D, Device::Cpu).unwrap();
+    off.update(&batch).unwrap();
+    assert!(off.td_errors().is_none());
+    let e = Trainer::new(
+        &TrainConfig {
+            backend: Backend::Candle,
+            ..twin
+        },
+        N,
+        D,
+        Device::Cpu,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("lap_alpha") && e.contains("fused"), "{e}");
+}
+
+#[test]
+fn lap_below_the_threshold_has_half_the_squared_losss_gradient() {
+    // With every |q - y| < 1 the Huber loss is e^2 / 2: through the real backward pass its
+    // critic gradient is exactly half the squared loss's (a power of two scales every
+    // product exactly). Far above it the rows weigh by the sign of their error, not its size:
+    // a gradient in another direction.
+    let mut rng = StdRng::seed_from_u64(6);
+    let mut batch = random_batch(&mut rng, 16);
+    for r in &mut batch.rewards {
+        *r *= 0.05;
+    }
+    let base = TrainConfig {
+        target_noise: 0.0,
+        ..cfg()
+    };
+    let lap_cfg = TrainConfig {
+        lap_alpha: 1.0,
+        ..base.clone()
+    };
+    let grads = |batch: &Batch| {
+        let mut plain = FusedTrainer::new(&base, N, D).unwrap();
+        let mut lap = FusedTrainer::new(&lap_cfg, N, D).unwrap();
+        plain.update(batch).unwrap();
+        lap.update(batch).unwrap();
+        let len = plain.critic_net.len();
+        let largest = lap.td_errors().iter().fold(0.0f32, |m, e| m.max(*e));
+        (
+            largest,
+            plain.ws.g_critic[..len].to_vec(),
+            lap.ws.g_critic[..len].to_vec(),
+        )
+    };
+    let (largest, plain, lap) = grads(&batch);
+    assert!(largest < 1.0, "errors not below the threshold: {largest}");
+    assert!(plain.iter().any(|g| *g != 0.0));
+    for (k, (p, l)) in plain.iter().zip(&lap).enumerate() {
+        assert_eq!(*l, 0.5 * p, "gradient element {k}");
+    }
+    for r in &mut batch.rewards {
+        *r *= 2000.0;
+    }
+    let (largest, plain, lap) = grads(&batch);
+    assert!(largest > 10.0, "{largest}");
+    // Cosine between the two gradients: clearly below 1.
+    let dot = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| f64::from(x * y)).sum::<f64>();
+    let cos = dot(&plain, &lap) / (dot(&plain, &plain) * dot(&lap, &lap)).sqrt();
+    // (0.65 for this batch.)
+    assert!(
+        cos < 0.95,
+        "the Huber gradient points where the squared loss's does: {cos}"
+    );
+    assert!(lap.iter().all(|g| g.is_finite()));
 }
