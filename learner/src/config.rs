@@ -176,6 +176,10 @@ pub struct TrainConfig {
     /// critics minimise a Huber loss of threshold 1 instead of the squared error. The LAP
     /// paper's value is 0.4. Fused backend only.
     pub lap_alpha: f64,
+    /// Mirror half of every batch's rows across the arena's horizontal midline
+    /// (`crate::replay`, module docs): a symmetry of scenarios whose swarm and obstacle spawn
+    /// are symmetric about it (2U1O, 4U2O; not 3U1O's triangle, refused at start).
+    pub mirror: bool,
     /// The implementation of the updates: `auto` (fused where supported), `fused` or
     /// `candle`.
     pub backend: Backend,
@@ -239,6 +243,7 @@ impl Default for TrainConfig {
             collision_focus: 0.0,
             collision_focus_steps: 8,
             lap_alpha: 0.0,
+            mirror: false,
             backend: Backend::Auto,
         }
     }

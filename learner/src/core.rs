@@ -115,6 +115,23 @@ impl LearnerCore {
         );
     }
 
+    /// Turns on the configuration's `mirror` (if set) for `scenario` ([`mirror_of`]).
+    pub fn set_mirror(&mut self, scenario: &maca_sim::Scenario) -> Result<(), LearnerError> {
+        let mirror = mirror_of(&self.cfg, scenario)?;
+        let on = mirror.is_some();
+        self.replay.set_mirror(mirror);
+        if on && !self.replay.mirrors() {
+            return Err(LearnerError::Config {
+                field: "mirror".to_owned(),
+                reason: format!(
+                    "scenario {}'s observations are not this learner's ({} UAVs of {} values)",
+                    scenario.name, self.n, self.dim
+                ),
+            });
+        }
+        Ok(())
+    }
+
     /// Refuses, from now on, chunks with a reward or an observation outside `bounds` (those
     /// of the run's scenario, [`maca_sim::Scenario::value_bounds`]).
     pub fn set_value_bounds(&mut self, bounds: maca_sim::ValueBounds) {
@@ -209,6 +226,11 @@ impl LearnerCore {
                 return Ok(None);
             }
             Err(e) => return Err(e),
+        };
+        let b = self.batch.b.max(1) as f32;
+        let losses = Losses {
+            batch_terminal: self.batch.terminated.iter().sum::<f32>() / b,
+            ..losses
         };
         self.last_losses = losses;
         if let Some(errors) = self.trainer.td_errors() {
@@ -318,18 +340,39 @@ pub fn stored_average(bytes: &[u8], net: &NetConfig) -> Result<Option<PlainActor
     Ok(Some(actor))
 }
 
+/// What `cfg.mirror` needs of `scenario`: `None` when it is off, else the observation layout
+/// and the UAV permutation of the reflection; an error naming the field when the scenario is
+/// not symmetric under it.
+pub fn mirror_of(
+    cfg: &TrainConfig,
+    scenario: &maca_sim::Scenario,
+) -> Result<Option<(maca_sim::ObsLayout, Vec<usize>)>, LearnerError> {
+    if !cfg.mirror {
+        return Ok(None);
+    }
+    let perm = scenario
+        .mirror_permutation()
+        .ok_or_else(|| LearnerError::Config {
+            field: "mirror".to_owned(),
+            reason: format!(
+                "needs a scenario that the reflection y -> arena_height - y maps onto itself \
+                 (swarm and obstacle spawn symmetric about the midline, as 2u1o and 4u2o); {} \
+                 is not (3u1o's triangle points one way); set mirror = false",
+                scenario.name
+            ),
+        })?;
+    Ok(Some((scenario.layout(), perm)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::limiter::LimiterConfig;
     use maca_sim::{EnvPool, Scenario};
 
-    /// The in-process harness: the core plus simulated workers (env pools) over channels.
-    #[test]
-    fn harness_core_with_simulated_workers_over_channels() {
-        let sc = Scenario::named("3u1o").unwrap();
-        let (n, dim) = (sc.n_uavs, sc.layout().dim);
-        let cfg = TrainConfig {
+    /// Small networks, batches of 32 at 4 samples per insert from 256 stored transitions.
+    fn small_config() -> TrainConfig {
+        TrainConfig {
             batch: 32,
             replay_capacity: 4096,
             limiter: LimiterConfig {
@@ -339,8 +382,18 @@ mod tests {
             },
             actor_hidden: 32,
             critic_hidden: 32,
-            publish_every: 5,
             ..TrainConfig::default()
+        }
+    }
+
+    /// The in-process harness: the core plus simulated workers (env pools) over channels.
+    #[test]
+    fn harness_core_with_simulated_workers_over_channels() {
+        let sc = Scenario::named("3u1o").unwrap();
+        let (n, dim) = (sc.n_uavs, sc.layout().dim);
+        let cfg = TrainConfig {
+            publish_every: 5,
+            ..small_config()
         };
         let mut core = LearnerCore::new(cfg, n, dim).unwrap();
         let (tx, rx) = std::sync::mpsc::sync_channel::<TransitionChunk>(4);
@@ -433,17 +486,8 @@ mod tests {
         let sc = Scenario::named("3u1o").unwrap();
         let (n, dim) = (sc.n_uavs, sc.layout().dim);
         let cfg = TrainConfig {
-            batch: 32,
-            replay_capacity: 4096,
-            limiter: LimiterConfig {
-                samples_per_insert: 4.0,
-                min_size: 256,
-                error_buffer: 512.0,
-            },
-            actor_hidden: 32,
-            critic_hidden: 32,
             lap_alpha: 0.5,
-            ..TrainConfig::default()
+            ..small_config()
         };
         let mut core = LearnerCore::new(cfg, n, dim).unwrap();
         let mut pool = EnvPool::new(sc, 4, 7).unwrap();
@@ -475,5 +519,36 @@ mod tests {
         assert!(checked > 1000, "{checked}");
         let p = core.replay.priorities().unwrap();
         assert!(p.max() > 1.0, "no error above the floor: {}", p.max());
+    }
+
+    #[test]
+    fn mirror_is_refused_for_an_asymmetric_scenario_and_kept_for_a_symmetric_one() {
+        let cfg = TrainConfig {
+            mirror: true,
+            ..small_config()
+        };
+        for (name, ok) in [("3u1o", false), ("4u2o", true), ("2u1o", true)] {
+            let sc = Scenario::named(name).unwrap();
+            let mut core = LearnerCore::new(cfg.clone(), sc.n_uavs, sc.layout().dim).unwrap();
+            match core.set_mirror(&sc) {
+                Ok(()) => assert!(ok && core.replay.mirrors(), "{name}"),
+                Err(e) => {
+                    let e = e.to_string();
+                    assert!(!ok && e.contains("mirror") && e.contains(name), "{e}");
+                }
+            }
+        }
+        // Off: nothing to check, whatever the scenario.
+        let sc = Scenario::named("3u1o").unwrap();
+        let mut core = LearnerCore::new(
+            TrainConfig {
+                mirror: false,
+                ..cfg
+            },
+            sc.n_uavs,
+            sc.layout().dim,
+        )
+        .unwrap();
+        assert!(core.set_mirror(&sc).is_ok() && !core.replay.mirrors());
     }
 }

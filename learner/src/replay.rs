@@ -19,6 +19,15 @@
 //! beyond the 50 m sensing range of UAVs that fly inside it (with `share_detections` on, every
 //! termination would count).
 //!
+//! Mirroring (`mirror`, off by default): in a scenario that the reflection `y -> H - y` maps
+//! onto itself ([`maca_sim::Scenario::mirror_permutation`]), each sampled row is, with
+//! probability 1/2, replaced by its mirror image: every UAV's observation reflected
+//! ([`maca_sim::ObsLayout::mirror_in_place`]), its action negated, the UAVs reordered by the
+//! permutation; reward, discount and episode end unchanged. That is a transition the
+//! scenario produces as often as the original, so the critic and the actor see twice the
+//! situations for the same environment steps, and an escape learned one way round is shown
+//! the other way round too.
+//!
 //! Prioritised replay (`lap_alpha`, off by default): the uniform draws become draws in
 //! proportion to each slot's priority ([`crate::priority`]); the learner reports every
 //! trained row's TD error back through [`Replay::update_priorities`], by the slots the batch
@@ -89,6 +98,8 @@ pub struct Replay {
     focus: Option<Focus>,
     /// `lap_alpha`: per-slot priorities (uniform draws without them).
     prio: Option<Priorities>,
+    /// `mirror`: the observation layout and the UAV permutation of the reflection.
+    mirror: Option<(maca_sim::ObsLayout, Vec<usize>)>,
 }
 
 /// What [`Replay::set_collision_focus`] keeps.
@@ -136,6 +147,7 @@ impl Replay {
             gamma: 0.99,
             focus: None,
             prio: None,
+            mirror: None,
         }
     }
 
@@ -171,6 +183,25 @@ impl Replay {
             }
             p
         });
+    }
+
+    /// Mirrors half of the sampled rows from now on (module docs): `layout` is the
+    /// observations', `perm` the scenario's [`maca_sim::Scenario::mirror_permutation`]. `None`,
+    /// or a layout or permutation that does not fit the ring's rows, turns it off.
+    pub fn set_mirror(&mut self, mirror: Option<(maca_sim::ObsLayout, Vec<usize>)>) {
+        self.mirror = mirror.filter(|(lay, perm)| {
+            let mut seen = vec![false; perm.len()];
+            lay.dim == self.dim
+                && perm.len() == self.n
+                && perm
+                    .iter()
+                    .all(|&j| j < self.n && !std::mem::replace(&mut seen[j], true))
+        });
+    }
+
+    /// Whether sampled rows are mirrored.
+    pub fn mirrors(&self) -> bool {
+        self.mirror.is_some()
     }
 
     /// The priority of every slot's latest TD error: `slots[k]` was trained with error
@@ -359,6 +390,33 @@ impl Replay {
             };
             let i = tagged.unwrap_or_else(|| self.draw(rng));
             self.push_sample(i, out);
+            if self.mirror.is_some() && rng.random_bool(0.5) {
+                self.mirror_last(out);
+            }
+        }
+    }
+
+    /// Replaces the last row of `out` by its mirror image (module docs).
+    fn mirror_last(&self, out: &mut Batch) {
+        let Some((lay, perm)) = &self.mirror else {
+            return;
+        };
+        let (n, d) = (self.n, self.dim);
+        let (row_obs, row_act) = (out.obs.len() - n * d, out.actions.len() - n);
+        let mut block = vec![0.0f32; n * d];
+        for obs in [&mut out.obs, &mut out.next_obs] {
+            let row = &mut obs[row_obs..];
+            for (i, &j) in perm.iter().enumerate() {
+                let to = &mut block[j * d..(j + 1) * d];
+                to.copy_from_slice(&row[i * d..(i + 1) * d]);
+                lay.mirror_in_place(to);
+            }
+            row.copy_from_slice(&block);
+        }
+        let actions = &mut out.actions[row_act..];
+        let original: Vec<f32> = actions.to_vec();
+        for (i, &j) in perm.iter().enumerate() {
+            actions[j] = -original[i];
         }
     }
 
@@ -753,6 +811,60 @@ mod tests {
         late.insert(&stream_chunk(1, 1, 0, 3, |_, _| 0.0, |_, _| (false, false)));
         late.set_priority(0.4);
         assert_eq!((p(&late, 2), p(&late, 3)), (1.0, 0.0));
+    }
+
+    #[test]
+    fn mirroring_reflects_and_reorders_about_half_of_the_rows() {
+        // Two UAVs with the ego block only (dimension 8), swapped by the reflection.
+        let lay = maca_sim::ObsLayout::new(0, 0);
+        let (n, d) = (2, lay.dim);
+        let mut c = chunk(6, n, d, 0.0);
+        c.actions = (0..12).map(|k| k as f32 / 16.0).collect();
+        let mut r = Replay::new(16, n, d);
+        r.insert(&c);
+        // A layout or permutation that does not fit is refused.
+        r.set_mirror(Some((maca_sim::ObsLayout::new(1, 0), vec![1, 0])));
+        assert!(!r.mirrors());
+        r.set_mirror(Some((lay, vec![0, 0])));
+        assert!(!r.mirrors());
+        r.set_mirror(Some((lay, vec![1, 0])));
+        assert!(r.mirrors());
+        let mut rng = rand::rngs::StdRng::seed_from_u64(8);
+        let mut b = Batch::default();
+        r.sample_into(400, &mut rng, &mut b);
+        let mirror = |o: &[f32]| {
+            let mut m = o.to_vec();
+            lay.mirror_in_place(&mut m);
+            m
+        };
+        let mut mirrored = 0;
+        for k in 0..400 {
+            let slot = b.slots[k];
+            let (obs, next) = (
+                &c.obs[slot * 16..(slot + 1) * 16],
+                &c.next_obs[slot * 16..(slot + 1) * 16],
+            );
+            let (got, got_next) = (
+                &b.obs[k * 16..(k + 1) * 16],
+                &b.next_obs[k * 16..(k + 1) * 16],
+            );
+            let act = &c.actions[slot * 2..slot * 2 + 2];
+            let got_act = &b.actions[k * 2..k * 2 + 2];
+            if got == obs {
+                assert_eq!((got_next, got_act), (next, act));
+            } else {
+                mirrored += 1;
+                // UAV 0's block is UAV 1's reflected, and the other way round.
+                assert_eq!(&got[..8], mirror(&obs[8..]).as_slice());
+                assert_eq!(&got[8..], mirror(&obs[..8]).as_slice());
+                assert_eq!(&got_next[..8], mirror(&next[8..]).as_slice());
+                assert_eq!(got_act, &[-act[1], -act[0]]);
+            }
+            assert_eq!(b.rewards[k], c.rewards[slot]);
+        }
+        assert!((160..240).contains(&mirrored), "{mirrored} of 400");
+        r.set_mirror(None);
+        assert!(!r.mirrors());
     }
 
     #[test]

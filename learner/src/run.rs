@@ -162,8 +162,12 @@ fn usage(m: impl Into<String>) -> LearnerError {
 /// Refuses a replay ring that would not fit in the memory this machine has available (it
 /// would be killed by the OOM killer hours into the run, once the ring fills).
 fn check_replay_memory(cfg: &TrainConfig, n: usize, dim: usize) -> Result<(), LearnerError> {
-    let need =
+    let mut need =
         crate::replay::Replay::bytes_per_transition(n, dim) as u64 * cfg.replay_capacity as u64;
+    if cfg.lap_alpha > 0.0 {
+        // The priorities' sum tree: two f64 per slot, slots rounded up to a power of two.
+        need += 16 * cfg.replay_capacity.next_power_of_two() as u64;
+    }
     let Some(avail) = mem_available_bytes() else {
         return Ok(());
     };
@@ -343,6 +347,8 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     let (scenario, cfg) = resolve_config(flags, resumed.as_ref(), scenario_arg)?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
     check_replay_memory(&cfg, n, dim)?;
+    // Refused before the run directory is claimed, so nothing is left behind.
+    crate::core::mirror_of(&cfg, &scenario)?;
     let net = net_config(&cfg, &scenario);
     let run_cfg = RunConfig {
         scenario,
@@ -359,6 +365,7 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     let mut core = LearnerCore::new(cfg.clone(), n, dim)?;
     core.set_value_bounds(scenario.value_bounds());
     core.set_observation_layout(&scenario.layout());
+    core.set_mirror(&scenario)?;
     if let Some(why) = cfg.actor_search_unused(core.trainer().backend()) {
         notices.push(format!("note: {why}"));
     }

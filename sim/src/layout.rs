@@ -63,4 +63,53 @@ impl ObsLayout {
     pub fn obstacle_offset(&self, k: usize) -> usize {
         self.ego + self.slot * (self.k_neighbors + k)
     }
+
+    /// Reflects one UAV's observation in place across the arena's horizontal midline
+    /// (`y -> H - y`): `y/H` becomes `1 - y/H`, and every lateral component changes sign
+    /// (`sin psi`, the planned direction's, the deviation's, each slot's `dy` and `vy`).
+    /// Presence flags, distances and every `x` component are unchanged. Paired with negated
+    /// actions (a turn to the left becomes one to the right) and, for the joint observation,
+    /// the UAVs permuted by [`crate::Scenario::mirror_permutation`], this maps a transition of
+    /// a mirror-symmetric scenario to the transition of its mirror image (tested against the
+    /// environment). A vector shorter than [`ObsLayout::dim`] is left as it is.
+    pub fn mirror_in_place(&self, obs: &mut [f32]) {
+        if obs.len() < self.dim || self.ego < EGO_DIM || self.slot < SLOT_DIM {
+            return;
+        }
+        obs[1] = 1.0 - obs[1];
+        for k in [3, 5, 7] {
+            obs[k] = -obs[k];
+        }
+        for k in 0..self.k_neighbors + self.k_obstacles {
+            let off = self.ego + self.slot * k;
+            obs[off + 2] = -obs[off + 2];
+            obs[off + 4] = -obs[off + 4];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mirroring_an_observation_by_hand() {
+        // One neighbour slot and one obstacle slot: dimension 8 + 12 = 20.
+        let lay = ObsLayout::new(1, 1);
+        let mut o: Vec<f32> = (0..20).map(|k| k as f32 * 0.125).collect();
+        lay.mirror_in_place(&mut o);
+        let mut want: Vec<f32> = (0..20).map(|k| k as f32 * 0.125).collect();
+        want[1] = 1.0 - 0.125;
+        for k in [3, 5, 7, 8 + 2, 8 + 4, 14 + 2, 14 + 4] {
+            want[k] = -want[k];
+        }
+        assert_eq!(o, want);
+        // Twice is the identity (y/H = 0.125 is exact in binary).
+        lay.mirror_in_place(&mut o);
+        assert_eq!(o, (0..20).map(|k| k as f32 * 0.125).collect::<Vec<_>>());
+        // Too short: untouched.
+        let mut short = vec![0.5f32; 10];
+        lay.mirror_in_place(&mut short);
+        assert_eq!(short, vec![0.5f32; 10]);
+    }
 }

@@ -412,6 +412,39 @@ impl Scenario {
             })
             .collect()
     }
+
+    /// The permutation of the UAVs under the reflection `y -> arena_height - y`, when that
+    /// reflection maps this scenario onto itself: UAV `i`'s spawn point is mirrored onto
+    /// UAV `perm[i]`'s, and the obstacles spawn symmetrically (the right side's spawn point
+    /// on the midline, the top and bottom ones each other's mirror image; the aim, speed and
+    /// count rules are symmetric by construction). Then a mirrored transition, with the UAVs
+    /// reordered by `perm`, is one the scenario itself produces, at the same probability
+    /// (`ObsLayout::mirror_in_place`). `None` when the reflection changes the scenario: 3U1O's
+    /// triangle points down (its mirror points up), or a spawn circle off the midline.
+    pub fn mirror_permutation(&self) -> Option<Vec<usize>> {
+        let h = self.arena_height;
+        let mid = 0.5 * h;
+        let near = |a: f64, b: f64| (a - b).abs() <= 1e-6 * h.max(1.0);
+        let o = &self.obstacles;
+        let obstacles_symmetric = match o.sides {
+            Sides::Right => near(o.right[1], mid),
+            Sides::Any => {
+                near(o.right[1], mid)
+                    && near(o.top[0], o.bottom[0])
+                    && near(o.top[1], h - o.bottom[1])
+            }
+        };
+        if !obstacles_symmetric {
+            return None;
+        }
+        let p = self.spawn_points();
+        p.iter()
+            .map(|a| {
+                p.iter()
+                    .position(|b| near(a[0], b[0]) && near(h - a[1], b[1]))
+            })
+            .collect()
+    }
 }
 
 #[cfg(test)]
@@ -442,6 +475,33 @@ mod tests {
         for (a, b) in p.iter().zip(want) {
             assert!(close(*a, b), "{p:?}");
         }
+    }
+
+    #[test]
+    fn mirror_permutations_of_the_named_scenarios() {
+        // 2U1O: (50, 100) <-> (50, 200). 4U2O: the same pair, (100, 150) and (0, 150) fixed.
+        assert_eq!(
+            Scenario::named("2u1o").unwrap().mirror_permutation(),
+            Some(vec![1, 0])
+        );
+        assert_eq!(
+            Scenario::named("4u2o").unwrap().mirror_permutation(),
+            Some(vec![2, 1, 0, 3])
+        );
+        // 3U1O's triangle (50, 100), (93.3, 175), (6.7, 175) mirrors to one that points up.
+        assert_eq!(Scenario::named("3u1o").unwrap().mirror_permutation(), None);
+        // Off the midline: the swarm, or the obstacles' spawn point.
+        let mut s = Scenario::named("4u2o").unwrap();
+        s.spawn_center[1] = 140.0;
+        assert_eq!(s.mirror_permutation(), None);
+        let mut s = Scenario::named("4u2o").unwrap();
+        s.obstacles.right[1] = 160.0;
+        assert_eq!(s.mirror_permutation(), None);
+        let mut s = Scenario::named("4u2o").unwrap();
+        s.obstacles.sides = Sides::Any;
+        assert_eq!(s.mirror_permutation(), Some(vec![2, 1, 0, 3]));
+        s.obstacles.top[1] = 240.0;
+        assert_eq!(s.mirror_permutation(), None);
     }
 
     #[test]

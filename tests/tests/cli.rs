@@ -305,15 +305,30 @@ fn bad_input_gets_a_clear_error() {
     let avg = dir.path().join("avg.toml");
     std::fs::write(&avg, "actor_average = 3\n").unwrap();
     let avg_s = avg.to_str().unwrap();
+    // Mirroring on 3U1O (the default scenario, not symmetric about the midline), and an
+    // exponent of prioritised replay out of range.
+    let mir = dir.path().join("mir.toml");
+    std::fs::write(&mir, "mirror = true\n").unwrap();
+    let mir_s = mir.to_str().unwrap();
+    let lap = dir.path().join("lap.toml");
+    std::fs::write(&lap, "lap_alpha = 2.0\n").unwrap();
+    let lap_s = lap.to_str().unwrap();
     for (flags, needle) in [
         (&["--n-step", "0"][..], "n_step"),
         (&["--n-step", "50"][..], "n_step"),
         (&["--replay-capacity", "10"][..], "replay_capacity"),
         (&["--replay-capacity", "49000000"][..], "replay"),
         (&["--config", "AVG"][..], "actor_average"),
+        (&["--config", "MIR"][..], "mirror"),
+        (&["--config", "LAP"][..], "lap_alpha"),
     ] {
         let mut args = vec!["train", "--steps", "10", "--out", out_s];
-        args.extend(flags.iter().map(|&f| if f == "AVG" { avg_s } else { f }));
+        args.extend(flags.iter().map(|&f| match f {
+            "AVG" => avg_s,
+            "MIR" => mir_s,
+            "LAP" => lap_s,
+            _ => f,
+        }));
         let err = maca_err(&args);
         assert!(err.contains(needle), "{flags:?}: {err}");
         assert!(

@@ -66,6 +66,10 @@ pub struct Losses {
     /// signal is (lower is better at the same learning signal). 0 for `dpg`, and on the
     /// candle backend (not measured there).
     pub adv_std: f32,
+    /// Fraction of the batch's rows that end their episode by a termination (a collision or
+    /// a cleared arena): how often replay shows the critic an episode's end (uniform replay:
+    /// about one row in an episode's length; more with `lap_alpha` or `collision_focus`).
+    pub batch_terminal: f32,
 }
 
 /// Prefixes of the optimisers' state in a checkpoint buffer.

@@ -439,3 +439,81 @@ proptest! {
         prop_assert_eq!(run_actions("3u1o", seed, &actions), run_actions("3u1o", seed, &actions));
     }
 }
+
+/// The reflection `y -> H - y` with the UAVs reordered by the scenario's mirror permutation is
+/// a symmetry of the environment: from the mirrored state, the mirrored (negated, reordered)
+/// actions give the mirrored next observations, the same reward and the same episode end.
+#[test]
+fn the_mirror_image_of_a_transition_is_a_transition() {
+    use rand::{Rng, SeedableRng};
+    for name in ["2u1o", "4u2o"] {
+        let sc = Scenario::named(name).unwrap();
+        let perm = sc.mirror_permutation().unwrap();
+        let (n, h, lay) = (sc.n_uavs, sc.arena_height, sc.layout());
+        let dim = lay.dim;
+        let mirror_joint = |obs: &[f32]| {
+            let mut out = vec![0.0f32; obs.len()];
+            for i in 0..n {
+                let block = &mut out[perm[i] * dim..(perm[i] + 1) * dim];
+                block.copy_from_slice(&obs[i * dim..(i + 1) * dim]);
+                lay.mirror_in_place(block);
+            }
+            out
+        };
+        let close = |what: &str, a: &[f32], b: &[f32]| {
+            for (k, (x, y)) in a.iter().zip(b).enumerate() {
+                assert!((x - y).abs() < 1e-5, "{name} {what}[{k}]: {x} vs {y}");
+            }
+        };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let (mut steps, mut ends) = (0, 0);
+        for seed in 0..20u64 {
+            let mut e = MacaEnv::new(sc.clone()).unwrap();
+            let mut m = MacaEnv::new(sc.clone()).unwrap();
+            e.reset(seed);
+            while !e.is_done() {
+                let mut uavs = e.uavs().to_vec();
+                for (i, u) in e.uavs().iter().enumerate() {
+                    uavs[perm[i]] = UavState {
+                        pos: Vector2::new(u.pos.x, h - u.pos.y),
+                        heading: -u.heading,
+                        vel: Vector2::new(u.vel.x, -u.vel.y),
+                        start: Vector2::new(u.start.x, h - u.start.y),
+                    };
+                }
+                let obstacles: Vec<ObstacleState> = e
+                    .obstacles()
+                    .iter()
+                    .map(|o| ObstacleState {
+                        pos: Vector2::new(o.pos.x, h - o.pos.y),
+                        vel: Vector2::new(o.vel.x, -o.vel.y),
+                        detected: o.detected,
+                    })
+                    .collect();
+                let mirrored = m.set_state(&uavs, &obstacles, e.t()).unwrap().to_vec();
+                close("obs", &mirrored, &mirror_joint(e.observations()));
+                let a: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+                let mut ma = vec![0.0f32; n];
+                for i in 0..n {
+                    ma[perm[i]] = -a[i];
+                }
+                let s = e.step(&a).unwrap();
+                let (r, term, trunc, next) = (s.reward, s.terminated, s.truncated, s.obs.to_vec());
+                let ms = m.step(&ma).unwrap();
+                assert!(
+                    (r - ms.reward).abs() < 1e-6,
+                    "{name} reward {r} vs {}",
+                    ms.reward
+                );
+                assert_eq!((term, trunc), (ms.terminated, ms.truncated), "{name}");
+                close("next obs", ms.obs, &mirror_joint(&next));
+                steps += 1;
+                ends += usize::from(term);
+            }
+        }
+        assert!(
+            steps > 200 && ends > 5,
+            "{name}: {steps} steps, {ends} terminations"
+        );
+    }
+}

@@ -301,6 +301,8 @@ impl CandleTrainer {
             saturated,
             search_share: 0.0,
             adv_std: 0.0,
+            // Filled in by the core, which holds the batch.
+            batch_terminal: 0.0,
         })
     }
 
