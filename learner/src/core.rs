@@ -115,17 +115,21 @@ impl LearnerCore {
         );
     }
 
-    /// Turns on the configuration's `mirror` (if set) for `scenario` ([`mirror_of`]).
-    pub fn set_mirror(&mut self, scenario: &maca_sim::Scenario) -> Result<(), LearnerError> {
-        let mirror = mirror_of(&self.cfg, scenario)?;
+    /// Mirrors half of every batch (the configuration's `mirror`, as [`mirror_of`] resolved
+    /// it for the run's scenario; `None` = off); an error naming the field when the layout or
+    /// permutation does not fit this learner's observations.
+    pub fn set_mirror(
+        &mut self,
+        mirror: Option<(maca_sim::ObsLayout, Vec<usize>)>,
+    ) -> Result<(), LearnerError> {
         let on = mirror.is_some();
         self.replay.set_mirror(mirror);
         if on && !self.replay.mirrors() {
             return Err(LearnerError::Config {
                 field: "mirror".to_owned(),
                 reason: format!(
-                    "scenario {}'s observations are not this learner's ({} UAVs of {} values)",
-                    scenario.name, self.n, self.dim
+                    "the scenario's observations are not this learner's ({} UAVs of {} values)",
+                    self.n, self.dim
                 ),
             });
         }
@@ -530,7 +534,7 @@ mod tests {
         for (name, ok) in [("3u1o", false), ("4u2o", true), ("2u1o", true)] {
             let sc = Scenario::named(name).unwrap();
             let mut core = LearnerCore::new(cfg.clone(), sc.n_uavs, sc.layout().dim).unwrap();
-            match core.set_mirror(&sc) {
+            match mirror_of(&cfg, &sc).and_then(|m| core.set_mirror(m)) {
                 Ok(()) => assert!(ok && core.replay.mirrors(), "{name}"),
                 Err(e) => {
                     let e = e.to_string();
@@ -549,6 +553,13 @@ mod tests {
             sc.layout().dim,
         )
         .unwrap();
-        assert!(core.set_mirror(&sc).is_ok() && !core.replay.mirrors());
+        let off = mirror_of(core.config(), &sc).unwrap();
+        assert!(off.is_none() && core.set_mirror(off).is_ok() && !core.replay.mirrors());
+        // A permutation of the wrong length is refused by name.
+        let e = core
+            .set_mirror(Some((sc.layout(), vec![0, 1])))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("mirror") && !core.replay.mirrors(), "{e}");
     }
 }

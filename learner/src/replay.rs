@@ -378,6 +378,7 @@ impl Replay {
         // sampling), so that a rule over the first rows of a batch (`critic_dropout`) still
         // sees a uniform sample.
         let mut focused = focus.map_or(0, |f| (((b as f64) * f.share).round() as usize).min(b));
+        let mut scratch = Vec::new();
         for k in 0..b {
             let tagged = match focus {
                 Some(f) if focused > 0 && rng.random_range(0..b - k) < focused => {
@@ -391,33 +392,34 @@ impl Replay {
             let i = tagged.unwrap_or_else(|| self.draw(rng));
             self.push_sample(i, out);
             if self.mirror.is_some() && rng.random_bool(0.5) {
-                self.mirror_last(out);
+                self.mirror_last(out, &mut scratch);
             }
         }
     }
 
-    /// Replaces the last row of `out` by its mirror image (module docs).
-    fn mirror_last(&self, out: &mut Batch) {
+    /// Replaces the last row of `out` by its mirror image (module docs); `scratch` is reused
+    /// across the rows of a batch.
+    fn mirror_last(&self, out: &mut Batch, scratch: &mut Vec<f32>) {
         let Some((lay, perm)) = &self.mirror else {
             return;
         };
         let (n, d) = (self.n, self.dim);
         let (row_obs, row_act) = (out.obs.len() - n * d, out.actions.len() - n);
-        let mut block = vec![0.0f32; n * d];
+        scratch.resize(n * d, 0.0);
         for obs in [&mut out.obs, &mut out.next_obs] {
             let row = &mut obs[row_obs..];
             for (i, &j) in perm.iter().enumerate() {
-                let to = &mut block[j * d..(j + 1) * d];
+                let to = &mut scratch[j * d..(j + 1) * d];
                 to.copy_from_slice(&row[i * d..(i + 1) * d]);
                 lay.mirror_in_place(to);
             }
-            row.copy_from_slice(&block);
+            row.copy_from_slice(scratch);
         }
         let actions = &mut out.actions[row_act..];
-        let original: Vec<f32> = actions.to_vec();
         for (i, &j) in perm.iter().enumerate() {
-            actions[j] = -original[i];
+            scratch[j] = -actions[i];
         }
+        actions.copy_from_slice(&scratch[..n]);
     }
 
     /// One slot: by priority with `lap_alpha`, else uniformly (`len > 0`).

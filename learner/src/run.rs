@@ -347,8 +347,8 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     let (scenario, cfg) = resolve_config(flags, resumed.as_ref(), scenario_arg)?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
     check_replay_memory(&cfg, n, dim)?;
-    // Refused before the run directory is claimed, so nothing is left behind.
-    crate::core::mirror_of(&cfg, &scenario)?;
+    // Resolved (or refused) before the run directory is claimed, so nothing is left behind.
+    let mirror = crate::core::mirror_of(&cfg, &scenario)?;
     let net = net_config(&cfg, &scenario);
     let run_cfg = RunConfig {
         scenario,
@@ -365,7 +365,7 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     let mut core = LearnerCore::new(cfg.clone(), n, dim)?;
     core.set_value_bounds(scenario.value_bounds());
     core.set_observation_layout(&scenario.layout());
-    core.set_mirror(&scenario)?;
+    core.set_mirror(mirror)?;
     if let Some(why) = cfg.actor_search_unused(core.trainer().backend()) {
         notices.push(format!("note: {why}"));
     }

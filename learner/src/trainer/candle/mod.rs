@@ -76,23 +76,20 @@ impl CandleTrainer {
         device: Device,
     ) -> Result<Self, LearnerError> {
         cfg.validate()?;
-        if cfg.critic_dropout > 0.0 {
-            return Err(LearnerError::Config {
-                field: "critic_dropout".to_owned(),
-                reason: "is built in the fused backend only (critic_arch = \"mlp\" with dpg, or \
-                         pg with maca or none credit); set critic_dropout = 0 for this \
-                         configuration"
-                    .to_owned(),
-            });
-        }
-        if cfg.lap_alpha > 0.0 {
-            return Err(LearnerError::Config {
-                field: "lap_alpha".to_owned(),
-                reason: "(prioritised replay) is built in the fused backend only (critic_arch = \
-                         \"mlp\" with dpg, or pg with maca or none credit); set lap_alpha = 0 \
-                         for this configuration"
-                    .to_owned(),
-            });
+        // Options built in the fused backend only.
+        for (field, on) in [
+            ("critic_dropout", cfg.critic_dropout > 0.0),
+            ("lap_alpha", cfg.lap_alpha > 0.0),
+        ] {
+            if on {
+                return Err(LearnerError::Config {
+                    field: field.to_owned(),
+                    reason: format!(
+                        "is built in the fused backend only (critic_arch = \"mlp\" with dpg, or \
+                         pg with maca or none credit); set {field} = 0 for this configuration"
+                    ),
+                });
+            }
         }
         let net = NetConfig {
             actor_hidden: cfg.actor_hidden,
