@@ -497,6 +497,10 @@ pub(crate) struct BenchLearnerArgs {
     /// default].
     #[arg(long)]
     pub(crate) actor_search: Option<usize>,
+    /// Threads of the fused backend's update (`update_threads` of the training config; the
+    /// rows of every matrix product are split between them, the result is the same bits).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub(crate) update_threads: u32,
     /// Timed updates (after 5 warm-up ones).
     #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub(crate) updates: u32,

@@ -205,6 +205,7 @@ struct LearnerReport {
     actor_update: &'static str,
     backend: &'static str,
     actor_search: usize,
+    update_threads: usize,
     tensor_threads: String,
     profile: &'static str,
     update_ms: Spread,
@@ -230,6 +231,7 @@ fn learner_config(args: &crate::args::BenchLearnerArgs) -> maca_learner::TrainCo
             error_buffer: f64::from(args.batch),
         },
         backend: args.backend,
+        update_threads: args.update_threads as usize,
         ..defaults
     }
 }
@@ -288,6 +290,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
         actor_update: args.actor_update.name(),
         backend: trainer.backend().name(),
         actor_search: cfg.actor_search,
+        update_threads: cfg.update_threads,
         tensor_threads: std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
         profile: profile(),
         update_ms,
@@ -298,7 +301,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{} batch {} {} {} {}: update {:.3} ms median (min {:.3}, max {:.3}), mean {:.3} ms, {:.0} updates/s, {} tensor thread(s)",
+            "{} batch {} {} {} {}: update {:.3} ms median (min {:.3}, max {:.3}), mean {:.3} ms, {:.0} updates/s, {} update thread(s), {} tensor thread(s)",
             report.scenario,
             report.batch,
             report.algo,
@@ -309,6 +312,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
             update_ms.max,
             update_ms_mean,
             report.updates_per_s,
+            report.update_threads,
             report.tensor_threads
         );
     }

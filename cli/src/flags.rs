@@ -144,6 +144,12 @@ pub struct TrainFlags {
     /// maths) [default: auto; with --resume, the checkpoint's].
     #[arg(long, value_parser = backend_parser(), env = "MACA_BACKEND")]
     pub backend: Option<Backend>,
+    /// Threads of the fused backend's updates: the rows of every matrix product are split
+    /// between them (the same bits as one thread); worth it only with a core to spare per
+    /// thread beside the acting side, not with several runs sharing the cores [default: 1].
+    #[arg(long, env = "MACA_UPDATE_THREADS",
+          value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub update_threads: Option<u32>,
     /// Seconds between periodic evaluations (--eval-episodes seeded episodes, greedy, no EAS).
     #[arg(long, default_value = "15s", value_parser = humantime::parse_duration,
           env = "MACA_EVAL_EVERY")]
@@ -196,6 +202,7 @@ impl TrainFlags {
             n_step: self.n_step,
             replay_capacity: self.replay_capacity,
             backend: self.backend,
+            update_threads: self.update_threads.map(|t| t as usize),
             eval_every: self.eval_every,
             checkpoint_every: self.checkpoint_every,
             test_episodes: self.test_episodes,
@@ -226,6 +233,7 @@ impl TrainFlags {
             n_step: req.n_step,
             replay_capacity: req.replay_capacity,
             backend: req.backend,
+            update_threads: req.update_threads.and_then(|t| u32::try_from(t).ok()),
             eval_every: req.eval_every,
             checkpoint_every: req.checkpoint_every,
             test_episodes: req.test_episodes,
@@ -312,6 +320,7 @@ mod tests {
                 format!("[default: {}]", d.limiter.samples_per_insert),
             ),
             ("n_step", format!("[default: {}]", d.n_step)),
+            ("update_threads", format!("[default: {}]", d.update_threads)),
             (
                 "replay_capacity",
                 format!("[default: {}]", d.replay_capacity),

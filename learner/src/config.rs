@@ -180,6 +180,12 @@ pub struct TrainConfig {
     /// (`crate::replay`, module docs): a symmetry of scenarios whose swarm and obstacle spawn
     /// are symmetric about it (2U1O, 4U2O; not 3U1O's triangle, refused at start).
     pub mirror: bool,
+    /// Threads of the fused backend's updates (1 = the learner's own thread, the default):
+    /// the rows of every matrix product are split between them, which changes no bit of the
+    /// result, so a run trains the same weights with any number; a training process then
+    /// keeps about this many cores busy with updates (BENCHMARKS.md "Update threads"). Fused
+    /// backend only.
+    pub update_threads: usize,
     /// The implementation of the updates: `auto` (fused where supported), `fused` or
     /// `candle`.
     pub backend: Backend,
@@ -244,6 +250,7 @@ impl Default for TrainConfig {
             collision_focus_steps: 8,
             lap_alpha: 0.0,
             mirror: false,
+            update_threads: 1,
             backend: Backend::Auto,
         }
     }
@@ -520,6 +527,15 @@ impl TrainConfig {
                 format!(
                     "must be in [0, 1] (0 = uniform replay; the LAP paper uses 0.4), got {}",
                     self.lap_alpha
+                ),
+            );
+        }
+        if !(1..=64).contains(&self.update_threads) {
+            return bad(
+                "update_threads",
+                format!(
+                    "must be in 1..=64 (1 = the learner's own thread), got {}",
+                    self.update_threads
                 ),
             );
         }

@@ -65,6 +65,8 @@ pub struct RunRequest {
     pub replay_capacity: Option<usize>,
     /// Implementation of the updates.
     pub backend: Option<Backend>,
+    /// Threads of the fused backend's updates.
+    pub update_threads: Option<usize>,
     /// Time between periodic evaluations.
     pub eval_every: Duration,
     /// Time between checkpoints.
@@ -111,6 +113,7 @@ impl Default for RunRequest {
             n_step: None,
             replay_capacity: None,
             backend: None,
+            update_threads: None,
             eval_every: Self::EVAL_EVERY,
             checkpoint_every: Self::CHECKPOINT_EVERY,
             test_episodes: Self::TEST_EPISODES,
@@ -269,6 +272,9 @@ pub fn build_config(
     }
     if let Some(v) = flags.backend {
         cfg.backend = v;
+    }
+    if let Some(v) = flags.update_threads {
+        cfg.update_threads = v;
     }
     if let Some(seed) = flags.seed {
         cfg.seed = seed;

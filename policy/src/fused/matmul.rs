@@ -35,6 +35,17 @@ impl<'a> Mat<'a> {
         }
     }
 
+    /// Rows `..top` and `top..` as two views (`0 < top < rows`).
+    fn split_rows(self, top: usize) -> (Self, Self) {
+        let first = Self { rows: top, ..self };
+        let rest = Self {
+            data: &self.data[top * self.row_stride..],
+            rows: self.rows - top,
+            ..self
+        };
+        (first, rest)
+    }
+
     /// Whether every element lies inside `data`.
     fn in_bounds(&self) -> bool {
         if self.rows == 0 || self.cols == 0 {
@@ -52,7 +63,13 @@ impl<'a> Mat<'a> {
 }
 
 /// `dst = lhs * rhs` (or `dst += lhs * rhs` when `accumulate`), `dst` the row-major
-/// `[lhs.rows, rhs.cols]` matrix at the start of the slice; one thread.
+/// `[lhs.rows, rhs.cols]` matrix at the start of the slice.
+///
+/// On a thread of a rayon pool of several threads (the fused trainer's `update_threads`
+/// pool) the rows of `dst` are split between the pool's threads ([`product`]); anywhere
+/// else it runs on the calling thread. Every output value is computed by the same code over
+/// the same inner dimension in either case, so the split does not change a single bit (unit
+/// test `splitting_the_rows_between_threads_changes_no_bit`).
 ///
 /// # Panics
 ///
@@ -80,12 +97,44 @@ pub(crate) fn matmul(dst: &mut [f32], lhs: Mat<'_>, rhs: Mat<'_>, accumulate: bo
         }
         return;
     }
+    let parts = if rayon::current_thread_index().is_some() {
+        rayon::current_num_threads()
+    } else {
+        1
+    };
+    product(&mut dst[..len], lhs, rhs, accumulate, parts);
+}
+
+/// Rows a product keeps at least per part when its rows are split between threads: below
+/// this a part's gemm call costs more than the hand-over saves.
+const MIN_ROWS_PER_PART: usize = 16;
+
+/// [`matmul`] after its checks, the rows of `dst` split in two (recursively, for `parts`
+/// threads) and the halves computed with `rayon::join`. `dst` is exactly `lhs.rows *
+/// rhs.cols` values; the views are in bounds (checked by the caller, and a row range of an
+/// in-bounds view is in bounds).
+fn product(dst: &mut [f32], lhs: Mat<'_>, rhs: Mat<'_>, accumulate: bool, parts: usize) {
+    let (m, n) = (lhs.rows, rhs.cols);
+    if parts >= 2 && m >= 2 * MIN_ROWS_PER_PART {
+        let top = m / 2;
+        let (d_top, d_rest) = dst.split_at_mut(top * n);
+        let (l_top, l_rest) = lhs.split_rows(top);
+        let half = parts / 2;
+        rayon::join(
+            || product(d_top, l_top, rhs, accumulate, half),
+            || product(d_rest, l_rest, rhs, accumulate, parts - half),
+        );
+        return;
+    }
+    debug_assert!(lhs.in_bounds() && rhs.in_bounds() && dst.len() == m * n);
+    let k = lhs.cols;
     // Strides fit isize (checked in `in_bounds` and above).
     let s = |x: usize| x as isize;
     #[allow(unsafe_code)]
-    // SAFETY: `dst` holds at least m * n elements, written at (i * n + j) for i < m, j < n;
-    // `lhs` and `rhs` were checked above to address only elements inside their slices for
-    // every (row, col) of their shapes, and lhs is m x k, rhs k x n. `dst` is borrowed mutably,
+    // SAFETY: `dst` holds m * n elements, written at (i * n + j) for i < m, j < n; `matmul`
+    // checked `lhs` and `rhs` to address only elements inside their slices for every (row,
+    // col) of their shapes, and a part made by `split_rows` addresses a subset of its parent's
+    // elements; lhs is m x k, rhs k x n. `dst` is borrowed mutably,
     // so it cannot alias the operands. f32 is one of the types gemm supports, so it does not
     // panic on the type. `Parallelism::None` runs on this thread only.
     unsafe {
@@ -150,6 +199,78 @@ mod tests {
         for i in 0..2 {
             for j in 0..4 {
                 assert_eq!(ct[j * 2 + i], ab[i * 4 + j]);
+            }
+        }
+    }
+
+    /// A deterministic spread of values that exercises rounding (no exact sums).
+    fn values(len: usize, seed: u32) -> Vec<f32> {
+        (0..len as u32)
+            .map(|i| {
+                let x = i
+                    .wrapping_mul(2_654_435_761)
+                    .wrapping_add(seed.wrapping_mul(40_503));
+                (x >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+            })
+            .collect()
+    }
+
+    #[test]
+    fn splitting_the_rows_between_threads_changes_no_bit() {
+        // The fused networks' shapes: a 4U2O critic's first layer over a batch of 64, its
+        // weight gradient (a transposed left operand), the second layer over the action
+        // search's 1,280 rows, and a small product that is not split at all.
+        let cases: [(usize, usize, usize, bool); 4] = [
+            (64, 236, 256, false),
+            (256, 64, 236, true),
+            (1280, 256, 256, false),
+            (20, 7, 5, false),
+        ];
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for (m, k, n, transposed) in cases {
+            let a = values(m * k, 1);
+            let b = values(k * n, 2);
+            let lhs = if transposed {
+                Mat::new(&a, k, m).t()
+            } else {
+                Mat::new(&a, m, k)
+            };
+            let start = values(m * n, 3);
+            for accumulate in [false, true] {
+                let mut one = start.clone();
+                matmul(&mut one, lhs, Mat::new(&b, k, n), accumulate);
+                let mut two = start.clone();
+                pool.install(|| {
+                    assert_eq!(rayon::current_num_threads(), 2);
+                    matmul(&mut two, lhs, Mat::new(&b, k, n), accumulate);
+                });
+                let same = one
+                    .iter()
+                    .zip(&two)
+                    .all(|(x, y)| x.to_bits() == y.to_bits());
+                assert!(
+                    same,
+                    "{m} x {k} x {n}, accumulate {accumulate}: bits differ"
+                );
+                // And both are the product (to float rounding).
+                let want = if transposed {
+                    let mut at = vec![0.0; m * k];
+                    for r in 0..k {
+                        for c in 0..m {
+                            at[c * k + r] = a[r * m + c];
+                        }
+                    }
+                    naive(&at, &b, m, k, n)
+                } else {
+                    naive(&a, &b, m, k, n)
+                };
+                for (i, (got, w)) in two.iter().zip(&want).enumerate() {
+                    let w = if accumulate { w + start[i] } else { *w };
+                    assert!((got - w).abs() <= 1e-4 * (1.0 + w.abs()), "{got} vs {w}");
+                }
             }
         }
     }

@@ -77,16 +77,17 @@ impl CandleTrainer {
     ) -> Result<Self, LearnerError> {
         cfg.validate()?;
         // Options built in the fused backend only.
-        for (field, on) in [
-            ("critic_dropout", cfg.critic_dropout > 0.0),
-            ("lap_alpha", cfg.lap_alpha > 0.0),
+        for (field, on, off) in [
+            ("critic_dropout", cfg.critic_dropout > 0.0, 0),
+            ("lap_alpha", cfg.lap_alpha > 0.0, 0),
+            ("update_threads", cfg.update_threads > 1, 1),
         ] {
             if on {
                 return Err(LearnerError::Config {
                     field: field.to_owned(),
                     reason: format!(
                         "is built in the fused backend only (critic_arch = \"mlp\" with dpg, or \
-                         pg with maca or none credit); set {field} = 0 for this configuration"
+                         pg with maca or none credit); set {field} = {off} for this configuration"
                     ),
                 });
             }

@@ -59,6 +59,9 @@ pub struct FusedTrainer {
     last_actor: Losses,
     ws: Workspace,
     pg: pg::PgWorkspace,
+    /// `update_threads > 1`: the pool every update runs in, whose threads share the rows of
+    /// each matrix product (`maca_policy::fused`'s matmul splits on a pool's threads only).
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
 }
 
 impl std::fmt::Debug for FusedTrainer {
@@ -213,6 +216,22 @@ impl FusedTrainer {
             critic_groups.push(("critic2.".to_owned(), critic_net.clone()));
         }
         let opt_critic = FlatAdam::new(critic_groups, cfg.lr_critic);
+        let pool = if cfg.update_threads > 1 {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(cfg.update_threads)
+                .thread_name(|i| format!("maca-update-{i}"))
+                .build()
+                .map_err(|e| LearnerError::Config {
+                    field: "update_threads".to_owned(),
+                    reason: format!(
+                        "could not start {} update threads ({e}); use update_threads = 1",
+                        cfg.update_threads
+                    ),
+                })?;
+            Some(std::sync::Arc::new(pool))
+        } else {
+            None
+        };
         Ok(Self {
             cfg: cfg.clone(),
             net,
@@ -231,6 +250,7 @@ impl FusedTrainer {
             last_actor: Losses::default(),
             ws: Workspace::default(),
             pg: pg::PgWorkspace::default(),
+            pool,
         })
     }
 
@@ -387,8 +407,16 @@ impl FusedTrainer {
     }
 
     /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
-    /// the targets.
+    /// the targets; with `update_threads > 1` inside the update pool (the same bits).
     pub fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
+        match self.pool.clone() {
+            Some(pool) => pool.install(|| self.update_here(batch)),
+            None => self.update_here(batch),
+        }
+    }
+
+    /// [`FusedTrainer::update`] on the calling thread (or pool).
+    fn update_here(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
         self.check(batch)?;
         let (b, n) = (batch.b, self.n);
         let ws = &mut self.ws;

@@ -876,3 +876,60 @@ fn lap_below_the_threshold_has_half_the_squared_losss_gradient() {
     );
     assert!(lap.iter().all(|g| g.is_finite()));
 }
+
+#[test]
+fn update_threads_train_the_same_bits() {
+    // Products large enough to be split (batch 64, 64-wide layers, the action search's rows),
+    // in dpg with the search and in pg: two threads and one give the same weights, moments
+    // and losses, bit for bit.
+    for actor_update in [ActorUpdate::Dpg, ActorUpdate::Pg] {
+        let base = TrainConfig {
+            actor_hidden: 64,
+            critic_hidden: 64,
+            batch: 64,
+            lr_actor: 1e-3,
+            lr_critic: 1e-3,
+            actor_update,
+            ..TrainConfig::default()
+        };
+        let run = |threads: usize| {
+            let cfg = TrainConfig {
+                update_threads: threads,
+                ..base.clone()
+            };
+            let mut t = FusedTrainer::new(&cfg, N, D).unwrap();
+            let mut rng = StdRng::seed_from_u64(5);
+            let mut losses = Vec::new();
+            for _ in 0..6 {
+                let l = t.update(&random_batch(&mut rng, 64)).unwrap();
+                losses.push((l.critic.to_bits(), l.actor.to_bits(), l.q_mean.to_bits()));
+            }
+            (t.all_bytes().unwrap(), losses)
+        };
+        let (one, two) = (run(1), run(2));
+        assert!(one.0 == two.0, "{actor_update:?}: the weights differ");
+        assert_eq!(one.1, two.1, "{actor_update:?}: the losses differ");
+    }
+    // The range, and candle refuses more than one by name.
+    for bad in [0, 65] {
+        let e = TrainConfig {
+            update_threads: bad,
+            ..TrainConfig::default()
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("update_threads") && e.contains("1..=64"), "{e}");
+    }
+    let cfg = TrainConfig {
+        update_threads: 2,
+        ..cfg()
+    };
+    let e = CandleTrainer::new(&cfg, N, D, Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("update_threads") && e.contains("update_threads = 1"),
+        "{e}"
+    );
+}
