@@ -148,8 +148,8 @@ pub struct TrainFlags {
     /// between them (the same bits as one thread); worth it only with a core to spare per
     /// thread beside the acting side, not with several runs sharing the cores [default: 1].
     #[arg(long, env = "MACA_UPDATE_THREADS",
-          value_parser = clap::value_parser!(u32).range(1..=64))]
-    pub update_threads: Option<u32>,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=64))]
+    pub update_threads: Option<usize>,
     /// Seconds between periodic evaluations (--eval-episodes seeded episodes, greedy, no EAS).
     #[arg(long, default_value = "15s", value_parser = humantime::parse_duration,
           env = "MACA_EVAL_EVERY")]
@@ -202,7 +202,7 @@ impl TrainFlags {
             n_step: self.n_step,
             replay_capacity: self.replay_capacity,
             backend: self.backend,
-            update_threads: self.update_threads.map(|t| t as usize),
+            update_threads: self.update_threads,
             eval_every: self.eval_every,
             checkpoint_every: self.checkpoint_every,
             test_episodes: self.test_episodes,
@@ -233,7 +233,7 @@ impl TrainFlags {
             n_step: req.n_step,
             replay_capacity: req.replay_capacity,
             backend: req.backend,
-            update_threads: req.update_threads.and_then(|t| u32::try_from(t).ok()),
+            update_threads: req.update_threads,
             eval_every: req.eval_every,
             checkpoint_every: req.checkpoint_every,
             test_episodes: req.test_episodes,
@@ -297,6 +297,26 @@ mod tests {
         let w = Wrap::try_parse_from(["x", "--eval-episodes", "400"]).unwrap();
         assert_eq!(w.flags.request().eval_episodes, 400);
         assert!(Wrap::try_parse_from(["x", "--eval-episodes", "5"]).is_err());
+    }
+
+    /// --update-threads takes 1..=64 and reaches the request and back unchanged.
+    #[test]
+    fn update_threads_are_ranged_and_round_trip() {
+        let w = Wrap::try_parse_from(["x", "--update-threads", "2"]).unwrap();
+        let r = w.flags.request();
+        assert_eq!(r.update_threads, Some(2));
+        let back = TrainFlags::from_request(r.clone(), false);
+        assert_eq!(back.request(), r);
+        for bad in ["0", "65"] {
+            let err = Wrap::try_parse_from(["x", "--update-threads", bad])
+                .err()
+                .unwrap()
+                .to_string();
+            assert!(
+                err.contains("--update-threads") && err.contains("1..=64"),
+                "{err}"
+            );
+        }
     }
 
     /// The defaults that `--help` names by hand are `TrainConfig::default()`'s.
