@@ -18,21 +18,13 @@ use crate::metrics::EpisodeMetrics;
 use crate::rng::{derive_seed, purpose};
 use crate::scenario::{Deviation, Scenario};
 
+// Defined with the metrics, which read it (so metrics.rs imports nothing from here); this
+// path stays.
+pub use crate::metrics::Outcome;
+
 mod collide;
 mod observe;
 mod spawn;
-
-/// How an episode ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Outcome {
-    /// A UAV came within a safeguard distance (terminated).
-    Collision,
-    /// Every obstacle left the arena without a collision (terminated, success).
-    Cleared,
-    /// `max_steps` reached (truncated: the value of the last state still bootstraps).
-    Timeout,
-}
 
 /// What collided.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -7,7 +7,17 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::Outcome;
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// A UAV came within a safeguard distance (terminated).
+    Collision,
+    /// Every obstacle left the arena without a collision (terminated, success).
+    Cleared,
+    /// `max_steps` reached (truncated: the value of the last state still bootstraps).
+    Timeout,
+}
 
 /// The metrics of one episode.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
