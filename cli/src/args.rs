@@ -236,7 +236,7 @@ pub(crate) struct ReproduceArgs {
         value_enum,
         default_value = "maca,coma,shapley,none,dpg,e2coop"
     )]
-    pub(crate) methods: Vec<crate::reproduce::Method>,
+    pub(crate) methods: Vec<crate::method::Method>,
     /// Training seeds per learned method (0, 1, ...) [default: 3; 1 with --quick].
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub(crate) seeds: Option<u32>,

@@ -14,7 +14,7 @@ use anyhow::{Context, Result, bail};
 use plotters::prelude::*;
 
 use crate::args::PlotCurvesArgs;
-use crate::plot::{FONT, register_font};
+use crate::style::{FONT, palette, register_font};
 
 /// One run's `metrics.csv`, by column name.
 #[derive(Debug)]
@@ -123,21 +123,6 @@ const PANELS: [Panel; 8] = [
         series: &[("explore_sigma", 1.0, false)],
     },
 ];
-
-/// The plots' colours, one per run (or per UAV in `maca plot trajectory`).
-pub(crate) fn palette(k: usize) -> RGBColor {
-    const C: [RGBColor; 8] = [
-        RGBColor(31, 119, 180),
-        RGBColor(214, 39, 40),
-        RGBColor(44, 160, 44),
-        RGBColor(148, 103, 189),
-        RGBColor(255, 127, 14),
-        RGBColor(140, 86, 75),
-        RGBColor(227, 119, 194),
-        RGBColor(23, 190, 207),
-    ];
-    C[k % C.len()]
-}
 
 /// `maca plot curves`.
 pub(crate) fn curves(args: &PlotCurvesArgs) -> Result<()> {

@@ -23,11 +23,13 @@ mod curves;
 mod distributed;
 mod eval;
 mod export;
+mod method;
 mod plot;
 mod progress;
 mod reproduce;
 mod rollout;
 mod status;
+mod style;
 mod table;
 mod train;
 

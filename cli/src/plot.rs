@@ -7,53 +7,17 @@
 //! black cross on each UAV involved. A trace of E2Coop also holds the planner's PSO arcs: every
 //! second step's arcs are drawn in thin dashes of the UAV's colour.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use maca_sim::Trace;
 use plotters::prelude::*;
-use plotters::style::FontStyle;
 
 use crate::args::PlotTrajectoryArgs;
-
-/// Font family name registered with plotters.
-pub(crate) const FONT: &str = "sans-serif";
-
-/// Registers a TrueType font with plotters (which draws text with ab_glyph and no system
-/// font lookup): `MACA_FONT` if set, else the usual DejaVu / Liberation locations.
-pub(crate) fn register_font() -> Result<()> {
-    let mut candidates: Vec<PathBuf> = Vec::new();
-    if let Some(p) = std::env::var_os("MACA_FONT") {
-        candidates.push(p.into());
-    }
-    for p in [
-        "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-        "/usr/share/fonts/TTF/DejaVuSans.ttf",
-        "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-        "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-        "/Library/Fonts/Arial.ttf",
-    ] {
-        candidates.push(p.into());
-    }
-    for path in &candidates {
-        if let Ok(bytes) = std::fs::read(path) {
-            // plotters keeps fonts for the life of the process.
-            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            if plotters::style::register_font(FONT, FontStyle::Normal, bytes).is_ok() {
-                return Ok(());
-            }
-        }
-    }
-    bail!(
-        "no usable TrueType font found (tried {}): install fonts-dejavu-core or set \
-         MACA_FONT=/path/to/font.ttf",
-        candidates
-            .iter()
-            .map(|p| p.display().to_string())
-            .collect::<Vec<_>>()
-            .join(", ")
-    )
-}
+// `register_font` also stays reachable here (`crate::plot::register_font`), where the
+// trainer's end-of-run figures take it.
+pub(crate) use crate::style::register_font;
+use crate::style::{FONT, palette};
 
 /// Reads and checks a trace file: every step must hold the scenario's UAVs and finite
 /// coordinates, so a hand-edited or truncated file gets a clear error, not a broken picture.
@@ -121,7 +85,7 @@ fn circle(c: (f64, f64), r: f64) -> Vec<(f64, f64)> {
 /// UAV `i`'s colour (the curves' palette without its first colour, blue, which reads as
 /// an obstacle in the paper's figures).
 fn uav_color(i: usize) -> RGBColor {
-    crate::curves::palette(i + 1)
+    palette(i + 1)
 }
 
 /// The UAVs within a safeguard distance of an obstacle or of another UAV at `step` (on a

@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
-use crate::plot::FONT;
+use crate::style::FONT;
 
 /// One table: its title, the column heads and the rows (the first cell of each names it).
 #[derive(Debug, Clone, PartialEq)]
@@ -50,7 +50,7 @@ pub(crate) fn draw(grids: &[Grid], caption: &str, out: &Path) -> Result<()> {
     if grids.is_empty() {
         bail!("no tables to draw");
     }
-    crate::plot::register_font()?;
+    crate::style::register_font()?;
     let font = (FONT, TEXT).into_font();
     let bold = (FONT, TEXT + 2).into_font().style(FontStyle::Bold);
     // Text widths need a drawing area: measure on a 1x1 one first.
@@ -186,7 +186,7 @@ mod tests {
     /// A PNG as tall as its rows, and no table is an error.
     #[test]
     fn draws_a_png_sized_by_its_tables() {
-        if crate::plot::register_font().is_err() {
+        if crate::style::register_font().is_err() {
             eprintln!("no font here: skipped");
             return;
         }

@@ -15,8 +15,9 @@ use maca_sim::e2coop::{self, E2Coop, E2CoopConfig, Preset};
 use maca_sim::metrics::EvalReport;
 use maca_sim::rollout::evaluate_with;
 
-use super::{Cell, Method};
+use super::Cell;
 use crate::args::{TrainArgs, Transport};
+use crate::method::Method;
 
 /// Mean training-episode return over the last 10 % of the run's env steps (the paper's
 /// Fig. 3 measure), from `metrics.csv`.

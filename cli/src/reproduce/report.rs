@@ -11,7 +11,8 @@ use maca_sim::metrics::EvalReport;
 
 use super::paper::{PaperCell, paper, paper_gain_pct};
 use super::stats::{bootstrap_gain_pct, bootstrap_mean, iqm, spread};
-use super::{Cell, Method, Settings};
+use super::{Cell, Settings};
+use crate::method::Method;
 use crate::table::Grid;
 
 /// The cells of one scenario and method.
