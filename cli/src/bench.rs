@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::args::BenchEnvArgs;
 
-pub(crate) use maca_learner::bench::Spread;
+pub(crate) use crate::spread::Spread;
 
 #[derive(Debug, Serialize)]
 struct PoolReport {
@@ -393,7 +393,7 @@ pub(crate) fn transport(args: &crate::args::BenchTransportArgs) -> Result<()> {
     if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0) {
         anyhow::bail!("--seconds must be in (0, 3600], got {}", args.seconds);
     }
-    let opts = maca_learner::bench::TransportOptions {
+    let opts = crate::transport_bench::TransportOptions {
         scenario: Scenario::resolve(&args.scenario)?,
         envs: args.envs as usize,
         steps: args.steps as usize,
@@ -402,7 +402,7 @@ pub(crate) fn transport(args: &crate::args::BenchTransportArgs) -> Result<()> {
         broadcasts: args.broadcasts as usize,
         tls: if args.tls {
             let m = crate::certs::generate(&[])?;
-            Some(maca_learner::bench::BenchTls {
+            Some(crate::transport_bench::BenchTls {
                 cert: m.learner_pem.into_bytes(),
                 key: m.learner_key.into_bytes(),
                 ca: m.ca_pem.into_bytes(),
@@ -411,7 +411,7 @@ pub(crate) fn transport(args: &crate::args::BenchTransportArgs) -> Result<()> {
             None
         },
     };
-    let r = maca_learner::bench::transport(&opts)?;
+    let r = crate::transport_bench::transport(&opts)?;
     if args.json {
         println!("{}", serde_json::to_string(&r)?);
         return Ok(());

@@ -135,7 +135,7 @@ pub(crate) fn run(args: &CertsArgs) -> Result<()> {
     let m = generate(&args.name)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let token = maca_learner::auth::random_hex(24)?;
+    let token = maca_transport::auth::random_hex(24)?;
     let d = &args.out;
     write(d, "ca.pem", &m.ca_pem, false, args.force)?;
     write(d, "learner.pem", &m.learner_pem, false, args.force)?;

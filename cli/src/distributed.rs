@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 use maca_learner::LearnerError;
 use maca_learner::driver::{Driver, FinalReport, Summary};
 use maca_learner::run::Prepared;
-use maca_learner::service::{ServiceOptions, Transport, serve};
+use maca_learner_service::{ServiceOptions, Transport, serve};
 
 use crate::args::TrainArgs;
 

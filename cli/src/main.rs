@@ -28,10 +28,12 @@ mod plot;
 mod progress;
 mod reproduce;
 mod rollout;
+mod spread;
 mod status;
 mod style;
 mod table;
 mod train;
+mod transport_bench;
 
 use std::process::ExitCode;
 
@@ -133,5 +135,5 @@ fn limit_tensor_threads() {
 /// Logs go to stderr, filtered by `RUST_LOG` (default `warn`), so stdout stays clean for
 /// `--json`; colours only on a terminal.
 fn set_up_logging() {
-    maca_learner::process::init_logging("warn");
+    maca_transport::process::init_logging("warn");
 }

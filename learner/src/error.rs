@@ -1,4 +1,4 @@
-//! Errors of the learner core.
+//! Errors of the learner core (the service's are `maca_learner_service::ServiceError`).
 
 use thiserror::Error;
 
@@ -12,63 +12,16 @@ pub enum LearnerError {
     /// A flag or run directory is unusable; the message says what to do.
     #[error("{0}")]
     Usage(String),
-    /// A socket could not be bound (or its address read).
-    #[error("cannot listen on {addr}: {source}{hint}")]
-    Listen {
-        /// The address, or the flag and address.
-        addr: String,
-        /// What to do, after the cause (may be empty).
-        hint: &'static str,
-        /// The error.
-        source: std::io::Error,
-    },
-    /// A thread or the async runtime could not be started.
-    #[error("starting {what}: {source}")]
-    Start {
-        /// What was being started.
-        what: &'static str,
-        /// The error.
-        source: std::io::Error,
-    },
-    /// A thread of the learner panicked (its work is lost; the last checkpoint is intact).
-    #[error("{0} panicked")]
-    Panicked(&'static str),
     /// A lock was poisoned: a thread panicked while holding it.
     #[error("{0} poisoned: a thread panicked while holding it")]
     Poisoned(&'static str),
-    /// The gRPC server could not be set up.
-    #[error("{what}: {reason}")]
-    Server {
-        /// Which part (TLS, reflection).
-        what: &'static str,
-        /// What went wrong.
-        reason: String,
-    },
-    /// A step of a benchmark failed (its server, client or shared-memory endpoints).
-    #[error("benchmark: {what}: {reason}")]
-    Bench {
-        /// Which step.
-        what: &'static str,
-        /// What went wrong.
-        reason: String,
-    },
     /// A replay batch does not fit the networks (a bug: replay checks every transition).
     #[error("malformed batch: {0}")]
     BadBatch(String),
-    /// Something could not be encoded as JSON.
-    #[error("encoding {what} as JSON: {source}")]
-    Json {
-        /// What.
-        what: &'static str,
-        /// The error.
-        source: serde_json::Error,
-    },
-    /// A transport (shared memory, gRPC settings, TLS files, process signals) failed.
+    /// Another error of `maca-transport` (its chunk checks give `InvalidChunk`, which becomes
+    /// [`LearnerError::InvalidChunk`]; the service's transport errors are its own).
     #[error(transparent)]
     Transport(maca_transport::TransportError),
-    /// The shared-memory services could not be opened or claimed.
-    #[error(transparent)]
-    Shm(#[from] maca_transport::shm::ShmError),
     /// A configuration value is unusable.
     #[error("invalid training config `{field}`: {reason}")]
     Config {

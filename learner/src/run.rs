@@ -11,6 +11,7 @@ use std::time::Duration;
 
 use maca_policy::{Credit, NetConfig};
 use maca_sim::Scenario;
+use maca_transport::process::lock_exclusive;
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint;
@@ -482,7 +483,7 @@ fn claim_run_dir(out: &Path, run_cfg: &RunConfig) -> Result<fs::File, LearnerErr
         move |e: std::io::Error| LearnerError::Io { path: p, source: e }
     };
     fs::create_dir_all(out).map_err(io(out))?;
-    let lock = crate::process::lock_exclusive(&out.join(".lock"), "learner").map_err(|e| {
+    let lock = lock_exclusive(&out.join(".lock"), "learner").map_err(|e| {
         usage(format!(
             "{} is in use by another learner ({e}): wait for it to stop, or pick another --out",
             out.display()

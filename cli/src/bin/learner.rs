@@ -14,7 +14,7 @@ use anyhow::Result;
 use clap::Parser;
 use maca_cli::flags::TrainFlags;
 use maca_learner::run::prepare;
-use maca_learner::service::{ServiceOptions, serve};
+use maca_learner_service::{ServiceOptions, serve};
 use maca_transport::grpc::Transport;
 
 #[global_allocator]
@@ -84,7 +84,7 @@ fn main() -> Result<()> {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         set_env("RAYON_NUM_THREADS", "1");
     }
-    maca_learner::process::init_logging("info");
+    maca_transport::process::init_logging("info");
     let args = Args::parse();
     // Each evaluation is an info event in the service's log (prepare's default sink): a
     // service has no terminal to draw a bar on, so --quiet changes nothing here.
@@ -96,23 +96,23 @@ fn main() -> Result<()> {
         .run_id
         .clone()
         .unwrap_or_else(|| maca_learner::run::default_run_id(&prepared.opts.out));
-    let stop = maca_learner::process::stop_on_signals()?;
+    let stop = maca_transport::process::stop_on_signals()?;
     let opts = ServiceOptions {
         listen: args.listen,
         run_id,
         shm: args.transport == Transport::Shm,
         addr_file: args.addr_file.clone(),
         max_workers: args.max_workers as usize,
-        limits: maca_learner::guard::ConnectionLimits {
+        limits: maca_learner_service::guard::ConnectionLimits {
             max_connections: args.max_connections as usize,
             handshake: args.handshake_timeout,
         },
         token: args
             .token_file
             .as_deref()
-            .map(maca_learner::auth::read_token_file)
+            .map(maca_transport::auth::read_token_file)
             .transpose()?,
-        tls: maca_learner::auth::ServerTls {
+        tls: maca_transport::auth::ServerTls {
             cert: args.tls_cert.clone(),
             key: args.tls_key.clone(),
             client_ca: args.tls_client_ca.clone(),

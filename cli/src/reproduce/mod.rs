@@ -406,7 +406,7 @@ pub(crate) fn plot_table(args: &crate::args::PlotTableArgs) -> Result<()> {
 pub(crate) fn run(args: &ReproduceArgs) -> Result<()> {
     let (s, scenarios) = settings(args)?;
     claim_out(&args.out, &s)?;
-    let stop = maca_learner::process::stop_on_signals()?;
+    let stop = maca_transport::process::stop_on_signals()?;
     let r = Reproduction {
         args,
         s,

@@ -143,7 +143,7 @@ pub(crate) struct SeedResult {
 /// `maca train`: one run, or with `--seeds` one per seed and a summary.
 pub(crate) fn run(args: &TrainArgs) -> Result<()> {
     // Ctrl-C or SIGTERM stops cleanly (a final checkpoint); a second one exits at once.
-    let stop = maca_learner::process::stop_on_signals()?;
+    let stop = maca_transport::process::stop_on_signals()?;
     if !args.seeds.is_empty() {
         return run_seeds(args, &stop);
     }
@@ -337,7 +337,7 @@ fn served_in_process(
     listen: std::net::SocketAddr,
 ) -> Result<(Driver, Summary, FinalReport)> {
     use maca_learner::LearnerError;
-    use maca_learner::service::{LocalPorts, SEED_BLOCK, ServiceOptions, serve};
+    use maca_learner_service::{LocalPorts, SEED_BLOCK, ServiceOptions, serve};
     let out = p.opts.out.clone();
     let (scenario, cfg, net) = (p.scenario.clone(), p.cfg.clone(), p.net);
     let (envs, first_steps) = (flags.envs as usize, p.resume.env_steps);

@@ -66,8 +66,8 @@ impl ShmHygiene {
         // A killed process's node is dead only once the kernel has released its locks, which
         // takes a moment on a loaded machine: clean up again on every look.
         let after = wait_for(Duration::from_secs(10), || {
-            let _ = maca_learner::shm::cleanup_dead_nodes();
-            maca_learner::shm::remove_stale_run_locks();
+            let _ = maca_transport::shm::cleanup_dead_nodes();
+            maca_transport::shm::remove_stale_run_locks();
             let now = shm_files();
             now.keys().all(|p| self.0.contains_key(p)).then_some(now)
         });

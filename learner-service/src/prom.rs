@@ -29,8 +29,8 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpListener;
 use tokio::sync::Semaphore;
 
+use crate::Refusal;
 use crate::guard::ConnectionStats;
-use crate::service::Refusal;
 
 /// The learner's metrics recorder and its rendering handle.
 #[derive(Debug)]

@@ -10,16 +10,17 @@ use maca_proto::v1::{
     ExperienceChunk, PolicyRequest, PolicyUpdate, PushSummary, StatusRequest, TrainingStatus,
     WatchStatusRequest, WorkerConfig, WorkerHello,
 };
+use maca_transport::auth;
+use maca_transport::shm::ShmNames;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
-use super::state::{Refusal, State, WorkerEntry};
-use super::{
+use crate::state::{Refusal, State, WorkerEntry};
+use crate::{
     CHUNK_STEPS, MAX_MESSAGE_BYTES, MAX_NAME_BYTES, MAX_OBSERVER_STREAMS, SEED_BLOCK, Transport,
     layout_from_pb, layout_to_pb,
 };
-use crate::shm::ShmNames;
 
 /// The `maca.v1.Learner` implementation.
 #[derive(Debug, Clone)]
@@ -98,7 +99,7 @@ impl Learner for LearnerService {
                  --max-workers): stop one or restart the learner with a higher limit"
             )));
         }
-        let key = crate::auth::random_hex(16).map_err(|e| Status::internal(e.to_string()))?;
+        let key = auth::random_hex(16).map_err(|e| Status::internal(e.to_string()))?;
         let id = s.next_worker.fetch_add(1, Ordering::SeqCst);
         let first_env_seed = s.next_env_seed.fetch_add(SEED_BLOCK, Ordering::SeqCst);
         let now = Instant::now();
@@ -212,7 +213,7 @@ impl Learner for LearnerService {
         &self,
         req: Request<PolicyRequest>,
     ) -> Result<Response<Self::SubscribePolicyStream>, Status> {
-        let keyed = if req.metadata().contains_key(crate::auth::WORKER_KEY_HEADER) {
+        let keyed = if req.metadata().contains_key(auth::WORKER_KEY_HEADER) {
             Some(self.state.worker_of(req.metadata())?)
         } else {
             None
@@ -223,7 +224,7 @@ impl Learner for LearnerService {
             return Err(Status::permission_denied(format!(
                 "the weight stream of worker {} needs its key ({}, from Register)",
                 r.worker_id,
-                crate::auth::WORKER_KEY_HEADER
+                auth::WORKER_KEY_HEADER
             )));
         }
         if r.worker_id != 0 {

@@ -7,16 +7,17 @@ use std::sync::mpsc::SyncSender;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use maca_learner::TrainConfig;
+use maca_learner::driver::{DriverStatus, EpisodeSummary, Experience};
 use maca_proto::v1::{self as pb, ExperienceChunk, PolicyUpdate, TrainingStatus};
 use maca_sim::Scenario;
+use maca_transport::auth;
+use maca_transport::wire::decode_chunk;
 use tokio::sync::watch;
 use tonic::Status;
 
-use super::{ServiceOptions, Transport};
-use crate::config::TrainConfig;
-use crate::driver::{DriverStatus, EpisodeSummary, Experience};
-use crate::error::LearnerError;
-use crate::wire::decode_chunk;
+use crate::error::ServiceError;
+use crate::{ServiceOptions, Transport};
 
 #[derive(Debug, Clone)]
 pub(super) struct WorkerEntry {
@@ -167,9 +168,9 @@ impl State {
         scenario: Scenario,
         cfg: &TrainConfig,
         wiring: Wiring,
-    ) -> Result<Self, LearnerError> {
+    ) -> Result<Self, ServiceError> {
         let json = |what: &'static str, r: serde_json::Result<String>| {
-            r.map_err(|source| LearnerError::Json { what, source })
+            r.map_err(|source| ServiceError::Json { what, source })
         };
         Ok(Self {
             run_id: opts.run_id.clone(),
@@ -204,10 +205,10 @@ impl State {
 
     /// The worker whose key the request carries (compared in constant time).
     pub(super) fn worker_of(&self, md: &tonic::metadata::MetadataMap) -> Result<u64, Status> {
-        let Some(key) = md.get(crate::auth::WORKER_KEY_HEADER) else {
+        let Some(key) = md.get(auth::WORKER_KEY_HEADER) else {
             return Err(Status::permission_denied(format!(
                 "call Register first and send the worker_key it returns as {} metadata",
-                crate::auth::WORKER_KEY_HEADER
+                auth::WORKER_KEY_HEADER
             )));
         };
         let workers = self
@@ -216,7 +217,7 @@ impl State {
             .map_err(|_| Status::internal("worker table poisoned"))?;
         let mut found = None;
         for (id, e) in workers.iter() {
-            if crate::auth::ct_eq(e.key.as_bytes(), key.as_bytes()) {
+            if auth::ct_eq(e.key.as_bytes(), key.as_bytes()) {
                 found = Some(*id);
             }
         }
@@ -301,7 +302,7 @@ impl State {
     fn check_summaries(
         &self,
         c: &ExperienceChunk,
-        chunk: &crate::replay::TransitionChunk,
+        chunk: &maca_learner::TransitionChunk,
     ) -> Result<(), String> {
         let ends = chunk
             .terminated

@@ -5,15 +5,15 @@ use std::sync::atomic::AtomicU64;
 use std::sync::mpsc::{Receiver, sync_channel};
 use std::sync::{Arc, Mutex};
 
+use maca_learner::TrainConfig;
+use maca_learner::driver::Experience;
 use maca_proto::v1::learner_server::Learner;
 use maca_proto::v1::{EpisodeSummary as PbEpisode, ExperienceChunk, PolicyUpdate, WorkerHello};
 use maca_sim::Scenario;
 use tokio::sync::watch;
 use tonic::{Code, Request};
 
-use super::{LearnerService, Refusal, SEED_BLOCK, ServiceOptions, State, Wiring};
-use crate::config::TrainConfig;
-use crate::driver::Experience;
+use crate::{LearnerService, Refusal, SEED_BLOCK, ServiceOptions, State, Wiring};
 
 struct Fixture {
     state: Arc<State>,
@@ -132,8 +132,8 @@ fn register_admits_a_good_hello_with_its_own_key_and_seed_block() {
 #[test]
 fn register_refuses_each_bad_field_and_admits_nobody() {
     let f = fixture(false, 4);
-    let long = "x".repeat(super::MAX_NAME_BYTES + 1);
-    let mut other_layout = super::layout_to_pb(&Scenario::named("2u1o").unwrap().layout());
+    let long = "x".repeat(crate::MAX_NAME_BYTES + 1);
+    let mut other_layout = crate::layout_to_pb(&Scenario::named("2u1o").unwrap().layout());
     other_layout.k_obstacles += 1;
     other_layout.dim += other_layout.slot;
     let cases: Vec<(WorkerHello, Code, &str)> = vec![

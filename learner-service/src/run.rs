@@ -10,6 +10,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::sync_channel;
 use std::time::Duration;
 
+use maca_learner::LearnerError;
+use maca_learner::driver::{Driver, Experience, FinalReport, Summary};
+use maca_learner::run::Prepared;
 use maca_proto::v1::PolicyUpdate;
 use maca_proto::v1::learner_server::LearnerServer;
 use tokio::net::TcpListener;
@@ -18,15 +21,13 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::Router;
 
-use super::rpc::LearnerService;
-use super::state::{State, Wiring};
-use super::{
+use crate::error::ServiceError;
+use crate::guard::{ConnectionStats, GuardedConn};
+use crate::rpc::LearnerService;
+use crate::state::{State, Wiring};
+use crate::{
     LocalPorts, MAX_MESSAGE_BYTES, ServiceOptions, now_unix_ns, server_builder, shm_loops,
 };
-use crate::driver::{Driver, Experience, FinalReport, Summary};
-use crate::error::LearnerError;
-use crate::guard::{ConnectionStats, GuardedConn};
-use crate::run::Prepared;
 
 /// The gRPC side of a learner: `maca.v1.Learner` behind the run token with its message
 /// limits, plus health and reflection, ready to serve.
@@ -44,8 +45,8 @@ impl std::fmt::Debug for Grpc {
 impl Grpc {
     /// The services over `state`, with `opts`' token and TLS (a TLS file that cannot be used
     /// is refused here, before anything listens).
-    pub fn new(state: &Arc<State>, opts: &ServiceOptions) -> Result<Self, LearnerError> {
-        let check = crate::auth::TokenCheck::new(opts.token.as_deref());
+    pub fn new(state: &Arc<State>, opts: &ServiceOptions) -> Result<Self, ServiceError> {
+        let check = maca_transport::auth::TokenCheck::new(opts.token.as_deref());
         let svc = InterceptedService::new(
             LearnerServer::new(LearnerService::new(Arc::clone(state)))
                 .max_decoding_message_size(MAX_MESSAGE_BYTES)
@@ -56,14 +57,14 @@ impl Grpc {
             .register_encoded_file_descriptor_set(maca_proto::FILE_DESCRIPTOR_SET)
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1()
-            .map_err(|e| LearnerError::Server {
+            .map_err(|e| ServiceError::Server {
                 what: "reflection service",
                 reason: e.to_string(),
             })?;
         let reflection = InterceptedService::new(reflection, check);
         let mut builder = server_builder();
         if let Some(tls) = opts.tls.config()? {
-            builder = builder.tls_config(tls).map_err(|e| LearnerError::Server {
+            builder = builder.tls_config(tls).map_err(|e| ServiceError::Server {
                 what: "TLS",
                 reason: e.to_string(),
             })?;
@@ -82,14 +83,14 @@ impl Grpc {
         self,
         incoming: ReceiverStream<Result<GuardedConn, std::io::Error>>,
         shutdown: impl Future<Output = ()>,
-    ) -> Result<(), LearnerError> {
+    ) -> Result<(), ServiceError> {
         self.health
             .set_serving::<LearnerServer<LearnerService>>()
             .await;
         self.router
             .serve_with_incoming_shutdown(incoming, shutdown)
             .await
-            .map_err(|e| LearnerError::Server {
+            .map_err(|e| ServiceError::Server {
                 what: "gRPC server",
                 reason: e.to_string(),
             })
@@ -106,8 +107,8 @@ fn bind(
     addr: SocketAddr,
     flag: &str,
     hint: &'static str,
-) -> Result<(TcpListener, SocketAddr), LearnerError> {
-    let listen = |source| LearnerError::Listen {
+) -> Result<(TcpListener, SocketAddr), ServiceError> {
+    let listen = |source| ServiceError::Listen {
         addr: format!("{flag}{addr}"),
         hint,
         source,
@@ -117,8 +118,8 @@ fn bind(
     Ok((l, bound))
 }
 
-fn write_addr(path: &Path, addr: SocketAddr) -> Result<(), LearnerError> {
-    std::fs::write(path, format!("{addr}\n")).map_err(|e| LearnerError::Io {
+fn write_addr(path: &Path, addr: SocketAddr) -> Result<(), ServiceError> {
+    std::fs::write(path, format!("{addr}\n")).map_err(|e| ServiceError::Io {
         path: path.display().to_string(),
         source: e,
     })
@@ -131,7 +132,7 @@ fn spawn_metrics(
     maddr: SocketAddr,
     state: &Arc<State>,
     conn_stats: &Arc<ConnectionStats>,
-) -> Result<(), LearnerError> {
+) -> Result<(), ServiceError> {
     let (l, bound) = bind(rt, maddr, "--metrics-listen ", "")?;
     if let Some(path) = &opts.metrics_addr_file {
         write_addr(path, bound)?;
@@ -181,11 +182,11 @@ pub fn serve(
     stop: &Arc<AtomicBool>,
     on_listening: impl FnOnce(SocketAddr, LocalPorts) -> Result<(), LearnerError>,
     on_trained: impl FnOnce(),
-) -> Result<(Driver, Summary, FinalReport), LearnerError> {
+) -> Result<(Driver, Summary, FinalReport), ServiceError> {
     // Claim the run's shared-memory services before anything else, so a learner whose run id
     // collides with a live one stops here instead of mixing the two runs' data.
     let _run_lock = if opts.shm {
-        Some(crate::shm::RunLock::acquire(&opts.run_id)?)
+        Some(maca_transport::shm::RunLock::acquire(&opts.run_id)?)
     } else {
         None
     };
@@ -194,7 +195,7 @@ pub fn serve(
         .thread_name("grpc")
         .enable_all()
         .build()
-        .map_err(|source| LearnerError::Start {
+        .map_err(|source| ServiceError::Start {
             what: "the async runtime",
             source,
         })?;
@@ -260,7 +261,7 @@ struct Wired {
 /// Builds the driver and the service state around `prepared`: weights the driver publishes go
 /// into the `watch` channel the policy subscribers read, and accepted experience into a small
 /// channel to the driver.
-fn wire(prepared: Prepared, opts: &ServiceOptions) -> Result<Wired, LearnerError> {
+fn wire(prepared: Prepared, opts: &ServiceOptions) -> Result<Wired, ServiceError> {
     let Prepared {
         core,
         scenario,
@@ -280,7 +281,7 @@ fn wire(prepared: Prepared, opts: &ServiceOptions) -> Result<Wired, LearnerError
     }));
     let (shutdown, shutdown_rx) = watch::channel(false);
     let next_env_seed = Arc::new(AtomicU64::new(first_seed));
-    let publish = Box::new(move |s: &crate::core::PolicySnapshot, env_steps: u64| {
+    let publish = Box::new(move |s: &maca_learner::PolicySnapshot, env_steps: u64| {
         policy_tx.send_replace(Arc::new(PolicyUpdate {
             version: s.version,
             actor_safetensors: s.actor.clone(),
@@ -325,7 +326,7 @@ fn start_server(
     rt: &tokio::runtime::Runtime,
     state: &Arc<State>,
     opts: &ServiceOptions,
-) -> Result<(SocketAddr, tokio::task::JoinHandle<()>), LearnerError> {
+) -> Result<(SocketAddr, tokio::task::JoinHandle<()>), ServiceError> {
     let (listener, addr) = bind(
         rt,
         opts.listen,

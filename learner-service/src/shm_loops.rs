@@ -9,12 +9,12 @@ use std::time::Duration;
 use maca_policy::{PlainActor, weights};
 use maca_proto::v1::ExperienceChunk;
 use maca_transport::raw_actor::{self, ActorStamp};
+use maca_transport::shm::{ExperienceReceiver, PolicyPublisher, ShmNames};
 use prost::Message;
 
-use super::now_unix_ns;
-use super::state::{Refusal, State};
-use crate::error::LearnerError;
-use crate::shm::{ExperienceReceiver, PolicyPublisher, ShmNames};
+use crate::error::ServiceError;
+use crate::now_unix_ns;
+use crate::state::{Refusal, State};
 
 /// Cleans up what dead processes left in shared memory, then starts the reader and the
 /// publisher of run `run_id`; both stop when `stop` turns true.
@@ -24,15 +24,15 @@ pub(super) fn spawn(
     max_workers: usize,
     stop: &Arc<AtomicBool>,
     rt: &tokio::runtime::Handle,
-) -> Result<Vec<JoinHandle<()>>, LearnerError> {
+) -> Result<Vec<JoinHandle<()>>, ServiceError> {
     let names = ShmNames::for_run(run_id);
-    crate::shm::quiet_iceoryx2_logs();
-    match crate::shm::cleanup_dead_nodes() {
+    maca_transport::shm::quiet_iceoryx2_logs();
+    match maca_transport::shm::cleanup_dead_nodes() {
         Ok(0) => {}
         Ok(k) => tracing::warn!("removed the shared-memory resources of {k} dead processes"),
         Err(e) => tracing::warn!("could not clean up dead shared-memory nodes: {e}"),
     }
-    let stale = crate::shm::remove_stale_run_locks();
+    let stale = maca_transport::shm::remove_stale_run_locks();
     if stale > 0 {
         tracing::info!("removed {stale} run-lock files of stopped learners");
     }
@@ -60,7 +60,7 @@ pub(super) fn spawn(
                     policy_loop(&state, &names, max_workers, &stop, &handle);
                 }
             })
-            .map_err(|source| LearnerError::Start {
+            .map_err(|source| ServiceError::Start {
                 what: "the shm thread",
                 source,
             })?;
@@ -157,16 +157,16 @@ fn policy_loop(
 
 /// Publishes `actor` as a raw frame (`maca_transport::raw_actor`), written straight into the
 /// shared-memory sample.
-pub(crate) fn publish_actor(
+pub fn publish_actor(
     publisher: &mut PolicyPublisher,
     stamp: ActorStamp,
     actor: &PlainActor,
-) -> Result<(), LearnerError> {
+) -> Result<(), ServiceError> {
     let dims = (actor.obs_dim(), actor.hidden());
     let max = raw_actor::MAX_DIM as usize;
     if dims.0 == 0 || dims.1 == 0 || dims.0 > max || dims.1 > max {
         // Never sent: a frame the workers would refuse.
-        return Err(LearnerError::Server {
+        return Err(ServiceError::Server {
             what: "the shared-memory weight broadcast",
             reason: format!(
                 "an actor of {} x {} does not fit a raw frame",

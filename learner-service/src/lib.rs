@@ -1,12 +1,14 @@
-//! The learner as a service: `maca.v1.Learner` over gRPC (tonic), optionally the iceoryx2
-//! endpoints, both driving one [`Driver`] through a bounded channel.
+//! `maca-learner-service`: the learner as a service: `maca.v1.Learner` over gRPC (tonic),
+//! optionally the iceoryx2 endpoints, both driving one
+//! [`Driver`](maca_learner::driver::Driver) of the sans-IO learner core (`maca-learner`)
+//! through a bounded channel.
 //!
 //! Threads: the caller's thread runs the driver (candle, one core); a tokio runtime serves gRPC
 //! (Register, PushExperience, SubscribePolicy, GetStatus, WatchStatus, health, reflection);
 //! with shm on, one thread reads experience from iceoryx2 and one publishes weights to it
 //! (iceoryx2 has no async API). Every chunk, from either transport, passes the same checks
-//! ([`State::accept`]): a known worker, a sane policy version, and [`decode_chunk`]'s sizes,
-//! finiteness and action range. A refused chunk is counted (in total and per worker), logged
+//! ([`State::accept`]): a known worker, a sane policy version, and
+//! [`decode_chunk`](maca_transport::wire::decode_chunk)'s sizes, finiteness and action range. A refused chunk is counted (in total and per worker), logged
 //! with the worker id, and none of it reaches replay.
 //!
 //! A worker is connected while it holds its SubscribePolicy stream; when the stream goes (the
@@ -14,7 +16,12 @@
 //! the status at once.
 //!
 //! Files: `state.rs` (the worker table, refusal counts and the chunk check), `rpc.rs` (the
-//! RPCs), `shm_loops.rs` (the iceoryx2 threads), `run.rs` ([`Grpc`] and [`serve`]).
+//! RPCs), `shm_loops.rs` (the iceoryx2 threads), `run.rs` ([`Grpc`] and [`serve`]),
+//! [`guard`] (the listener's connection cap and handshake deadline), [`prom`] (the Prometheus
+//! endpoint), [`error`] ([`ServiceError`]).
+//!
+//! Depends on the learner core, `maca-transport` with its `net` feature, `maca-proto`, tokio
+//! and tonic; the core depends on none of them, so this is where the learner's I/O lives.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -23,11 +30,13 @@ use std::sync::atomic::AtomicU64;
 use std::sync::mpsc::SyncSender;
 use std::time::{SystemTime, UNIX_EPOCH};
 
+use maca_learner::driver::Experience;
 use maca_proto::v1::PolicyUpdate;
 use tokio::sync::watch;
 
-use crate::driver::Experience;
-
+pub mod error;
+pub mod guard;
+pub mod prom;
 mod rpc;
 mod run;
 mod shm_loops;
@@ -35,9 +44,10 @@ mod state;
 #[cfg(test)]
 mod tests;
 
+pub use self::error::ServiceError;
 pub use self::rpc::LearnerService;
 pub use self::run::{Grpc, serve};
-pub(crate) use self::shm_loops::publish_actor;
+pub use self::shm_loops::publish_actor;
 pub use self::state::{Refusal, Refusals, State, Wiring};
 
 /// Episode seeds each registered worker gets (its pool numbers episodes from the block start).
@@ -68,11 +78,11 @@ pub struct ServiceOptions {
     /// Most workers registered at once (also the iceoryx2 publisher slots).
     pub max_workers: usize,
     /// Connection cap and handshake deadline of the gRPC listener.
-    pub limits: crate::guard::ConnectionLimits,
+    pub limits: guard::ConnectionLimits,
     /// Run token every `maca.v1.Learner` call must carry (`None`: no token).
     pub token: Option<String>,
     /// TLS certificate, key and client CA.
-    pub tls: crate::auth::ServerTls,
+    pub tls: maca_transport::auth::ServerTls,
     /// Where to serve Prometheus metrics (`GET /metrics`), if anywhere.
     pub metrics_listen: Option<SocketAddr>,
     /// Where to write the bound metrics address.
@@ -86,13 +96,13 @@ impl ServiceOptions {
     pub fn local(listen: SocketAddr, out: &std::path::Path, shm: bool) -> Self {
         Self {
             listen,
-            run_id: crate::run::default_run_id(out),
+            run_id: maca_learner::run::default_run_id(out),
             shm,
             addr_file: Some(out.join("learner.addr")),
             max_workers: 64,
-            limits: crate::guard::ConnectionLimits::default(),
+            limits: guard::ConnectionLimits::default(),
             token: None,
-            tls: crate::auth::ServerTls::default(),
+            tls: maca_transport::auth::ServerTls::default(),
             metrics_listen: None,
             metrics_addr_file: None,
         }
