@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 pub(crate) use maca_cli::flags::{Toggle, TrainFlags};
-use maca_cli::flags::{actor_update_parser, backend_parser, credit_parser};
-use maca_learner::{ActorUpdate, Backend};
+use maca_cli::flags::{actor_update_parser, credit_parser};
+use maca_learner::ActorUpdate;
 use maca_policy::Credit;
 pub(crate) use maca_transport::grpc::Transport;
 
@@ -479,28 +479,10 @@ pub(crate) struct BenchLearnerArgs {
     /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
     #[arg(long, default_value = "3u1o")]
     pub(crate) scenario: String,
-    /// Transitions per update.
-    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u32).range(1..=65_536))]
-    pub(crate) batch: u32,
-    /// Credit assignment.
-    #[arg(long, value_parser = credit_parser(), default_value = "maca")]
-    pub(crate) algo: Credit,
-    /// Actor update mode.
-    #[arg(long, value_parser = actor_update_parser(), default_value = "dpg")]
-    pub(crate) actor_update: ActorUpdate,
-    /// Implementation of the updates: auto (fused where it supports the configuration, candle
-    /// otherwise), fused or candle.
-    #[arg(long, value_parser = backend_parser(), default_value = "auto")]
-    pub(crate) backend: Backend,
-    /// The actor's action search (`actor_search` of the training config: 0 = off, else
-    /// 2..=33 grid actions; the fused backend's dpg update only) [default: the training
-    /// default].
-    #[arg(long)]
-    pub(crate) actor_search: Option<usize>,
-    /// Threads of the fused backend's update (`update_threads` of the training config; the
-    /// rows of every matrix product are split between them, the result is the same bits).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
-    pub(crate) update_threads: u32,
+    /// The training settings timed: the flags and --set of `maca train` (--batch defaults to
+    /// 256 here).
+    #[command(flatten)]
+    pub(crate) train: maca_learner::config::TrainOverrides,
     /// Timed updates (after 5 warm-up ones).
     #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub(crate) updates: u32,

@@ -200,7 +200,7 @@ fn print_env(report: &EnvReport, envs: u32) {
 #[derive(Debug, Serialize)]
 struct LearnerReport {
     scenario: String,
-    batch: u32,
+    batch: usize,
     algo: &'static str,
     actor_update: &'static str,
     backend: &'static str,
@@ -215,25 +215,27 @@ struct LearnerReport {
     updates_per_s: f64,
 }
 
-/// The trainer's configuration for `maca bench learner`: a replay the size of 20,000 swarm
-/// steps (or the batch), and a limiter that never waits.
-fn learner_config(args: &crate::args::BenchLearnerArgs) -> maca_learner::TrainConfig {
-    let defaults = maca_learner::TrainConfig::default();
-    maca_learner::TrainConfig {
-        actor_search: args.actor_search.unwrap_or(defaults.actor_search),
-        credit: args.algo,
-        actor_update: args.actor_update,
-        batch: args.batch as usize,
-        replay_capacity: (args.batch as usize).max(20_000),
-        limiter: maca_learner::limiter::LimiterConfig {
-            samples_per_insert: 1.0,
-            min_size: args.batch.into(),
-            error_buffer: f64::from(args.batch),
-        },
-        backend: args.backend,
-        update_threads: args.update_threads as usize,
-        ..defaults
+/// The trainer's configuration for `maca bench learner`: the training defaults with a batch
+/// of 256 unless `--batch` says otherwise, the flags and `--set` over them, a replay the size
+/// of 20,000 swarm steps (or the batch; unless `--replay-capacity` is given) and a limiter
+/// that never waits.
+fn learner_config(args: &crate::args::BenchLearnerArgs) -> Result<maca_learner::TrainConfig> {
+    let mut cfg = maca_learner::TrainConfig {
+        batch: 256,
+        replay_capacity: 1 << 20,
+        ..maca_learner::TrainConfig::default()
+    };
+    args.train.apply(&mut cfg)?;
+    if args.train.replay_capacity.is_none() {
+        cfg.replay_capacity = cfg.batch.max(20_000);
     }
+    cfg.limiter = maca_learner::limiter::LimiterConfig {
+        samples_per_insert: 1.0,
+        min_size: cfg.batch as u64,
+        error_buffer: cfg.batch as f64,
+    };
+    cfg.validate()?;
+    Ok(cfg)
 }
 
 /// A replay of real transitions: 20,000 swarm steps of uniform random flight.
@@ -267,7 +269,7 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
 
     let scenario = Scenario::resolve(&args.scenario)?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
-    let cfg = learner_config(args);
+    let cfg = learner_config(args)?;
     let mut trainer = Trainer::new(&cfg, n, dim, candle_core::Device::Cpu)?;
     let mut rng = rand::rngs::SmallRng::seed_from_u64(2);
     let replay = random_flight_replay(&scenario, cfg.replay_capacity, &mut rng)?;
@@ -285,9 +287,9 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
     let update_ms = Spread::of(times);
     let report = LearnerReport {
         scenario: scenario.name.clone(),
-        batch: args.batch,
-        algo: args.algo.name(),
-        actor_update: args.actor_update.name(),
+        batch: cfg.batch,
+        algo: cfg.credit.name(),
+        actor_update: cfg.actor_update.name(),
         backend: trainer.backend().name(),
         actor_search: cfg.actor_search,
         update_threads: cfg.update_threads,

@@ -5,11 +5,9 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use clap::{Args, ValueEnum};
+use maca_learner::config::TrainOverrides;
 use maca_learner::run::RunRequest;
-use maca_learner::{ActorUpdate, Backend};
-use maca_policy::Credit;
 
 /// A switch written `on` or `off`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -27,35 +25,9 @@ impl Toggle {
     }
 }
 
-/// `--algo`: the credit assignment methods, listed with what each does in `--help`.
-pub fn credit_parser() -> impl TypedValueParser<Value = Credit> {
-    let help = |c: &str| match c {
-        "maca" => "MACA's null-agent counterfactual baseline",
-        "coma" => {
-            "COMA's sampled baseline (K = 10, around the taken action as in the paper; a \
-             training config's credit.centre = \"policy_mean\" centres it on the policy)"
-        }
-        "shapley" => "Shapley values (exact for N <= 6)",
-        _ => "no baseline (control)",
-    };
-    PossibleValuesParser::new(Credit::NAMES.map(|c| PossibleValue::new(c).help(help(c))))
-        .try_map(|s| s.parse::<Credit>())
-}
-
-/// `--actor-update`: `pg` or `dpg`.
-pub fn actor_update_parser() -> impl TypedValueParser<Value = ActorUpdate> {
-    PossibleValuesParser::new([
-        PossibleValue::new("pg")
-            .help("score function with fresh Gaussian joint actions (paper Eq. 3)"),
-        PossibleValue::new("dpg").help("deterministic gradient through the critic (TD3/MADDPG)"),
-    ])
-    .try_map(|s| s.parse::<ActorUpdate>())
-}
-
-/// `--backend`: `auto`, `fused` or `candle`.
-pub fn backend_parser() -> impl TypedValueParser<Value = Backend> {
-    PossibleValuesParser::new(Backend::NAMES).try_map(|s| s.parse::<Backend>())
-}
+pub use maca_learner::config::parsers::{
+    actor_update as actor_update_parser, backend as backend_parser, credit as credit_parser,
+};
 
 /// Flags of a training run (`maca train`, `learner`).
 #[derive(Debug, Clone, Args)]
@@ -64,14 +36,6 @@ pub struct TrainFlags {
     /// --resume, the checkpoint's].
     #[arg(long, env = "MACA_SCENARIO")]
     pub scenario: Option<String>,
-    /// Credit assignment [default: maca; with --resume, the checkpoint's].
-    #[arg(long, value_parser = credit_parser(), env = "MACA_ALGO")]
-    pub algo: Option<Credit>,
-    /// Actor update: dpg (deterministic gradient through the critic, TD3/MADDPG) or pg (the
-    /// paper's score-function update, where the credit method matters) [default: dpg, chosen
-    /// by measurement (BENCHMARKS.md); with --resume, the checkpoint's].
-    #[arg(long, value_parser = actor_update_parser(), env = "MACA_ACTOR_UPDATE")]
-    pub actor_update: Option<ActorUpdate>,
     /// Stop after this much wall time (e.g. 90s, 5m, 1h). Without --time-limit, --steps or
     /// --stop-at-failure, training runs until Ctrl-C (which still writes the final checkpoint
     /// and test).
@@ -101,55 +65,18 @@ pub struct TrainFlags {
         env = "MACA_RESUME_IF_ANY"
     )]
     pub resume_if_any: bool,
-    /// Master seed (networks, sampling, environment seeds); recorded in config.toml
-    /// [default: the --config file's or the checkpoint's seed, else 0].
-    #[arg(long, env = "MACA_SEED")]
-    pub seed: Option<u64>,
     /// Environments stepped together by each acting loop (in-process, or per local worker).
     #[arg(long, default_value_t = RunRequest::ENVS, env = "MACA_ENVS",
           value_parser = clap::value_parser!(u32).range(1..=4096))]
     pub envs: u32,
-    /// Filter actions with EAS during training [default: off, chosen by measurement; the final
-    /// test runs with and without EAS either way].
-    #[arg(long, value_enum, env = "MACA_EAS")]
-    pub eas: Option<Toggle>,
+    /// The training settings (named flags and --set).
+    #[command(flatten)]
+    pub train: TrainOverrides,
     /// TOML file with training hyper-parameters: the fields of examples/train.toml, or a run's
     /// own runs/NAME/config.toml (its scenario too, unless --scenario is given). Flags override
     /// the file.
     #[arg(long, env = "MACA_CONFIG")]
     pub config: Option<PathBuf>,
-    /// Transitions sampled per transition inserted (replay ratio) [default: 8].
-    #[arg(long, env = "MACA_SAMPLES_PER_INSERT")]
-    pub samples_per_insert: Option<f64>,
-    /// Transitions per update [default: 64].
-    #[arg(long, env = "MACA_BATCH")]
-    pub batch: Option<usize>,
-    /// Actor learning rate (Adam) [default: 1e-4].
-    #[arg(long, env = "MACA_LR_ACTOR")]
-    pub lr_actor: Option<f64>,
-    /// Critic learning rate (Adam) [default: 3e-4].
-    #[arg(long, env = "MACA_LR_CRITIC")]
-    pub lr_critic: Option<f64>,
-    /// Steps of the return in the critic's TD target (1 = one-step TD; cut at episode ends)
-    /// [default: 1].
-    #[arg(long, env = "MACA_N_STEP")]
-    pub n_step: Option<usize>,
-    /// Replay capacity in transitions (FIFO; about 1 KB per transition of 3 UAVs) [default:
-    /// 1000000].
-    #[arg(long, env = "MACA_REPLAY_CAPACITY")]
-    pub replay_capacity: Option<usize>,
-    /// Implementation of the updates: auto (fused where it supports the configuration:
-    /// critic_arch mlp, and dpg or pg with maca or none credit; candle otherwise), fused or
-    /// candle (the same
-    /// maths) [default: auto; with --resume, the checkpoint's].
-    #[arg(long, value_parser = backend_parser(), env = "MACA_BACKEND")]
-    pub backend: Option<Backend>,
-    /// Threads of the fused backend's updates: the rows of every matrix product are split
-    /// between them (the same bits as one thread); worth it only with a core to spare per
-    /// thread beside the acting side, not with several runs sharing the cores [default: 1].
-    #[arg(long, env = "MACA_UPDATE_THREADS",
-          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=64))]
-    pub update_threads: Option<usize>,
     /// Seconds between periodic evaluations (--eval-episodes seeded episodes, greedy, no EAS).
     #[arg(long, default_value = "15s", value_parser = humantime::parse_duration,
           env = "MACA_EVAL_EVERY")]
@@ -183,26 +110,15 @@ impl TrainFlags {
     pub fn request(&self) -> RunRequest {
         RunRequest {
             scenario: self.scenario.clone(),
-            credit: self.algo,
-            actor_update: self.actor_update,
             time_limit: self.time_limit,
             steps: self.steps,
             stop_at_failure: self.stop_at_failure,
             out: self.out.clone(),
             resume: self.resume,
             resume_if_any: self.resume_if_any,
-            seed: self.seed,
             envs: self.envs,
-            eas: self.eas.map(Toggle::is_on),
             config: self.config.clone(),
-            samples_per_insert: self.samples_per_insert,
-            batch: self.batch,
-            lr_actor: self.lr_actor,
-            lr_critic: self.lr_critic,
-            n_step: self.n_step,
-            replay_capacity: self.replay_capacity,
-            backend: self.backend,
-            update_threads: self.update_threads,
+            train: self.train.clone(),
             eval_every: self.eval_every,
             checkpoint_every: self.checkpoint_every,
             test_episodes: self.test_episodes,
@@ -214,26 +130,15 @@ impl TrainFlags {
     pub fn from_request(req: RunRequest, quiet: bool) -> Self {
         TrainFlags {
             scenario: req.scenario,
-            algo: req.credit,
-            actor_update: req.actor_update,
             time_limit: req.time_limit,
             steps: req.steps,
             stop_at_failure: req.stop_at_failure,
             out: req.out,
             resume: req.resume,
             resume_if_any: req.resume_if_any,
-            seed: req.seed,
             envs: req.envs,
-            eas: req.eas.map(|on| if on { Toggle::On } else { Toggle::Off }),
             config: req.config,
-            samples_per_insert: req.samples_per_insert,
-            batch: req.batch,
-            lr_actor: req.lr_actor,
-            lr_critic: req.lr_critic,
-            n_step: req.n_step,
-            replay_capacity: req.replay_capacity,
-            backend: req.backend,
-            update_threads: req.update_threads,
+            train: req.train,
             eval_every: req.eval_every,
             checkpoint_every: req.checkpoint_every,
             test_episodes: req.test_episodes,
@@ -285,10 +190,10 @@ mod tests {
         ])
         .unwrap();
         let r = w.flags.request();
-        assert_eq!(r.credit, Credit::by_name("coma"));
-        assert_eq!(r.actor_update, Some(ActorUpdate::Pg));
-        assert_eq!(r.backend, Some(maca_learner::Backend::Candle));
-        assert_eq!(r.eas, Some(true));
+        assert_eq!(r.train.credit, Credit::by_name("coma"));
+        assert_eq!(r.train.actor_update, Some(ActorUpdate::Pg));
+        assert_eq!(r.train.backend, Some(maca_learner::Backend::Candle));
+        assert_eq!(r.train.eas, Some(true));
         let err = Wrap::try_parse_from(["x", "--algo", "comma"])
             .err()
             .unwrap()
@@ -304,7 +209,7 @@ mod tests {
     fn update_threads_are_ranged_and_round_trip() {
         let w = Wrap::try_parse_from(["x", "--update-threads", "2"]).unwrap();
         let r = w.flags.request();
-        assert_eq!(r.update_threads, Some(2));
+        assert_eq!(r.train.update_threads, Some(2));
         let back = TrainFlags::from_request(r.clone(), false);
         assert_eq!(back.request(), r);
         for bad in ["0", "65"] {
@@ -317,6 +222,27 @@ mod tests {
                 "{err}"
             );
         }
+    }
+
+    /// --set is repeatable, reaches the request unchanged and round-trips through it.
+    #[test]
+    fn set_is_repeatable_and_round_trips() {
+        let w = Wrap::try_parse_from([
+            "x",
+            "--set",
+            "train.batch=128",
+            "--set",
+            "train.explore.sigma=0.2",
+            "--batch",
+            "32",
+        ])
+        .unwrap();
+        let r = w.flags.request();
+        assert_eq!(r.train.set, ["train.batch=128", "train.explore.sigma=0.2"]);
+        assert_eq!(r.train.batch, Some(32));
+        assert_eq!(TrainFlags::from_request(r.clone(), false).request(), r);
+        let cfg = maca_learner::run::build_config(&r, None).unwrap();
+        assert_eq!((cfg.batch, cfg.explore.sigma), (128, 0.2));
     }
 
     /// The defaults that `--help` names by hand are `TrainConfig::default()`'s.

@@ -179,8 +179,17 @@ fn prune(root: &Path) -> Result<(), LearnerError> {
 pub fn load_dir(dir: &Path) -> Result<(CheckpointMeta, Vec<u8>), LearnerError> {
     let meta_path = dir.join(META);
     let text = fs::read(&meta_path).map_err(|e| err(&meta_path, format!("cannot read: {e}")))?;
-    let meta: CheckpointMeta = serde_json::from_slice(&text)
-        .map_err(|e| err(&meta_path, format!("corrupted or truncated metadata: {e}")))?;
+    let corrupt = |e: String| err(&meta_path, format!("corrupted or truncated metadata: {e}"));
+    let mut value: serde_json::Value =
+        serde_json::from_slice(&text).map_err(|e| corrupt(e.to_string()))?;
+    // Checkpoints written before `[experimental]` have its keys at the top of `config`.
+    if let Some(cfg) = value
+        .get_mut("config")
+        .and_then(serde_json::Value::as_object_mut)
+    {
+        crate::config::lift_legacy_keys(cfg).map_err(|e| corrupt(e.to_string()))?;
+    }
+    let meta: CheckpointMeta = serde_json::from_value(value).map_err(|e| corrupt(e.to_string()))?;
     if meta.format != FORMAT {
         return Err(err(
             &meta_path,

@@ -84,7 +84,7 @@ impl LearnerCore {
         let trainer = Trainer::new(&cfg, n, dim, Device::Cpu)?;
         let mut replay =
             Replay::new(cfg.replay_capacity, n, dim).with_n_step(cfg.n_step, cfg.gamma);
-        replay.set_priority(cfg.lap_alpha);
+        replay.set_priority(cfg.experimental.lap_alpha);
         Ok(Self {
             replay,
             limiter: RateLimiter::new(cfg.limiter),
@@ -109,8 +109,8 @@ impl LearnerCore {
             .map(|k| layout.obstacle_offset(k))
             .collect();
         self.replay.set_collision_focus(
-            self.cfg.collision_focus,
-            self.cfg.collision_focus_steps,
+            self.cfg.experimental.collision_focus,
+            self.cfg.experimental.collision_focus_steps,
             flags,
         );
     }
@@ -344,14 +344,14 @@ pub fn stored_average(bytes: &[u8], net: &NetConfig) -> Result<Option<PlainActor
     Ok(Some(actor))
 }
 
-/// What `cfg.mirror` needs of `scenario`: `None` when it is off, else the observation layout
+/// What `cfg.experimental.mirror` needs of `scenario`: `None` when it is off, else the observation layout
 /// and the UAV permutation of the reflection; an error naming the field when the scenario is
 /// not symmetric under it.
 pub fn mirror_of(
     cfg: &TrainConfig,
     scenario: &maca_sim::Scenario,
 ) -> Result<Option<(maca_sim::ObsLayout, Vec<usize>)>, LearnerError> {
-    if !cfg.mirror {
+    if !cfg.experimental.mirror {
         return Ok(None);
     }
     let perm = scenario
@@ -490,7 +490,10 @@ mod tests {
         let sc = Scenario::named("3u1o").unwrap();
         let (n, dim) = (sc.n_uavs, sc.layout().dim);
         let cfg = TrainConfig {
-            lap_alpha: 0.5,
+            experimental: crate::config::Experimental {
+                lap_alpha: 0.5,
+                ..crate::config::Experimental::default()
+            },
             ..small_config()
         };
         let mut core = LearnerCore::new(cfg, n, dim).unwrap();
@@ -528,7 +531,10 @@ mod tests {
     #[test]
     fn mirror_is_refused_for_an_asymmetric_scenario_and_kept_for_a_symmetric_one() {
         let cfg = TrainConfig {
-            mirror: true,
+            experimental: crate::config::Experimental {
+                mirror: true,
+                ..crate::config::Experimental::default()
+            },
             ..small_config()
         };
         for (name, ok) in [("3u1o", false), ("4u2o", true), ("2u1o", true)] {
@@ -546,7 +552,10 @@ mod tests {
         let sc = Scenario::named("3u1o").unwrap();
         let mut core = LearnerCore::new(
             TrainConfig {
-                mirror: false,
+                experimental: crate::config::Experimental {
+                    mirror: false,
+                    ..crate::config::Experimental::default()
+                },
                 ..cfg
             },
             sc.n_uavs,

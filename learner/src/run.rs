@@ -15,7 +15,7 @@ use maca_transport::process::lock_exclusive;
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint;
-use crate::config::{ActorUpdate, Backend, TrainConfig};
+use crate::config::{TrainConfig, TrainOverrides};
 use crate::core::LearnerCore;
 use crate::driver::{DriverOptions, FIRST_TRAINING_SEED, Resume, net_config};
 use crate::error::LearnerError;
@@ -28,10 +28,6 @@ use crate::error::LearnerError;
 pub struct RunRequest {
     /// Scenario name (`<N>u<M>o`) or path to a TOML scenario file.
     pub scenario: Option<String>,
-    /// Credit assignment.
-    pub credit: Option<Credit>,
-    /// Actor update.
-    pub actor_update: Option<ActorUpdate>,
     /// Stop after this much wall time.
     pub time_limit: Option<Duration>,
     /// Stop after this many environment (swarm) steps.
@@ -44,30 +40,12 @@ pub struct RunRequest {
     pub resume: bool,
     /// Continue when `out` holds a checkpoint, start a new run otherwise.
     pub resume_if_any: bool,
-    /// Master seed.
-    pub seed: Option<u64>,
     /// Environments stepped together by each acting loop.
     pub envs: u32,
-    /// Whether EAS filters the actions during training.
-    pub eas: Option<bool>,
     /// A `--config` TOML file.
     pub config: Option<PathBuf>,
-    /// Replay ratio.
-    pub samples_per_insert: Option<f64>,
-    /// Transitions per update.
-    pub batch: Option<usize>,
-    /// Actor learning rate.
-    pub lr_actor: Option<f64>,
-    /// Critic learning rate.
-    pub lr_critic: Option<f64>,
-    /// Steps of the TD target's return.
-    pub n_step: Option<usize>,
-    /// Replay capacity in transitions.
-    pub replay_capacity: Option<usize>,
-    /// Implementation of the updates.
-    pub backend: Option<Backend>,
-    /// Threads of the fused backend's updates.
-    pub update_threads: Option<usize>,
+    /// The training settings given by flag or `--set` (applied over `config`).
+    pub train: TrainOverrides,
     /// Time between periodic evaluations.
     pub eval_every: Duration,
     /// Time between checkpoints.
@@ -95,26 +73,15 @@ impl Default for RunRequest {
     fn default() -> Self {
         RunRequest {
             scenario: None,
-            credit: None,
-            actor_update: None,
             time_limit: None,
             steps: None,
             stop_at_failure: None,
             out: None,
             resume: false,
             resume_if_any: false,
-            seed: None,
             envs: Self::ENVS,
-            eas: None,
             config: None,
-            samples_per_insert: None,
-            batch: None,
-            lr_actor: None,
-            lr_critic: None,
-            n_step: None,
-            replay_capacity: None,
-            backend: None,
-            update_threads: None,
+            train: TrainOverrides::default(),
             eval_every: Self::EVAL_EVERY,
             checkpoint_every: Self::CHECKPOINT_EVERY,
             test_episodes: Self::TEST_EPISODES,
@@ -168,7 +135,7 @@ fn usage(m: impl Into<String>) -> LearnerError {
 fn check_replay_memory(cfg: &TrainConfig, n: usize, dim: usize) -> Result<(), LearnerError> {
     let mut need =
         crate::replay::Replay::bytes_per_transition(n, dim) as u64 * cfg.replay_capacity as u64;
-    if cfg.lap_alpha > 0.0 {
+    if cfg.experimental.lap_alpha > 0.0 {
         // The priorities' sum tree: two f64 per slot, slots rounded up to a power of two.
         need += 16 * cfg.replay_capacity.next_power_of_two() as u64;
     }
@@ -225,6 +192,16 @@ pub fn read_config_file(path: &Path) -> Result<(TrainConfig, Option<Scenario>), 
         ))
     };
     let table: toml::Table = toml::from_str(&text).map_err(malformed)?;
+    let train = table
+        .get("train")
+        .and_then(toml::Value::as_table)
+        .unwrap_or(&table);
+    if crate::config::LEGACY_EXPERIMENTAL_KEYS
+        .iter()
+        .any(|k| train.contains_key(*k))
+    {
+        return read_legacy_config(path, table);
+    }
     if table.contains_key("train") {
         let run: RunConfig = toml::from_str(&text).map_err(malformed)?;
         run.scenario
@@ -236,6 +213,43 @@ pub fn read_config_file(path: &Path) -> Result<(TrainConfig, Option<Scenario>), 
     }
 }
 
+/// A config written before `[experimental]`: its keys are lifted into that table first
+/// (through JSON, whose numbers hold every TOML number; the errors then name no line).
+fn read_legacy_config(
+    path: &Path,
+    table: toml::Table,
+) -> Result<(TrainConfig, Option<Scenario>), LearnerError> {
+    let bad = |e: String| {
+        usage(format!(
+            "{}: malformed training config: {e}\n(the fields are those of examples/train.toml, \
+             or a run's config.toml as maca train writes it)",
+            path.display()
+        ))
+    };
+    let mut value = serde_json::to_value(&table).map_err(|e| bad(e.to_string()))?;
+    let run = value.get("train").is_some();
+    let train = if run {
+        value.get_mut("train")
+    } else {
+        Some(&mut value)
+    };
+    if let Some(t) = train.and_then(serde_json::Value::as_object_mut) {
+        crate::config::lift_legacy_keys(t).map_err(|e| bad(e.to_string()))?;
+    }
+    if run {
+        let run: RunConfig = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
+        run.scenario
+            .validate()
+            .map_err(|e| usage(format!("{}: [scenario]: {e}", path.display())))?;
+        Ok((run.train, Some(run.scenario)))
+    } else {
+        Ok((
+            serde_json::from_value(value).map_err(|e| bad(e.to_string()))?,
+            None,
+        ))
+    }
+}
+
 /// The training configuration: `base` (a checkpoint's or the `--config` file's) or the
 /// defaults, with the flags applied on top.
 pub fn build_config(
@@ -244,43 +258,7 @@ pub fn build_config(
 ) -> Result<TrainConfig, LearnerError> {
     // TrainConfig's defaults are the measured ones (BENCHMARKS.md, "Training defaults").
     let mut cfg = base.unwrap_or_default();
-    if let Some(c) = flags.credit {
-        cfg.credit = c;
-    }
-    if let Some(m) = flags.actor_update {
-        cfg.actor_update = m;
-    }
-    if let Some(e) = flags.eas {
-        cfg.eas_in_training = e;
-    }
-    if let Some(v) = flags.samples_per_insert {
-        cfg.limiter.samples_per_insert = v;
-    }
-    if let Some(v) = flags.batch {
-        cfg.batch = v;
-    }
-    if let Some(v) = flags.lr_actor {
-        cfg.lr_actor = v;
-    }
-    if let Some(v) = flags.lr_critic {
-        cfg.lr_critic = v;
-    }
-    if let Some(v) = flags.n_step {
-        cfg.n_step = v;
-    }
-    if let Some(v) = flags.replay_capacity {
-        cfg.replay_capacity = v;
-    }
-    if let Some(v) = flags.backend {
-        cfg.backend = v;
-    }
-    if let Some(v) = flags.update_threads {
-        cfg.update_threads = v;
-    }
-    if let Some(seed) = flags.seed {
-        cfg.seed = seed;
-    }
-    cfg.validate()?;
+    flags.train.apply(&mut cfg)?;
     Ok(cfg)
 }
 
@@ -335,7 +313,7 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     let out = flags
         .out
         .clone()
-        .unwrap_or_else(|| default_out(scenario_arg.as_ref(), flags.credit));
+        .unwrap_or_else(|| default_out(scenario_arg.as_ref(), flags.train.credit));
     let resume_flag =
         flags.resume || (flags.resume_if_any && out.join("checkpoint").join("LATEST").is_file());
     // What the front end should tell the user (the library prints nothing).
@@ -373,25 +351,11 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     core.set_value_bounds(scenario.value_bounds());
     core.set_observation_layout(&scenario.layout());
     core.set_mirror(mirror)?;
-    if let Some(why) = cfg.actor_search_unused(core.trainer().backend()) {
-        notices.push(format!("note: {why}"));
-    }
     let (resume, first_seed) = match &resumed {
         Some(l) => restore(&mut core, l, &out, &mut notices)?,
         None => (Resume::default(), FIRST_TRAINING_SEED),
     };
-    let opts = DriverOptions {
-        out,
-        eval_every: flags.eval_every,
-        checkpoint_every: flags.checkpoint_every,
-        time_limit: flags.time_limit,
-        steps: flags.steps,
-        stop_at_failure: flags.stop_at_failure,
-        stop_when_disconnected: false,
-        run_lock: Some(std::sync::Arc::new(lock)),
-        test_episodes: flags.test_episodes as usize,
-        eval_episodes: flags.eval_episodes as usize,
-    };
+    let opts = driver_options(flags, out, lock);
     Ok(Prepared {
         core,
         scenario,
@@ -403,6 +367,22 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
         progress: Box::new(crate::driver::LogProgress),
         notices,
     })
+}
+
+/// The driver's options from the request, for a run in `out` held by `lock`.
+fn driver_options(flags: &RunRequest, out: PathBuf, lock: fs::File) -> DriverOptions {
+    DriverOptions {
+        out,
+        eval_every: flags.eval_every,
+        checkpoint_every: flags.checkpoint_every,
+        time_limit: flags.time_limit,
+        steps: flags.steps,
+        stop_at_failure: flags.stop_at_failure,
+        stop_when_disconnected: false,
+        run_lock: Some(std::sync::Arc::new(lock)),
+        test_episodes: flags.test_episodes as usize,
+        eval_episodes: flags.eval_episodes as usize,
+    }
 }
 
 /// The scenario and configuration of the run: a resumed run takes everything from its
@@ -426,7 +406,34 @@ fn resolve_config(
         (None, Some(s)) => s,
         (None, None) => file_scenario.map_or_else(|| Scenario::named("3u1o"), Ok)?,
     };
-    Ok((scenario, build_config(flags, base)?))
+    Ok((
+        with_scenario_sets(flags, resumed.is_some(), scenario)?,
+        build_config(flags, base)?,
+    ))
+}
+
+/// `scenario` with the `--set scenario.KEY=VALUE` entries applied and checked; refused on a
+/// resumed run, whose scenario is the checkpoint's.
+fn with_scenario_sets(
+    flags: &RunRequest,
+    resumed: bool,
+    mut scenario: Scenario,
+) -> Result<Scenario, LearnerError> {
+    if !flags.train.sets_section("scenario")? {
+        return Ok(scenario);
+    }
+    if resumed {
+        return Err(usage(
+            "--set scenario.*: a resumed run keeps the scenario its checkpoint was trained on; \
+             start a new run (another --out) to change it"
+                .to_owned(),
+        ));
+    }
+    flags.train.apply_scenario(&mut scenario)?;
+    scenario
+        .validate()
+        .map_err(|e| usage(format!("--set scenario.*: {e}")))?;
+    Ok(scenario)
 }
 
 /// `runs/SCENARIO-ALGO-UNIXTIME` for a run given no `--out`.
@@ -533,76 +540,4 @@ fn restore(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::{default_run_id, read_config_file};
-    use crate::config::TrainConfig;
-
-    /// `--config` takes examples/train.toml (every default) and a run's own config.toml.
-    #[test]
-    fn config_files_round_trip() {
-        let example =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/train.toml");
-        let (cfg, scenario) = read_config_file(&example).unwrap();
-        assert_eq!(
-            cfg,
-            TrainConfig::default(),
-            "examples/train.toml drifted from the defaults"
-        );
-        assert!(scenario.is_none());
-
-        let dir = std::env::temp_dir().join(format!("maca-cfg-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let train = TrainConfig {
-            batch: 256,
-            seed: 7,
-            ..TrainConfig::default()
-        };
-        let run = super::RunConfig {
-            scenario: maca_sim::Scenario::named("2u1o").unwrap(),
-            train: train.clone(),
-            envs: 8,
-        };
-        let path = dir.join("config.toml");
-        std::fs::write(&path, toml::to_string(&run).unwrap()).unwrap();
-        let (back, scenario) = read_config_file(&path).unwrap();
-        assert_eq!(back, train);
-        assert_eq!(scenario.map(|s| s.name), Some("2u1o".to_owned()));
-
-        std::fs::write(&path, "batch = 64\nbtach = 3\n").unwrap();
-        let err = read_config_file(&path).unwrap_err().to_string();
-        assert!(
-            err.contains("btach") && err.contains("examples/train.toml"),
-            "{err}"
-        );
-        // A nested table may name only what it changes; the rest keeps its defaults.
-        std::fs::write(
-            &path,
-            "[limiter]\nsamples_per_insert = 4.0\n[explore]\nsigma = 0.2\n",
-        )
-        .unwrap();
-        let (partial, _) = read_config_file(&path).unwrap();
-        let mut want = TrainConfig::default();
-        want.limiter.samples_per_insert = 4.0;
-        want.explore.sigma = 0.2;
-        assert_eq!(partial, want);
-        let _ = std::fs::remove_dir_all(&dir);
-    }
-
-    #[test]
-    fn same_named_folders_get_different_run_ids() {
-        let root = std::env::temp_dir().join(format!("maca-runid-{}", std::process::id()));
-        let (a, b) = (root.join("A").join("same"), root.join("B").join("same"));
-        std::fs::create_dir_all(&a).unwrap();
-        std::fs::create_dir_all(&b).unwrap();
-        let (ia, ib) = (default_run_id(&a), default_run_id(&b));
-        assert!(
-            ia.starts_with("same-") && ib.starts_with("same-"),
-            "{ia} {ib}"
-        );
-        assert_ne!(ia, ib);
-        // Stable for the same folder, however it is spelled.
-        let other_spelling = root.join("B").join("..").join("A").join("same");
-        assert_eq!(ia, default_run_id(&other_spelling));
-        let _ = std::fs::remove_dir_all(root);
-    }
-}
+mod tests;

@@ -57,19 +57,82 @@ impl AdamStep {
     }
 }
 
-/// Adam (no weight decay), moments kept as plain vectors.
+/// Adam's hyper-parameters (no weight decay, betas 0.9 and 0.999, eps 1e-8) and its step
+/// count: the one implementation of the update rule. The candle optimiser ([`Adam`], moments
+/// per variable) and the fused backend's ([`crate::fused::adam::FlatAdam`], moments per flat
+/// buffer) differ only in where the moments live.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamCore {
+    t: u64,
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+}
+
+impl AdamCore {
+    /// Step 0 with learning rate `lr`.
+    pub fn new(lr: f64) -> Self {
+        Self {
+            t: 0,
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.t
+    }
+
+    /// Sets the step count (a restored optimiser state).
+    pub fn set_steps(&mut self, t: u64) {
+        self.t = t;
+    }
+
+    /// The learning rate.
+    pub fn lr(&self) -> f64 {
+        self.lr
+    }
+
+    /// Sets the learning rate (a schedule).
+    pub fn set_lr(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
+    /// Counts one step and returns its constants for gradients of global norm `norm`,
+    /// rescaled to at most `max_norm` (`None` or non-positive: no clipping).
+    pub(crate) fn begin_step(&mut self, norm: f64, max_norm: Option<f64>) -> AdamStep {
+        self.t += 1;
+        AdamStep::new(
+            (self.lr, self.beta1, self.beta2, self.eps),
+            self.t,
+            norm,
+            max_norm,
+        )
+    }
+}
+
+/// The L2 norm of all of `grads` together, accumulated in `f64` (both optimisers' clipping
+/// norm).
+pub fn global_norm<'a>(grads: impl IntoIterator<Item = &'a [f32]>) -> f64 {
+    grads
+        .into_iter()
+        .map(|g| g.iter().map(|x| f64::from(*x) * f64::from(*x)).sum::<f64>())
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Adam (no weight decay) over candle variables, moments kept as plain vectors.
 #[derive(Debug)]
 pub struct Adam {
     vars: Vec<Var>,
     names: Vec<String>,
     m: Vec<Vec<f32>>,
     v: Vec<Vec<f32>>,
-    t: u64,
-    /// Learning rate.
-    pub lr: f64,
-    beta1: f64,
-    beta2: f64,
-    eps: f64,
+    core: AdamCore,
 }
 
 impl Adam {
@@ -94,17 +157,23 @@ impl Adam {
             names,
             m,
             v,
-            t: 0,
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
+            core: AdamCore::new(lr),
         }
+    }
+
+    /// The learning rate.
+    pub fn lr(&self) -> f64 {
+        self.core.lr()
+    }
+
+    /// Sets the learning rate.
+    pub fn set_lr(&mut self, lr: f64) {
+        self.core.set_lr(lr);
     }
 
     /// Steps taken.
     pub fn steps(&self) -> u64 {
-        self.t
+        self.core.steps()
     }
 
     /// The moments and the step count as tensors named `{prefix}m.{name}`, `{prefix}v.{name}`
@@ -124,7 +193,7 @@ impl Adam {
         }
         out.push((
             format!("{prefix}t"),
-            Tensor::from_slice(&[self.t as f64], 1, &dev)?,
+            Tensor::from_slice(&[self.core.steps() as f64], 1, &dev)?,
         ));
         Ok(out)
     }
@@ -177,7 +246,7 @@ impl Adam {
             *v = pair.pop().unwrap_or_default();
             *m = pair.pop().unwrap_or_default();
         }
-        self.t = t;
+        self.core.set_steps(t);
         Ok(true)
     }
 
@@ -204,26 +273,14 @@ impl Adam {
     /// clipping.
     pub fn step_clipped(&mut self, grads: &GradStore, max_norm: Option<f64>) -> Result<f64> {
         let mut flat: Vec<Option<Vec<f32>>> = Vec::with_capacity(self.vars.len());
-        let mut sq = 0.0f64;
         for var in &self.vars {
-            let g = match grads.get(var) {
-                Some(g) => {
-                    let g: Vec<f32> = g.flatten_all()?.to_vec1()?;
-                    sq += g.iter().map(|x| f64::from(*x) * f64::from(*x)).sum::<f64>();
-                    Some(g)
-                }
+            flat.push(match grads.get(var) {
+                Some(g) => Some(g.flatten_all()?.to_vec1()?),
                 None => None,
-            };
-            flat.push(g);
+            });
         }
-        let norm = sq.sqrt();
-        self.t += 1;
-        let k = AdamStep::new(
-            (self.lr, self.beta1, self.beta2, self.eps),
-            self.t,
-            norm,
-            max_norm,
-        );
+        let norm = global_norm(flat.iter().flatten().map(Vec::as_slice));
+        let k = self.core.begin_step(norm, max_norm);
         for (((var, m), v), g) in self.vars.iter().zip(&mut self.m).zip(&mut self.v).zip(flat) {
             let Some(g) = g else { continue };
             let mut w: Vec<f32> = var.as_tensor().flatten_all()?.to_vec1()?;

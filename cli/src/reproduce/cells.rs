@@ -62,13 +62,17 @@ pub(super) fn train_cell(
     if let Some(parent) = dir.parent() {
         fs::create_dir_all(parent)?;
     }
+    let base = crate::train::quiet_flags(scenario, algo, seed, dir);
     let flags = crate::args::TrainFlags {
-        actor_update: Some(update),
+        train: maca_learner::config::TrainOverrides {
+            actor_update: Some(update),
+            ..base.train.clone()
+        },
         time_limit: Some(budget),
         // At least 5 validation points in a short (--quick) budget.
         eval_every: (budget / 5).clamp(Duration::from_secs(1), Duration::from_secs(15)),
         test_episodes: episodes,
-        ..crate::train::quiet_flags(scenario, algo, seed, dir)
+        ..base
     };
     let args = TrainArgs {
         flags: flags.clone(),

@@ -471,9 +471,12 @@ fn print_report(
 pub(crate) fn quiet_flags(scenario: &str, credit: Credit, seed: u64, out: &Path) -> TrainFlags {
     let req = RunRequest {
         scenario: Some(scenario.to_owned()),
-        credit: Some(credit),
         out: Some(out.to_path_buf()),
-        seed: Some(seed),
+        train: maca_learner::config::TrainOverrides {
+            credit: Some(credit),
+            seed: Some(seed),
+            ..Default::default()
+        },
         ..RunRequest::default()
     };
     TrainFlags::from_request(req, true)

@@ -45,7 +45,7 @@ fn run_each_seed(args: &TrainArgs, base: &Path, stop: &Arc<AtomicBool>) -> Resul
     let mut results = Vec::new();
     for &seed in &args.seeds {
         let mut flags = args.flags.clone();
-        flags.seed = Some(seed);
+        flags.train.seed = Some(seed);
         flags.out = Some(base.join(format!("seed-{seed}")));
         let r = run_one(args, &flags, stop, true)?;
         // A Ctrl-C during the final test lets that seed finish and ends the series too.

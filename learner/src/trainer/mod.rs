@@ -26,13 +26,18 @@
 //! [`Trainer`] is the one the rest of the learner holds.
 
 mod candle;
+mod caps;
+#[cfg(test)]
+mod digests;
 mod fused;
 
 pub use candle::{CandleTrainer, dpg_loss};
+pub use caps::{Caps, Unsupported};
 pub use fused::FusedTrainer;
 
 use candle_core::Device;
 use maca_policy::{NetConfig, PlainActor, weights};
+use rand::SeedableRng;
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
@@ -63,8 +68,7 @@ pub struct Losses {
     pub search_share: f32,
     /// `pg`: the standard deviation of the advantages of the last actor step, after centring
     /// per state (`pg_centre`) and before the batch normalisation: how noisy the credit
-    /// signal is (lower is better at the same learning signal). 0 for `dpg`, and on the
-    /// candle backend (not measured there).
+    /// signal is (lower is better at the same learning signal). 0 for `dpg`.
     pub adv_std: f32,
     /// Fraction of the batch's rows that end their episode by a termination (a collision or
     /// a cleared arena): how often replay shows the critic an episode's end (uniform replay:
@@ -84,29 +88,132 @@ pub(crate) fn noise(rng: &mut StdRng, sigma: f64, clip: f64, out: &mut [f32]) {
     }
 }
 
-/// The networks, their targets and optimisers, on the backend `TrainConfig::backend` chose.
-#[derive(Debug)]
-pub enum Trainer {
-    /// candle's autograd.
-    Candle(Box<CandleTrainer>),
-    /// The fused CPU backend.
-    Fused(Box<FusedTrainer>),
+/// What every backend keeps the same way: the configuration, the network sizes, the swarm
+/// size, the update count and the generator of the update's noise (target smoothing, `pg`'s
+/// samples, `critic_dropout`'s agents), seeded the same way on both so that they draw the
+/// same numbers in the same order.
+#[derive(Debug, Clone)]
+pub struct Common {
+    /// The configuration (validated).
+    pub cfg: TrainConfig,
+    /// Network sizes.
+    pub net: NetConfig,
+    /// UAVs per transition.
+    pub n: usize,
+    /// Updates done.
+    pub updates: u64,
+    /// The update's generator.
+    pub rng: StdRng,
 }
 
-macro_rules! dispatch {
-    ($self:ident, $t:ident => $e:expr) => {
-        match $self {
-            Trainer::Candle($t) => $e,
-            Trainer::Fused($t) => $e,
-        }
-    };
+impl Common {
+    /// The shared state of a fresh trainer for `n` UAVs with `obs_dim` observation values
+    /// (the configuration is validated here, once).
+    pub fn new(cfg: &TrainConfig, n: usize, obs_dim: usize) -> Result<Self, LearnerError> {
+        cfg.validate()?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            net: NetConfig {
+                actor_hidden: cfg.actor_hidden,
+                critic_hidden: cfg.critic_hidden,
+                critic_arch: cfg.critic_arch,
+                ..NetConfig::paper(obs_dim, n)
+            },
+            n,
+            updates: 0,
+            rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
+        })
+    }
+
+    /// Whether the update about to run steps the actor and the targets (every
+    /// `actor_every`-th, TD3's delayed update).
+    pub fn actor_turn(&self) -> bool {
+        (self.updates + 1).is_multiple_of(self.cfg.actor_every)
+    }
+
+    /// The gradient-norm bound of both optimisers (`None`: no clipping).
+    pub fn grad_clip(&self) -> Option<f64> {
+        (self.cfg.grad_clip > 0.0).then_some(self.cfg.grad_clip)
+    }
 }
+
+/// One implementation of the update: the networks, their targets and optimisers, and the
+/// maths of one update. What it can compute is its [`Caps`]; a configuration it cannot is
+/// refused once, by [`TrainConfig::check`], before it is built.
+pub trait TrainerBackend: Send + std::fmt::Debug {
+    /// What this backend computes.
+    fn caps() -> Caps
+    where
+        Self: Sized;
+    /// Which backend this is.
+    fn kind(&self) -> Backend;
+    /// The shared state.
+    fn common(&self) -> &Common;
+    /// The shared state, to change.
+    fn common_mut(&mut self) -> &mut Common;
+    /// Sets the optimisers' learning rates.
+    fn set_learning_rates(&mut self, actor: f64, critic: f64);
+    /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
+    /// the targets; counts the update in [`Common::updates`].
+    fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError>;
+    /// The actor's weights as safetensors bytes (what workers receive).
+    fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError>;
+    /// The actor's current weights as a plain actor (by default through
+    /// [`TrainerBackend::actor_bytes`]).
+    fn plain_actor(&self) -> Result<PlainActor, LearnerError> {
+        Ok(weights::plain_actor_from_bytes(
+            &self.common().net,
+            &self.actor_bytes()?,
+        )?)
+    }
+    /// Every network and both optimisers' moments as one safetensors buffer (the same names
+    /// and shapes on every backend).
+    fn all_bytes(&self) -> Result<Vec<u8>, LearnerError>;
+    /// Loads every network from a checkpoint buffer (written by any backend); checked before
+    /// anything changes. `Ok(false)` when it holds no optimiser state.
+    fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<bool, LearnerError>;
+    /// `Q_1(s, mu(o)) / reward_scale` for joint observations `[rows, n, dim]`.
+    fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError>;
+    /// `lap_alpha`: each row's TD error of the last update, for the replay's priorities
+    /// (`None` when prioritised replay is off).
+    fn td_errors(&self) -> Option<&[f32]> {
+        None
+    }
+    /// Updates done.
+    fn updates(&self) -> u64 {
+        self.common().updates
+    }
+    /// Network sizes.
+    fn net_config(&self) -> NetConfig {
+        self.common().net
+    }
+    /// Sets both learning rates to `scale` times the configured ones (`lr_anneal_to`).
+    fn set_lr_scale(&mut self, scale: f64) {
+        let cfg = &self.common().cfg;
+        let (a, c) = (cfg.lr_actor * scale, cfg.lr_critic * scale);
+        self.set_learning_rates(a, c);
+    }
+}
+
+/// The capabilities of the backend [`Trainer::new`] takes for `cfg` on the CPU.
+pub fn caps_for(cfg: &TrainConfig) -> Caps {
+    let fused = FusedTrainer::caps();
+    match cfg.backend {
+        Backend::Fused => fused,
+        Backend::Auto if cfg.unsupported(&fused).is_empty() => fused,
+        Backend::Auto | Backend::Candle => CandleTrainer::caps(),
+    }
+}
+
+/// The trainer the rest of the learner holds: the backend `TrainConfig::backend` chose.
+#[derive(Debug)]
+pub struct Trainer(Box<dyn TrainerBackend>);
 
 impl Trainer {
     /// Fresh networks for `n` UAVs with `obs_dim` observation values, initialised from
     /// `cfg.seed` (the same weights on both backends); targets start as copies. `backend =
-    /// auto` takes the fused backend when it supports `cfg` and `device` is the CPU, candle
-    /// otherwise; `fused` with a configuration it does not support is a config error.
+    /// auto` takes the fused backend when it computes all of `cfg` and `device` is the CPU,
+    /// candle otherwise; a backend that cannot compute `cfg` is refused by setting.
     pub fn new(
         cfg: &TrainConfig,
         n: usize,
@@ -115,100 +222,92 @@ impl Trainer {
     ) -> Result<Self, LearnerError> {
         cfg.validate()?;
         let cpu = matches!(device, Device::Cpu);
-        match cfg.backend {
-            Backend::Candle => Ok(Self::Candle(Box::new(CandleTrainer::new(
-                cfg, n, obs_dim, device,
-            )?))),
+        let fused = cpu && cfg.unsupported(&FusedTrainer::caps()).is_empty();
+        let backend = match cfg.backend {
+            Backend::Auto if fused => Backend::Fused,
+            Backend::Auto => Backend::Candle,
+            b => b,
+        };
+        match backend {
             Backend::Fused if !cpu => Err(LearnerError::Config {
                 field: "backend".to_owned(),
                 reason: "the fused backend runs on the CPU only; use backend = \"candle\" for \
                          another device"
                     .to_owned(),
             }),
-            Backend::Auto if !cpu || cfg.fused_unsupported().is_some() => Ok(Self::Candle(
-                Box::new(CandleTrainer::new(cfg, n, obs_dim, device)?),
-            )),
-            Backend::Fused | Backend::Auto => {
-                Ok(Self::Fused(Box::new(FusedTrainer::new(cfg, n, obs_dim)?)))
+            Backend::Fused => {
+                cfg.check(&FusedTrainer::caps())?;
+                Ok(Self(Box::new(FusedTrainer::new(cfg, n, obs_dim)?)))
+            }
+            _ => {
+                cfg.check(&CandleTrainer::caps())?;
+                Ok(Self(Box::new(CandleTrainer::new(cfg, n, obs_dim, device)?)))
             }
         }
     }
 
     /// Sets both learning rates to `scale` times the configured ones (`lr_anneal_to`).
     pub fn set_lr_scale(&mut self, scale: f64) {
-        dispatch!(self, t => t.set_lr_scale(scale))
+        self.0.set_lr_scale(scale);
     }
 
     /// The backend in use (`fused` or `candle`).
     pub fn backend(&self) -> Backend {
-        match self {
-            Trainer::Candle(_) => Backend::Candle,
-            Trainer::Fused(_) => Backend::Fused,
-        }
+        self.0.kind()
     }
 
     /// Network sizes.
     pub fn net_config(&self) -> NetConfig {
-        dispatch!(self, t => t.net_config())
+        self.0.common().net
     }
 
     /// Updates done.
     pub fn updates(&self) -> u64 {
-        dispatch!(self, t => t.updates())
+        self.0.common().updates
     }
 
     /// Sets the update counter (when resuming).
     pub fn set_updates(&mut self, updates: u64) {
-        dispatch!(self, t => t.set_updates(updates))
+        self.0.common_mut().updates = updates;
     }
 
     /// The actor's weights as safetensors bytes (what workers receive).
     pub fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
-        dispatch!(self, t => t.actor_bytes())
+        self.0.actor_bytes()
     }
 
-    /// The actor's current weights as a plain actor (the fused backend copies its flat
-    /// buffer; candle goes through [`Trainer::actor_bytes`]).
+    /// The actor's current weights as a plain actor.
     pub fn plain_actor(&self) -> Result<PlainActor, LearnerError> {
-        match self {
-            Trainer::Fused(t) => t.plain_actor(),
-            Trainer::Candle(t) => Ok(weights::plain_actor_from_bytes(
-                &t.net_config(),
-                &t.actor_bytes()?,
-            )?),
-        }
+        self.0.plain_actor()
     }
 
     /// Every network and both optimisers' moments as one safetensors buffer (the same names
     /// and shapes on both backends).
     pub fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
-        dispatch!(self, t => t.all_bytes())
+        self.0.all_bytes()
     }
 
     /// Loads every network from a checkpoint buffer (written by either backend); checked
     /// before anything changes. `Ok(false)` when it holds no optimiser state.
     pub fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<bool, LearnerError> {
-        dispatch!(self, t => t.load_all_bytes(bytes))
+        self.0.load_all_bytes(bytes)
     }
 
     /// `Q_1(s, mu(o)) / reward_scale` for joint observations `[rows, n, dim]`.
     pub fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError> {
-        dispatch!(self, t => t.q_greedy(obs, rows))
+        self.0.q_greedy(obs, rows)
     }
 
     /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
     /// the targets.
     pub fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
-        dispatch!(self, t => t.update(batch))
+        self.0.update(batch)
     }
 
     /// `lap_alpha`: each row's TD error of the last update, for the replay's priorities
-    /// (`None` when prioritised replay is off; candle refuses it).
+    /// (`None` when prioritised replay is off).
     pub fn td_errors(&self) -> Option<&[f32]> {
-        match self {
-            Trainer::Fused(t) => Some(t.td_errors()).filter(|e| !e.is_empty()),
-            Trainer::Candle(_) => None,
-        }
+        self.0.td_errors()
     }
 }
 
@@ -231,6 +330,8 @@ pub(crate) fn constant_transition_config() -> TrainConfig {
         },
         actor_hidden: 16,
         critic_hidden: 16,
+        // The same configuration on both backends (candle has no action search).
+        actor_search: 0,
         ..TrainConfig::default()
     }
 }

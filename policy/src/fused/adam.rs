@@ -7,7 +7,8 @@ use std::collections::HashMap;
 use super::io::{StateTensor, TensorIn};
 use super::mlp::Mlp3;
 use crate::PolicyError;
-use crate::optim::AdamStep;
+use crate::optim::AdamCore;
+pub use crate::optim::global_norm;
 
 /// One parameter buffer under Adam: its layout, its name prefix and its moments.
 #[derive(Debug, Clone)]
@@ -18,26 +19,12 @@ struct Group {
     v: Vec<f32>,
 }
 
-/// Adam (no weight decay, betas 0.9 and 0.999, eps 1e-8) over one or more flat parameter
-/// buffers that share one step count and one gradient norm.
+/// Adam ([`AdamCore`]: no weight decay, betas 0.9 and 0.999, eps 1e-8) over one or more flat
+/// parameter buffers that share one step count and one gradient norm.
 #[derive(Debug, Clone)]
 pub struct FlatAdam {
     groups: Vec<Group>,
-    t: u64,
-    /// Learning rate.
-    pub lr: f64,
-    beta1: f64,
-    beta2: f64,
-    eps: f64,
-}
-
-/// The L2 norm of all of `grads` together, accumulated in `f64`.
-pub fn global_norm(grads: &[&[f32]]) -> f64 {
-    grads
-        .iter()
-        .map(|g| g.iter().map(|x| f64::from(*x) * f64::from(*x)).sum::<f64>())
-        .sum::<f64>()
-        .sqrt()
+    core: AdamCore,
 }
 
 impl FlatAdam {
@@ -55,17 +42,23 @@ impl FlatAdam {
                     net,
                 })
                 .collect(),
-            t: 0,
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
+            core: AdamCore::new(lr),
         }
+    }
+
+    /// The learning rate.
+    pub fn lr(&self) -> f64 {
+        self.core.lr()
+    }
+
+    /// Sets the learning rate.
+    pub fn set_lr(&mut self, lr: f64) {
+        self.core.set_lr(lr);
     }
 
     /// Steps taken.
     pub fn steps(&self) -> u64 {
-        self.t
+        self.core.steps()
     }
 
     /// One step: `params[k] -= step m / (sqrt(v) + eps)` with the gradients `grads[k]`
@@ -85,14 +78,8 @@ impl FlatAdam {
             params.len() == self.groups.len() && grads.len() == self.groups.len(),
             "one parameter and one gradient buffer per group"
         );
-        let norm = global_norm(grads);
-        self.t += 1;
-        let k = AdamStep::new(
-            (self.lr, self.beta1, self.beta2, self.eps),
-            self.t,
-            norm,
-            max_norm,
-        );
+        let norm = global_norm(grads.iter().copied());
+        let k = self.core.begin_step(norm, max_norm);
         for ((group, w), g) in self.groups.iter_mut().zip(params.iter_mut()).zip(grads) {
             assert!(
                 w.len() == group.m.len() && g.len() == group.m.len(),
@@ -121,7 +108,10 @@ impl FlatAdam {
                 ));
             }
         }
-        out.push((format!("{prefix}t"), StateTensor::f64(self.t as f64)));
+        out.push((
+            format!("{prefix}t"),
+            StateTensor::f64(self.core.steps() as f64),
+        ));
         out
     }
 
@@ -167,7 +157,7 @@ impl FlatAdam {
             g.m = m;
             g.v = v;
         }
-        self.t = staged.t;
+        self.core.set_steps(staged.t);
     }
 }
 

@@ -5,22 +5,20 @@ use candle_core::{DType, Device, Tensor};
 use maca_policy::credit::{advantages, gaussian_log_prob, mean_agent_sum, repeat_rows};
 use maca_policy::nets::{Actor, Critic, Owned, copy_vars, new_actor, new_critic};
 use maca_policy::optim::{Adam, soft_update_fused};
-use maca_policy::{NetConfig, weights};
-use rand::SeedableRng;
-use rand::rngs::StdRng;
+use maca_policy::weights;
 
 use crate::config::{ActorUpdate, DpgOthers, TrainConfig};
 use crate::error::LearnerError;
 use crate::replay::Batch;
 
-use super::{ADAM_ACTOR, ADAM_CRITIC, Losses, noise};
+use super::{ADAM_ACTOR, ADAM_CRITIC, Caps, Common, Losses, TrainerBackend, noise};
+use crate::config::Backend;
+use maca_policy::Credit;
 
 /// The candle backend: the networks, their targets and optimisers as candle variables, the
 /// update through candle's autograd. Supports every configuration.
 pub struct CandleTrainer {
-    cfg: TrainConfig,
-    net: NetConfig,
-    n: usize,
+    common: Common,
     device: Device,
     actor: Owned<Actor>,
     critic: Owned<Critic>,
@@ -30,16 +28,15 @@ pub struct CandleTrainer {
     target_critic2: Option<Owned<Critic>>,
     opt_actor: Adam,
     opt_critic: Adam,
-    rng: StdRng,
-    updates: u64,
-    last_actor: (f32, f32, f32),
+    /// The actor step's fields of [`Losses`] from the last update that had one.
+    last_actor: Losses,
 }
 
 impl std::fmt::Debug for CandleTrainer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("CandleTrainer")
-            .field("net", &self.net)
-            .field("updates", &self.updates)
+            .field("net", &self.common.net)
+            .field("updates", &self.common.updates)
             .finish()
     }
 }
@@ -66,6 +63,164 @@ fn named_vars(
     Ok(v)
 }
 
+impl TrainerBackend for CandleTrainer {
+    fn caps() -> Caps {
+        Caps {
+            backend: Backend::Candle,
+            paper_critic: true,
+            pg_credits: &Credit::NAMES,
+            actor_search: false,
+            critic_dropout: false,
+            lap: false,
+            update_threads: false,
+        }
+    }
+
+    fn kind(&self) -> Backend {
+        Backend::Candle
+    }
+
+    fn common(&self) -> &Common {
+        &self.common
+    }
+
+    fn common_mut(&mut self) -> &mut Common {
+        &mut self.common
+    }
+
+    fn set_learning_rates(&mut self, actor: f64, critic: f64) {
+        self.opt_actor.set_lr(actor);
+        self.opt_critic.set_lr(critic);
+    }
+
+    /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
+    /// the targets.
+    fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
+        let (b, n, d) = (batch.b, self.common.n, self.common.net.obs_dim);
+        let dev = self.device.clone();
+        let obs = Tensor::from_slice(&batch.obs, (b, n, d), &dev)?;
+        let next_obs = Tensor::from_slice(&batch.next_obs, (b, n, d), &dev)?;
+        let act = Tensor::from_slice(&batch.actions, (b, n), &dev)?;
+        let rew = Tensor::from_slice(&batch.rewards, b, &dev)?;
+        let rew = if self.common.cfg.reward_scale == 1.0 {
+            rew
+        } else {
+            rew.affine(self.common.cfg.reward_scale, 0.0)?
+        };
+        // The bootstrap weight replay computed: gamma^m (1 - terminated) of an m-step return.
+        let bootstrap = Tensor::from_slice(&batch.discount, b, &dev)?;
+        let ones = Tensor::ones((b, n), DType::F32, &dev)?;
+
+        // Critic: y = r + gamma^m (1 - terminated) min_k Q'_k(s', mu'(o') + clipped noise).
+        let mut next_a = self
+            .target_actor
+            .net
+            .forward(&next_obs.reshape((b * n, d))?)?
+            .reshape((b, n))?;
+        if self.common.cfg.target_noise > 0.0 {
+            let noise = self.noise(
+                b * n,
+                self.common.cfg.target_noise,
+                self.common.cfg.target_noise_clip,
+            );
+            next_a = (next_a + Tensor::from_vec(noise, (b, n), &dev)?)?.clamp(-1.0f32, 1.0f32)?;
+        }
+        let mut q_next = self.target_critic.net.q(&next_obs, &ones, &next_a, &ones)?;
+        if let Some(t2) = &self.target_critic2 {
+            q_next = q_next.minimum(&t2.net.q(&next_obs, &ones, &next_a, &ones)?)?;
+        }
+        let y = (rew + (bootstrap * q_next)?)?.detach();
+        let q = self.critic.net.q(&obs, &ones, &act, &ones)?;
+        let loss1 = mse(&q, &y)?;
+        let critic_l: f32 = loss1.to_scalar()?;
+        let mut critic_loss = loss1;
+        if let Some(c2) = &self.critic2 {
+            critic_loss = (critic_loss + mse(&c2.net.q(&obs, &ones, &act, &ones)?, &y)?)?;
+        }
+        let total: f32 = critic_loss.to_scalar()?;
+        if !(critic_l.is_finite() && total.is_finite()) {
+            return Err(LearnerError::NonFinite {
+                what: "critic loss",
+                update: self.common.updates,
+            });
+        }
+        let td_abs: f32 = (&q - &y)?.abs()?.mean_all()?.to_scalar()?;
+        let q_mean: f32 = q.mean_all()?.to_scalar()?;
+        let critic_grad_norm =
+            self.opt_critic
+                .backward_step_clipped(&critic_loss, self.common.grad_clip())? as f32;
+
+        if self.common.actor_turn() {
+            self.actor_step(&obs, &act)?;
+            soft_update_fused(
+                &self.target_critic.vars,
+                &self.critic.vars,
+                self.common.cfg.tau,
+            )?;
+            if let (Some(t2), Some(c2)) = (&self.target_critic2, &self.critic2) {
+                soft_update_fused(&t2.vars, &c2.vars, self.common.cfg.tau)?;
+            }
+            soft_update_fused(
+                &self.target_actor.vars,
+                &self.actor.vars,
+                self.common.cfg.tau,
+            )?;
+        }
+        self.common.updates += 1;
+        // batch_terminal is filled in by the core, which holds the batch.
+        Ok(Losses {
+            critic: critic_l,
+            q_mean,
+            td_abs,
+            critic_grad_norm,
+            ..self.last_actor
+        })
+    }
+
+    /// The actor's weights as safetensors bytes (what workers receive).
+    fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        Ok(weights::to_bytes(&[("", &self.actor.vars)])?)
+    }
+
+    /// Every network and both optimisers' moments as one safetensors buffer (for
+    /// checkpoints: a resumed run continues Adam where it stopped instead of restarting its
+    /// moments and bias correction).
+    fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        let mut extra = self.opt_actor.state_tensors(ADAM_ACTOR)?;
+        extra.extend(self.opt_critic.state_tensors(ADAM_CRITIC)?);
+        Ok(weights::to_bytes_with(&self.groups(), extra)?)
+    }
+
+    /// Loads every network from a checkpoint buffer; all of them are checked (names, shapes,
+    /// finiteness) before anything changes. Optimiser moments are restored when the buffer
+    /// has them (`Ok(false)` when it has none: they start from zero).
+    fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<bool, LearnerError> {
+        let t = weights::from_bytes(bytes, &self.device)?;
+        weights::load_groups(&self.groups(), &t)?;
+        let a = self.opt_actor.load_state(&t, ADAM_ACTOR)?;
+        let c = self.opt_critic.load_state(&t, ADAM_CRITIC)?;
+        Ok(a && c)
+    }
+
+    /// `Q_1(s, mu(o)) / reward_scale` for joint observations `[rows, n, dim]` (a diagnostic:
+    /// the critic's estimate of the greedy policy's value in reward units, compared with the
+    /// Monte-Carlo return).
+    fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError> {
+        let (n, d) = (self.common.n, self.common.net.obs_dim);
+        let o = Tensor::from_slice(obs, (rows, n, d), &self.device)?;
+        let mu = self
+            .actor
+            .net
+            .forward(&o.reshape((rows * n, d))?)?
+            .reshape((rows, n))?;
+        let ones = Tensor::ones((rows, n), DType::F32, &self.device)?;
+        // In reward units: the critic learns the scaled reward.
+        let q = self.critic.net.q(&o, &ones, &mu, &ones)?;
+        let q = q.detach().affine(1.0 / self.common.cfg.reward_scale, 0.0)?;
+        Ok(q.to_vec1()?)
+    }
+}
+
 impl CandleTrainer {
     /// Fresh networks for `n` UAVs with `obs_dim` observation values, initialised from
     /// `cfg.seed`; targets start as copies.
@@ -75,29 +230,9 @@ impl CandleTrainer {
         obs_dim: usize,
         device: Device,
     ) -> Result<Self, LearnerError> {
-        cfg.validate()?;
-        // Options built in the fused backend only.
-        for (field, on, off) in [
-            ("critic_dropout", cfg.critic_dropout > 0.0, 0),
-            ("lap_alpha", cfg.lap_alpha > 0.0, 0),
-            ("update_threads", cfg.update_threads > 1, 1),
-        ] {
-            if on {
-                return Err(LearnerError::Config {
-                    field: field.to_owned(),
-                    reason: format!(
-                        "is built in the fused backend only (critic_arch = \"mlp\" with dpg, or \
-                         pg with maca or none credit); set {field} = {off} for this configuration"
-                    ),
-                });
-            }
-        }
-        let net = NetConfig {
-            actor_hidden: cfg.actor_hidden,
-            critic_hidden: cfg.critic_hidden,
-            critic_arch: cfg.critic_arch,
-            ..NetConfig::paper(obs_dim, n)
-        };
+        let common = Common::new(cfg, n, obs_dim)?;
+        cfg.check(&Self::caps())?;
+        let net = common.net;
         let actor = new_actor(&net, &device, cfg.seed.wrapping_add(1))?;
         let critic = new_critic(&net, &device, cfg.seed.wrapping_add(2))?;
         let target_actor = new_actor(&net, &device, 0)?;
@@ -119,9 +254,7 @@ impl CandleTrainer {
         }
         let opt_critic = Adam::named(critic_vars, cfg.lr_critic);
         Ok(Self {
-            cfg: cfg.clone(),
-            net,
-            n,
+            common,
             device,
             actor,
             critic,
@@ -131,36 +264,8 @@ impl CandleTrainer {
             target_critic2,
             opt_actor,
             opt_critic,
-            rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
-            updates: 0,
-            last_actor: (0.0, 0.0, 0.0),
+            last_actor: Losses::default(),
         })
-    }
-
-    /// Sets both learning rates to `scale` times the configured ones.
-    pub fn set_lr_scale(&mut self, scale: f64) {
-        self.opt_actor.lr = self.cfg.lr_actor * scale;
-        self.opt_critic.lr = self.cfg.lr_critic * scale;
-    }
-
-    /// Network sizes.
-    pub fn net_config(&self) -> NetConfig {
-        self.net
-    }
-
-    /// Updates done.
-    pub fn updates(&self) -> u64 {
-        self.updates
-    }
-
-    /// Sets the update counter (when resuming).
-    pub fn set_updates(&mut self, updates: u64) {
-        self.updates = updates;
-    }
-
-    /// The actor's weights as safetensors bytes (what workers receive).
-    pub fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
-        Ok(weights::to_bytes(&[("", &self.actor.vars)])?)
     }
 
     fn groups(&self) -> Vec<(&'static str, &candle_nn::VarMap)> {
@@ -177,135 +282,19 @@ impl CandleTrainer {
         g
     }
 
-    /// Every network and both optimisers' moments as one safetensors buffer (for
-    /// checkpoints: a resumed run continues Adam where it stopped instead of restarting its
-    /// moments and bias correction).
-    pub fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
-        let mut extra = self.opt_actor.state_tensors(ADAM_ACTOR)?;
-        extra.extend(self.opt_critic.state_tensors(ADAM_CRITIC)?);
-        Ok(weights::to_bytes_with(&self.groups(), extra)?)
-    }
-
-    /// Loads every network from a checkpoint buffer; all of them are checked (names, shapes,
-    /// finiteness) before anything changes. Optimiser moments are restored when the buffer
-    /// has them (`Ok(false)` when it has none: they start from zero).
-    pub fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<bool, LearnerError> {
-        let t = weights::from_bytes(bytes, &self.device)?;
-        weights::load_groups(&self.groups(), &t)?;
-        let a = self.opt_actor.load_state(&t, ADAM_ACTOR)?;
-        let c = self.opt_critic.load_state(&t, ADAM_CRITIC)?;
-        Ok(a && c)
-    }
-
-    /// `Q_1(s, mu(o)) / reward_scale` for joint observations `[rows, n, dim]` (a diagnostic:
-    /// the critic's estimate of the greedy policy's value in reward units, compared with the
-    /// Monte-Carlo return).
-    pub fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError> {
-        let (n, d) = (self.n, self.net.obs_dim);
-        let o = Tensor::from_slice(obs, (rows, n, d), &self.device)?;
-        let mu = self
-            .actor
-            .net
-            .forward(&o.reshape((rows * n, d))?)?
-            .reshape((rows, n))?;
-        let ones = Tensor::ones((rows, n), DType::F32, &self.device)?;
-        // In reward units: the critic learns the scaled reward.
-        let q = self.critic.net.q(&o, &ones, &mu, &ones)?;
-        let q = q.detach().affine(1.0 / self.cfg.reward_scale, 0.0)?;
-        Ok(q.to_vec1()?)
-    }
-
-    /// The gradient-norm bound of both optimisers (`None`: no clipping).
-    fn grad_clip(&self) -> Option<f64> {
-        (self.cfg.grad_clip > 0.0).then_some(self.cfg.grad_clip)
-    }
-
     fn noise(&mut self, len: usize, sigma: f64, clip: f64) -> Vec<f32> {
         let mut out = vec![0.0; len];
-        noise(&mut self.rng, sigma, clip, &mut out);
+        noise(&mut self.common.rng, sigma, clip, &mut out);
         out
     }
 
-    /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
-    /// the targets.
-    pub fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
-        let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
-        let dev = self.device.clone();
-        let obs = Tensor::from_slice(&batch.obs, (b, n, d), &dev)?;
-        let next_obs = Tensor::from_slice(&batch.next_obs, (b, n, d), &dev)?;
-        let act = Tensor::from_slice(&batch.actions, (b, n), &dev)?;
-        let rew = Tensor::from_slice(&batch.rewards, b, &dev)?;
-        let rew = if self.cfg.reward_scale == 1.0 {
-            rew
-        } else {
-            rew.affine(self.cfg.reward_scale, 0.0)?
-        };
-        // The bootstrap weight replay computed: gamma^m (1 - terminated) of an m-step return.
-        let bootstrap = Tensor::from_slice(&batch.discount, b, &dev)?;
-        let ones = Tensor::ones((b, n), DType::F32, &dev)?;
-
-        // Critic: y = r + gamma^m (1 - terminated) min_k Q'_k(s', mu'(o') + clipped noise).
-        let mut next_a = self
-            .target_actor
-            .net
-            .forward(&next_obs.reshape((b * n, d))?)?
-            .reshape((b, n))?;
-        if self.cfg.target_noise > 0.0 {
-            let noise = self.noise(b * n, self.cfg.target_noise, self.cfg.target_noise_clip);
-            next_a = (next_a + Tensor::from_vec(noise, (b, n), &dev)?)?.clamp(-1.0f32, 1.0f32)?;
-        }
-        let mut q_next = self.target_critic.net.q(&next_obs, &ones, &next_a, &ones)?;
-        if let Some(t2) = &self.target_critic2 {
-            q_next = q_next.minimum(&t2.net.q(&next_obs, &ones, &next_a, &ones)?)?;
-        }
-        let y = (rew + (bootstrap * q_next)?)?.detach();
-        let q = self.critic.net.q(&obs, &ones, &act, &ones)?;
-        let loss1 = mse(&q, &y)?;
-        let critic_l: f32 = loss1.to_scalar()?;
-        let mut critic_loss = loss1;
-        if let Some(c2) = &self.critic2 {
-            critic_loss = (critic_loss + mse(&c2.net.q(&obs, &ones, &act, &ones)?, &y)?)?;
-        }
-        let total: f32 = critic_loss.to_scalar()?;
-        if !(critic_l.is_finite() && total.is_finite()) {
-            return Err(LearnerError::NonFinite {
-                what: "critic loss",
-                update: self.updates,
-            });
-        }
-        let td_abs: f32 = (&q - &y)?.abs()?.mean_all()?.to_scalar()?;
-        let q_mean: f32 = q.mean_all()?.to_scalar()?;
-        let critic_grad_norm =
-            self.opt_critic
-                .backward_step_clipped(&critic_loss, self.grad_clip())? as f32;
-
-        if (self.updates + 1).is_multiple_of(self.cfg.actor_every) {
-            self.actor_step(&obs, &act)?;
-            soft_update_fused(&self.target_critic.vars, &self.critic.vars, self.cfg.tau)?;
-            if let (Some(t2), Some(c2)) = (&self.target_critic2, &self.critic2) {
-                soft_update_fused(&t2.vars, &c2.vars, self.cfg.tau)?;
-            }
-            soft_update_fused(&self.target_actor.vars, &self.actor.vars, self.cfg.tau)?;
-        }
-        self.updates += 1;
-        let (actor, actor_grad_norm, saturated) = self.last_actor;
-        Ok(Losses {
-            critic: critic_l,
-            actor,
-            q_mean,
-            td_abs,
-            critic_grad_norm,
-            actor_grad_norm,
-            saturated,
-            search_share: 0.0,
-            adv_std: 0.0,
-            // Filled in by the core, which holds the batch.
-            batch_terminal: 0.0,
-        })
-    }
-
     /// The actor loss of `cfg.actor_update` (before the step), and the greedy actions.
-    fn actor_loss(&mut self, obs: &Tensor, act: &Tensor) -> Result<(Tensor, Tensor), LearnerError> {
+    /// Also returns the advantages' spread (`Losses::adv_std`; 0 for `dpg`).
+    fn actor_loss(
+        &mut self,
+        obs: &Tensor,
+        act: &Tensor,
+    ) -> Result<(Tensor, Tensor, f32), LearnerError> {
         let (b, n, d) = obs.dims3()?;
         let dev = self.device.clone();
         // Through a critic whose weights get no gradient.
@@ -315,10 +304,11 @@ impl CandleTrainer {
             .net
             .forward(&obs.reshape((b * n, d))?)?
             .reshape((b, n))?;
-        let loss = match self.cfg.actor_update {
-            ActorUpdate::Dpg => dpg_loss(&critic, obs, &mu, act, self.cfg.dpg_others)?,
+        let mut adv_std = 0.0;
+        let loss = match self.common.cfg.actor_update {
+            ActorUpdate::Dpg => dpg_loss(&critic, obs, &mu, act, self.common.cfg.dpg_others)?,
             ActorUpdate::Pg => {
-                let (k, sigma) = (self.cfg.pg_samples, self.cfg.pg_sigma);
+                let (k, sigma) = (self.common.cfg.pg_samples, self.common.cfg.pg_sigma);
                 let (obs_k, mu_k) = if k == 1 {
                     (obs.clone(), mu.clone())
                 } else {
@@ -332,21 +322,22 @@ impl CandleTrainer {
                 // The policy's mean, where COMA with centre = "policy_mean" draws its samples.
                 let mean = mu_k.detach();
                 let (adv, _) = advantages(
-                    &self.cfg.credit,
+                    &self.common.cfg.credit,
                     &critic,
                     &obs_k,
                     &executed,
                     Some(&mean),
-                    &mut self.rng,
+                    &mut self.common.rng,
                 )?;
                 let mut adv = adv.detach();
-                if self.cfg.pg_centre && k > 1 {
+                if self.common.cfg.pg_centre && k > 1 {
                     // Rows are copy-major (repeat_rows): [k, b, n].
                     let per_state = adv.reshape((k, b, n))?;
                     let mean = per_state.mean_keepdim(0)?;
                     adv = per_state.broadcast_sub(&mean)?.reshape((k * b, n))?;
                 }
-                if self.cfg.pg_normalize {
+                adv_std = spread(&adv.flatten_all()?.to_vec1::<f32>()?);
+                if self.common.cfg.pg_normalize {
                     let mean = adv.mean_all()?;
                     let centred = adv.broadcast_sub(&mean)?;
                     let std = centred.sqr()?.mean_all()?.sqrt()?;
@@ -356,16 +347,16 @@ impl CandleTrainer {
                 mean_agent_sum(&(logp * adv)?)?.neg()?
             }
         };
-        Ok((loss, mu))
+        Ok((loss, mu, adv_std))
     }
 
     fn actor_step(&mut self, obs: &Tensor, act: &Tensor) -> Result<(), LearnerError> {
-        let (loss, mu) = self.actor_loss(obs, act)?;
+        let (loss, mu, adv_std) = self.actor_loss(obs, act)?;
         let actor_l: f32 = loss.to_scalar()?;
         if !actor_l.is_finite() {
             return Err(LearnerError::NonFinite {
                 what: "actor loss",
-                update: self.updates,
+                update: self.common.updates,
             });
         }
         let saturated: f32 = mu
@@ -377,10 +368,29 @@ impl CandleTrainer {
             .to_scalar()?;
         let norm = self
             .opt_actor
-            .backward_step_clipped(&loss, self.grad_clip())? as f32;
-        self.last_actor = (actor_l, norm, saturated);
+            .backward_step_clipped(&loss, self.common.grad_clip())? as f32;
+        self.last_actor = Losses {
+            actor: actor_l,
+            actor_grad_norm: norm,
+            saturated,
+            adv_std,
+            ..Losses::default()
+        };
         Ok(())
     }
+}
+
+/// The standard deviation of `adv` (mean and variance accumulated in `f64`, as the fused
+/// backend computes `Losses::adv_std`).
+fn spread(adv: &[f32]) -> f32 {
+    let len = adv.len().max(1) as f64;
+    let mean = adv.iter().map(|a| f64::from(*a)).sum::<f64>() / len;
+    let var = adv
+        .iter()
+        .map(|a| (f64::from(*a) - mean).powi(2))
+        .sum::<f64>()
+        / len;
+    var.sqrt() as f32
 }
 
 /// The deterministic actor loss: `-mean_b sum_i Q(s, a^(i))`, where `a^(i)` carries

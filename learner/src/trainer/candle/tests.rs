@@ -2,6 +2,8 @@
 
 use super::*;
 use maca_policy::Credit;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
 
 /// A batch of `b` copies of one transition whose bootstrap weight is `discount` (what
 /// replay computes, `gamma^m (1 - terminated)`; 0 = terminal).
@@ -46,7 +48,10 @@ fn a_non_finite_loss_stops_with_a_clear_error() {
         actor_hidden: 8,
         critic_hidden: 8,
         batch: 4,
-        ..TrainConfig::default()
+        ..TrainConfig {
+            actor_search: 0,
+            ..TrainConfig::default()
+        }
     };
     let mut t = CandleTrainer::new(&cfg, 2, 4, Device::Cpu).unwrap();
     let before = t.all_bytes().unwrap();
@@ -72,7 +77,10 @@ fn checkpoint_buffer_round_trip_and_mismatch() {
     let cfg = TrainConfig {
         actor_hidden: 16,
         critic_hidden: 16,
-        ..TrainConfig::default()
+        ..TrainConfig {
+            actor_search: 0,
+            ..TrainConfig::default()
+        }
     };
     let a = CandleTrainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
     let bytes = a.all_bytes().unwrap();
@@ -156,7 +164,10 @@ fn dpg_gradient_is_the_same_for_every_credit() {
         actor_hidden: 8,
         critic_hidden: 8,
         batch: 4,
-        ..TrainConfig::default()
+        ..TrainConfig {
+            actor_search: 0,
+            ..TrainConfig::default()
+        }
     };
     let t = CandleTrainer::new(&cfg, 3, 6, Device::Cpu).unwrap();
     let mut rng = StdRng::seed_from_u64(3);
@@ -198,7 +209,10 @@ fn twin_critics_round_trip_through_checkpoints() {
         actor_hidden: 8,
         critic_hidden: 8,
         batch: 4,
-        ..TrainConfig::default()
+        ..TrainConfig {
+            actor_search: 0,
+            ..TrainConfig::default()
+        }
     };
     let mut a = CandleTrainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
     a.update(&batch(4, 3, 38, 0.99, 1.0)).unwrap();
@@ -241,7 +255,10 @@ fn every_credit_and_mode_runs_an_update() {
                 batch: 4,
                 actor_hidden: 8,
                 critic_hidden: 8,
-                ..TrainConfig::default()
+                ..TrainConfig {
+                    actor_search: 0,
+                    ..TrainConfig::default()
+                }
             };
             let mut t = CandleTrainer::new(&cfg, 3, 38, Device::Cpu).unwrap();
             let l = t.update(&batch(4, 3, 38, 0.99, 1.0)).unwrap();

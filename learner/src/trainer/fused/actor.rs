@@ -14,7 +14,7 @@ use crate::trainer::Losses;
 impl FusedTrainer {
     /// The deterministic actor step on the gradient of [`FusedTrainer::actor_gradient`].
     pub(super) fn actor_step(&mut self, batch: &Batch) -> Result<(), LearnerError> {
-        let (actor_l, saturated, share, adv_std) = match self.cfg.actor_update {
+        let (actor_l, saturated, share, adv_std) = match self.common.cfg.actor_update {
             ActorUpdate::Dpg => {
                 let (loss, saturated, share) = self.actor_gradient(batch)?;
                 (loss, saturated, share, 0.0)
@@ -24,7 +24,7 @@ impl FusedTrainer {
                 (loss, saturated, 0.0, adv_std)
             }
         };
-        let (len, clip) = (self.actor_net.len(), self.grad_clip());
+        let (len, clip) = (self.actor_net.len(), self.common.grad_clip());
         let norm =
             self.opt_actor
                 .step(&mut [&mut self.actor], &[&self.ws.g_actor[..len]], clip) as f32;
@@ -62,7 +62,7 @@ impl FusedTrainer {
         if !actor_l.is_finite() {
             return Err(LearnerError::NonFinite {
                 what: "actor loss",
-                update: self.updates,
+                update: self.common.updates,
             });
         }
         self.mu_gradient(batch, rows);
@@ -75,7 +75,7 @@ impl FusedTrainer {
     /// `mu(o_{s,i})` in `ws.dmu`, taken back through the tanh at `ws.act` and the actor pass
     /// of [`FusedTrainer::greedy_actions`].
     pub(super) fn actor_backward(&mut self, batch: &Batch) {
-        let (b, n, ws, an) = (batch.b, self.n, &mut self.ws, &self.actor_net);
+        let (b, n, ws, an) = (batch.b, self.common.n, &mut self.ws, &self.actor_net);
         let (mu, dmu) = (&ws.act[..b * n], &mut ws.dmu[..b * n]);
         tanh_backward(dmu, mu);
         let len = an.len();
@@ -94,7 +94,7 @@ impl FusedTrainer {
     /// replayed actions into `ws.base` and each agent's action column into `ws.cols`; returns
     /// the fraction of saturated actions (|mu| >= 0.95).
     pub(super) fn greedy_actions(&mut self, batch: &Batch) -> f32 {
-        let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
+        let (b, n, d) = (batch.b, self.common.n, self.common.net.obs_dim);
         let ws = &mut self.ws;
         encode_joint(&batch.obs, &batch.actions, b, n, d, &mut ws.x);
         let (cn, an) = (&self.critic_net, &self.actor_net);
@@ -119,12 +119,12 @@ impl FusedTrainer {
 
     /// The critic's first hidden layer of the loss's rows, after ReLU; returns how many.
     fn replaced_rows(&mut self, batch: &Batch) -> usize {
-        let (b, n) = (batch.b, self.n);
+        let (b, n) = (batch.b, self.common.n);
         let (ws, cn) = (&mut self.ws, &self.critic_net);
         let h = cn.hidden1();
         let (base, cols, mu) = (&ws.base[..b * h], &ws.cols[..n * h], &ws.act[..b * n]);
         let act = &batch.actions;
-        match self.cfg.dpg_others {
+        match self.common.cfg.dpg_others {
             // Row i * b + s: sample s with agent i's action replaced by mu(o_{s,i}).
             DpgOthers::Replay => {
                 let h1 = ws.critic.h1_mut(cn, n * b);
@@ -154,7 +154,7 @@ impl FusedTrainer {
     /// The loss's gradient to each `mu(o_{s,i})` into `ws.dmu`: dL/dQ = -1/b for every row,
     /// back to the first layer, dotted with agent i's action column.
     fn mu_gradient(&mut self, batch: &Batch, rows: usize) {
-        let (b, n) = (batch.b, self.n);
+        let (b, n) = (batch.b, self.common.n);
         let (ws, cn) = (&mut self.ws, &self.critic_net);
         let h = cn.hidden1();
         grow(&mut ws.dq, rows);
@@ -164,7 +164,7 @@ impl FusedTrainer {
         let cols = &ws.cols[..n * h];
         grow(&mut ws.dmu, b * n);
         let dmu = &mut ws.dmu[..b * n];
-        match self.cfg.dpg_others {
+        match self.common.cfg.dpg_others {
             DpgOthers::Replay => {
                 for (r, g) in d1.chunks_exact(h).enumerate() {
                     let (i, s) = (r / b, r % b);
@@ -184,12 +184,12 @@ impl FusedTrainer {
     /// `actor_search`: rates the grid actions and replaces `ws.dmu` where one beats `mu`
     /// ([`secant_search`]); returns the share of rows moved (0 when off). The search is built
     /// on the replayed-others rows (i * b + s); with `policy` others it is not applied
-    /// (`TrainConfig::actor_search_unused` says so at the start).
+    /// (`TrainConfig::validate` refuses that combination).
     fn search(&mut self, batch: &Batch) -> f32 {
-        if self.cfg.actor_search == 0 || self.cfg.dpg_others != DpgOthers::Replay {
+        if self.common.cfg.actor_search == 0 || self.common.cfg.dpg_others != DpgOthers::Replay {
             return 0.0;
         }
-        let (b, n, k) = (batch.b, self.n, self.cfg.actor_search);
+        let (b, n, k) = (batch.b, self.common.n, self.common.cfg.actor_search);
         let (ws, cn) = (&mut self.ws, &self.critic_net);
         let h = cn.hidden1();
         let (base, cols) = (&ws.base[..b * h], &ws.cols[..n * h]);

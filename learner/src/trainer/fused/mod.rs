@@ -16,32 +16,31 @@
 //! gradient to `mu(o_i)` is the first-layer delta dotted with that one weight column.
 
 use candle_core::Device;
+use maca_policy::PlainActor;
 use maca_policy::fused::adam::StagedAdam;
 use maca_policy::fused::io::{self, StateTensor};
-use maca_policy::fused::{
-    Activations, Deltas, FlatAdam, Mlp3, encode_joint, soft_update, tanh_in_place,
-};
+use maca_policy::fused::{Activations, FlatAdam, Mlp3, encode_joint, soft_update, tanh_in_place};
 use maca_policy::nets::{new_actor, new_critic};
-use maca_policy::{NetConfig, PlainActor};
 use maca_sim::layout::{EGO_DIM, reward_share};
-use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 
-use super::{ADAM_ACTOR, ADAM_CRITIC, Losses, noise};
+use super::{ADAM_ACTOR, ADAM_CRITIC, Caps, Common, Losses, TrainerBackend, noise};
+use crate::config::Backend;
 use crate::config::TrainConfig;
 use crate::error::LearnerError;
 use crate::replay::Batch;
 
 mod actor;
 mod pg;
+mod workspace;
+
+use workspace::{Workspace, grow};
 #[cfg(test)]
 mod tests;
 
 /// The fused CPU backend: parameters, targets and Adam moments as flat buffers.
 pub struct FusedTrainer {
-    cfg: TrainConfig,
-    net: NetConfig,
-    n: usize,
+    common: Common,
     actor_net: Mlp3,
     critic_net: Mlp3,
     actor: Vec<f32>,
@@ -52,8 +51,6 @@ pub struct FusedTrainer {
     twin: Option<(Vec<f32>, Vec<f32>)>,
     opt_actor: FlatAdam,
     opt_critic: FlatAdam,
-    rng: StdRng,
-    updates: u64,
     /// The actor step's fields of [`Losses`] (loss, gradient norm, saturation, search share,
     /// advantage spread) from the last update that had one; the critic's fields unused.
     last_actor: Losses,
@@ -67,52 +64,9 @@ pub struct FusedTrainer {
 impl std::fmt::Debug for FusedTrainer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("FusedTrainer")
-            .field("net", &self.net)
-            .field("updates", &self.updates)
+            .field("net", &self.common.net)
+            .field("updates", &self.common.updates)
             .finish()
-    }
-}
-
-/// Buffers of one update, grown to the largest batch seen and reused.
-#[derive(Debug, Default)]
-struct Workspace {
-    /// Critic input at `(obs, actions)`, `[b, critic input]`.
-    x: Vec<f32>,
-    /// Critic input at `(next_obs, target actions)`.
-    x_next: Vec<f32>,
-    /// Target actions, then the greedy actions `mu(o)`, `[b n]`.
-    act: Vec<f32>,
-    noise: Vec<f32>,
-    y: Vec<f32>,
-    q: Vec<f32>,
-    dq: Vec<f32>,
-    actor: Activations,
-    critic: Activations,
-    critic2: Activations,
-    deltas: Deltas,
-    g_actor: Vec<f32>,
-    g_critic: Vec<f32>,
-    g_critic2: Vec<f32>,
-    /// First-layer pre-activations of the critic at the replayed actions, `[b, hidden]`.
-    base: Vec<f32>,
-    /// The critic's first-layer weight columns of each agent's action, `[n, hidden]`.
-    cols: Vec<f32>,
-    dmu: Vec<f32>,
-    /// `actor_search`: the critic at the searched actions, and per row the best value and
-    /// action found.
-    search: Activations,
-    best_q: Vec<f32>,
-    best_a: Vec<f32>,
-    /// `critic_dropout`: the agent each batch row trains without (`n` = none), `[b]`.
-    drop: Vec<usize>,
-    /// `lap_alpha`: each row's TD error of the last critic step, the larger of the twin
-    /// critics' `|q - y|`, `[b]` (empty when it is off).
-    td_rows: Vec<f32>,
-}
-
-fn grow(v: &mut Vec<f32>, len: usize) {
-    if v.len() < len {
-        v.resize(len, 0.0);
     }
 }
 
@@ -168,26 +122,148 @@ fn remove_dropped(x: &mut [f32], drop: &[usize], n: usize, d: usize) {
     }
 }
 
+impl TrainerBackend for FusedTrainer {
+    fn caps() -> Caps {
+        Caps {
+            backend: Backend::Fused,
+            paper_critic: false,
+            pg_credits: &["maca", "none"],
+            actor_search: true,
+            critic_dropout: true,
+            lap: true,
+            update_threads: true,
+        }
+    }
+
+    fn kind(&self) -> Backend {
+        Backend::Fused
+    }
+
+    fn common(&self) -> &Common {
+        &self.common
+    }
+
+    fn common_mut(&mut self) -> &mut Common {
+        &mut self.common
+    }
+
+    fn set_learning_rates(&mut self, actor: f64, critic: f64) {
+        self.opt_actor.set_lr(actor);
+        self.opt_critic.set_lr(critic);
+    }
+
+    /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
+    /// the targets; with `update_threads > 1` inside the update pool (the same bits).
+    fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
+        match self.pool.clone() {
+            Some(pool) => pool.install(|| self.update_here(batch)),
+            None => self.update_here(batch),
+        }
+    }
+
+    /// The actor's weights as safetensors bytes (what workers receive; the bytes the candle
+    /// trainer writes for the same weights).
+    fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        Ok(io::serialize(
+            io::net_tensors("", &self.actor_net, &self.actor).collect(),
+        )?)
+    }
+
+    /// The actor as a plain actor, from the flat buffer (whose order, `l1.weight`, `l1.bias`,
+    /// `l2.weight`, `l2.bias`, `out.weight`, `out.bias`, is the plain actor's).
+    fn plain_actor(&self) -> Result<PlainActor, LearnerError> {
+        Ok(PlainActor::from_flat(
+            self.common.net.obs_dim,
+            self.common.net.actor_hidden,
+            &self.actor,
+        )?)
+    }
+
+    /// Every network and both optimisers' moments as one safetensors buffer, with the names
+    /// and shapes of [`super::CandleTrainer::all_bytes`].
+    fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
+        let mut tensors: Vec<(String, StateTensor<'_>)> = self.opt_actor.state_tensors(ADAM_ACTOR);
+        tensors.extend(self.opt_critic.state_tensors(ADAM_CRITIC));
+        for (prefix, net, p) in self.groups() {
+            tensors.extend(io::net_tensors(prefix, net, p));
+        }
+        Ok(io::serialize(tensors)?)
+    }
+
+    /// Loads every network from a checkpoint buffer (of either backend): names, shapes, dtypes
+    /// and finiteness of every network and optimiser state are checked before anything
+    /// changes. Optimiser moments are restored when the buffer has them (`Ok(false)` when it
+    /// has none for one of the optimisers: that one keeps its moments).
+    fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<bool, LearnerError> {
+        let t = io::parse(bytes)?;
+        let staged: Vec<Vec<f32>> = self
+            .groups()
+            .into_iter()
+            .map(|(prefix, net, _)| io::read_net(&t, prefix, net))
+            .collect::<Result<_, _>>()?;
+        let a: Option<StagedAdam> = self.opt_actor.stage(&t, ADAM_ACTOR)?;
+        let c: Option<StagedAdam> = self.opt_critic.stage(&t, ADAM_CRITIC)?;
+        let mut staged = staged.into_iter();
+        let mut next = |dst: &mut Vec<f32>| {
+            if let Some(v) = staged.next() {
+                *dst = v;
+            }
+        };
+        next(&mut self.actor);
+        next(&mut self.critic);
+        next(&mut self.target_actor);
+        next(&mut self.target_critic);
+        if let Some((c2, t2)) = &mut self.twin {
+            next(c2);
+            next(t2);
+        }
+        let restored = a.is_some() && c.is_some();
+        if let Some(a) = a {
+            self.opt_actor.commit(a);
+        }
+        if let Some(c) = c {
+            self.opt_critic.commit(c);
+        }
+        Ok(restored)
+    }
+
+    /// `Q_1(s, mu(o)) / reward_scale` for joint observations `[rows, n, dim]` (a diagnostic;
+    /// allocates its own buffers).
+    fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError> {
+        let (n, d) = (self.common.n, self.common.net.obs_dim);
+        if obs.len() != rows * n * d {
+            return Err(bad_batch(format!(
+                "{} observation values for {rows} rows of {n} x {d}",
+                obs.len()
+            )));
+        }
+        let mut acts = Activations::default();
+        self.actor_net
+            .forward(&self.actor, obs, rows * n, &mut acts);
+        let mut mu = acts.out()[..rows * n].to_vec();
+        tanh_in_place(&mut mu);
+        let mut x = Vec::new();
+        encode_joint(obs, &mu, rows, n, d, &mut x);
+        self.critic_net.forward(&self.critic, &x, rows, &mut acts);
+        let k = (1.0 / self.common.cfg.reward_scale) as f32;
+        Ok(acts.out()[..rows].iter().map(|q| q * k).collect())
+    }
+
+    /// `lap_alpha`: each row's TD error of the last update (the larger of the twin critics'
+    /// `|q - y|`, before their step), for the replay's priorities; empty when it is off.
+    fn td_errors(&self) -> Option<&[f32]> {
+        Some(self.ws.td_rows.as_slice()).filter(|e| !e.is_empty())
+    }
+}
+
 impl FusedTrainer {
     /// Fresh networks for `n` UAVs with `obs_dim` observation values, initialised exactly as
     /// [`super::CandleTrainer::new`] does for `cfg.seed`; targets start as copies.
     pub fn new(cfg: &TrainConfig, n: usize, obs_dim: usize) -> Result<Self, LearnerError> {
-        cfg.validate()?;
-        if let Some(what) = cfg.fused_unsupported() {
-            return Err(LearnerError::Config {
-                field: "backend".to_owned(),
-                reason: format!(
-                    "the fused backend does not support {what}; use backend = \"candle\""
-                ),
-            });
-        }
-        let net = NetConfig {
-            actor_hidden: cfg.actor_hidden,
-            critic_hidden: cfg.critic_hidden,
-            critic_arch: cfg.critic_arch,
-            ..NetConfig::paper(obs_dim, n)
-        };
-        if cfg.critic_dropout > 0.0 && obs_dim < EGO_DIM {
+        let common = Common::new(cfg, n, obs_dim)?;
+        cfg.check(&Self::caps())?;
+        let net = common.net;
+        if cfg.experimental.critic_dropout > 0.0 && obs_dim < EGO_DIM {
             return Err(LearnerError::Config {
                 field: "critic_dropout".to_owned(),
                 reason: format!(
@@ -233,9 +309,7 @@ impl FusedTrainer {
             None
         };
         Ok(Self {
-            cfg: cfg.clone(),
-            net,
-            n,
+            common,
             target_actor: actor.clone(),
             target_critic: critic.clone(),
             actor,
@@ -245,52 +319,11 @@ impl FusedTrainer {
             critic_net,
             opt_actor,
             opt_critic,
-            rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
-            updates: 0,
             last_actor: Losses::default(),
             ws: Workspace::default(),
             pg: pg::PgWorkspace::default(),
             pool,
         })
-    }
-
-    /// Sets both learning rates to `scale` times the configured ones.
-    pub fn set_lr_scale(&mut self, scale: f64) {
-        self.opt_actor.lr = self.cfg.lr_actor * scale;
-        self.opt_critic.lr = self.cfg.lr_critic * scale;
-    }
-
-    /// Network sizes.
-    pub fn net_config(&self) -> NetConfig {
-        self.net
-    }
-
-    /// Updates done.
-    pub fn updates(&self) -> u64 {
-        self.updates
-    }
-
-    /// Sets the update counter (when resuming).
-    pub fn set_updates(&mut self, updates: u64) {
-        self.updates = updates;
-    }
-
-    /// The actor's weights as safetensors bytes (what workers receive; the bytes the candle
-    /// trainer writes for the same weights).
-    pub fn actor_bytes(&self) -> Result<Vec<u8>, LearnerError> {
-        Ok(io::serialize(
-            io::net_tensors("", &self.actor_net, &self.actor).collect(),
-        )?)
-    }
-
-    /// The actor as a plain actor, from the flat buffer (whose order, `l1.weight`, `l1.bias`,
-    /// `l2.weight`, `l2.bias`, `out.weight`, `out.bias`, is the plain actor's).
-    pub fn plain_actor(&self) -> Result<PlainActor, LearnerError> {
-        Ok(PlainActor::from_flat(
-            self.net.obs_dim,
-            self.net.actor_hidden,
-            &self.actor,
-        )?)
     }
 
     /// The networks with their checkpoint prefixes.
@@ -309,83 +342,8 @@ impl FusedTrainer {
         g
     }
 
-    /// Every network and both optimisers' moments as one safetensors buffer, with the names
-    /// and shapes of [`super::CandleTrainer::all_bytes`].
-    pub fn all_bytes(&self) -> Result<Vec<u8>, LearnerError> {
-        let mut tensors: Vec<(String, StateTensor<'_>)> = self.opt_actor.state_tensors(ADAM_ACTOR);
-        tensors.extend(self.opt_critic.state_tensors(ADAM_CRITIC));
-        for (prefix, net, p) in self.groups() {
-            tensors.extend(io::net_tensors(prefix, net, p));
-        }
-        Ok(io::serialize(tensors)?)
-    }
-
-    /// Loads every network from a checkpoint buffer (of either backend): names, shapes, dtypes
-    /// and finiteness of every network and optimiser state are checked before anything
-    /// changes. Optimiser moments are restored when the buffer has them (`Ok(false)` when it
-    /// has none for one of the optimisers: that one keeps its moments).
-    pub fn load_all_bytes(&mut self, bytes: &[u8]) -> Result<bool, LearnerError> {
-        let t = io::parse(bytes)?;
-        let staged: Vec<Vec<f32>> = self
-            .groups()
-            .into_iter()
-            .map(|(prefix, net, _)| io::read_net(&t, prefix, net))
-            .collect::<Result<_, _>>()?;
-        let a: Option<StagedAdam> = self.opt_actor.stage(&t, ADAM_ACTOR)?;
-        let c: Option<StagedAdam> = self.opt_critic.stage(&t, ADAM_CRITIC)?;
-        let mut staged = staged.into_iter();
-        let mut next = |dst: &mut Vec<f32>| {
-            if let Some(v) = staged.next() {
-                *dst = v;
-            }
-        };
-        next(&mut self.actor);
-        next(&mut self.critic);
-        next(&mut self.target_actor);
-        next(&mut self.target_critic);
-        if let Some((c2, t2)) = &mut self.twin {
-            next(c2);
-            next(t2);
-        }
-        let restored = a.is_some() && c.is_some();
-        if let Some(a) = a {
-            self.opt_actor.commit(a);
-        }
-        if let Some(c) = c {
-            self.opt_critic.commit(c);
-        }
-        Ok(restored)
-    }
-
-    /// `Q_1(s, mu(o)) / reward_scale` for joint observations `[rows, n, dim]` (a diagnostic;
-    /// allocates its own buffers).
-    pub fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError> {
-        let (n, d) = (self.n, self.net.obs_dim);
-        if obs.len() != rows * n * d {
-            return Err(bad_batch(format!(
-                "{} observation values for {rows} rows of {n} x {d}",
-                obs.len()
-            )));
-        }
-        let mut acts = Activations::default();
-        self.actor_net
-            .forward(&self.actor, obs, rows * n, &mut acts);
-        let mut mu = acts.out()[..rows * n].to_vec();
-        tanh_in_place(&mut mu);
-        let mut x = Vec::new();
-        encode_joint(obs, &mu, rows, n, d, &mut x);
-        self.critic_net.forward(&self.critic, &x, rows, &mut acts);
-        let k = (1.0 / self.cfg.reward_scale) as f32;
-        Ok(acts.out()[..rows].iter().map(|q| q * k).collect())
-    }
-
-    /// The gradient-norm bound of both optimisers (`None`: no clipping).
-    fn grad_clip(&self) -> Option<f64> {
-        (self.cfg.grad_clip > 0.0).then_some(self.cfg.grad_clip)
-    }
-
     fn check(&self, batch: &Batch) -> Result<(), LearnerError> {
-        let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
+        let (b, n, d) = (batch.b, self.common.n, self.common.net.obs_dim);
         if b == 0 {
             return Err(bad_batch("no transitions".to_owned()));
         }
@@ -406,19 +364,10 @@ impl FusedTrainer {
         Ok(())
     }
 
-    /// One update on `batch`: critic(s), and on every `actor_every`-th update the actor and
-    /// the targets; with `update_threads > 1` inside the update pool (the same bits).
-    pub fn update(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
-        match self.pool.clone() {
-            Some(pool) => pool.install(|| self.update_here(batch)),
-            None => self.update_here(batch),
-        }
-    }
-
     /// [`FusedTrainer::update`] on the calling thread (or pool).
     fn update_here(&mut self, batch: &Batch) -> Result<Losses, LearnerError> {
         self.check(batch)?;
-        let (b, n) = (batch.b, self.n);
+        let (b, n) = (batch.b, self.common.n);
         let ws = &mut self.ws;
         grow(&mut ws.act, b * n);
         grow(&mut ws.y, b);
@@ -428,16 +377,16 @@ impl FusedTrainer {
         self.td_target(batch);
         let critic = self.critic_step(batch)?;
 
-        if (self.updates + 1).is_multiple_of(self.cfg.actor_every) {
+        if self.common.actor_turn() {
             self.actor_step(batch)?;
-            let tau = self.cfg.tau;
+            let tau = self.common.cfg.tau;
             soft_update(&mut self.target_critic, &self.critic, tau);
             if let Some((c2, t2)) = &mut self.twin {
                 soft_update(t2, c2, tau);
             }
             soft_update(&mut self.target_actor, &self.actor, tau);
         }
-        self.updates += 1;
+        self.common.updates += 1;
         Ok(Losses {
             critic: critic.loss,
             q_mean: critic.q_mean,
@@ -447,24 +396,19 @@ impl FusedTrainer {
         })
     }
 
-    /// `lap_alpha`: each row's TD error of the last update (the larger of the twin critics'
-    /// `|q - y|`, before their step), for the replay's priorities; empty when it is off.
-    pub fn td_errors(&self) -> &[f32] {
-        &self.ws.td_rows
-    }
-
     /// `critic_dropout`: the agent each row of this batch trains without into `ws.drop` (`n`
     /// for none): the first `round(critic_dropout b)` rows, each a uniform agent (the batch
     /// is drawn uniformly, so which rows does not matter). Draws nothing when it is off.
     fn choose_dropped(&mut self, b: usize) {
-        let n = self.n;
+        let n = self.common.n;
         let ws = &mut self.ws;
         ws.drop.clear();
         ws.drop.resize(b, n);
-        if self.cfg.critic_dropout > 0.0 {
-            let k = ((self.cfg.critic_dropout * b as f64).round() as usize).min(b);
+        if self.common.cfg.experimental.critic_dropout > 0.0 {
+            let k =
+                ((self.common.cfg.experimental.critic_dropout * b as f64).round() as usize).min(b);
             for j in &mut ws.drop[..k] {
-                *j = self.rng.random_range(0..n);
+                *j = self.common.rng.random_range(0..n);
             }
         }
     }
@@ -473,20 +417,20 @@ impl FusedTrainer {
     /// `a' = mu'(o') + clipped noise`, clamped to [-1, 1]. A row that trains without agent j
     /// (`ws.drop`) has j's slot removed from `s'` and j's share of the reward taken out of `r`.
     fn td_target(&mut self, batch: &Batch) {
-        let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
+        let (b, n, d) = (batch.b, self.common.n, self.common.net.obs_dim);
         let ws = &mut self.ws;
         self.actor_net
             .forward(&self.target_actor, &batch.next_obs, b * n, &mut ws.actor);
         let next_a = &mut ws.act[..b * n];
         next_a.copy_from_slice(&ws.actor.out()[..b * n]);
         tanh_in_place(next_a);
-        if self.cfg.target_noise > 0.0 {
+        if self.common.cfg.target_noise > 0.0 {
             grow(&mut ws.noise, b * n);
             let eps = &mut ws.noise[..b * n];
             noise(
-                &mut self.rng,
-                self.cfg.target_noise,
-                self.cfg.target_noise_clip,
+                &mut self.common.rng,
+                self.common.cfg.target_noise,
+                self.common.cfg.target_noise_clip,
                 eps,
             );
             for (a, e) in next_a.iter_mut().zip(eps.iter()) {
@@ -505,9 +449,9 @@ impl FusedTrainer {
                 *y = y.min(*q2);
             }
         }
-        let scale = self.cfg.reward_scale as f32;
+        let scale = self.common.cfg.reward_scale as f32;
         for ((y, r), w) in y.iter_mut().zip(&batch.rewards).zip(&batch.discount) {
-            let r = if self.cfg.reward_scale == 1.0 {
+            let r = if self.common.cfg.reward_scale == 1.0 {
                 *r
             } else {
                 r * scale
@@ -525,8 +469,8 @@ impl FusedTrainer {
 
     /// One Adam step of the critic(s) towards `ws.y` at the replayed `(s, a)`.
     fn critic_step(&mut self, batch: &Batch) -> Result<CriticStep, LearnerError> {
-        let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
-        let clip = self.grad_clip();
+        let (b, n, d) = (batch.b, self.common.n, self.common.net.obs_dim);
+        let clip = self.common.grad_clip();
         let ws = &mut self.ws;
         let y = &ws.y[..b];
         encode_joint(&batch.obs, &batch.actions, b, n, d, &mut ws.x);
@@ -544,10 +488,10 @@ impl FusedTrainer {
         if !(loss.is_finite() && total.is_finite()) {
             return Err(LearnerError::NonFinite {
                 what: "critic loss",
-                update: self.updates,
+                update: self.common.updates,
             });
         }
-        let lap = self.cfg.lap_alpha > 0.0;
+        let lap = self.common.cfg.experimental.lap_alpha > 0.0;
         let loss_grad = if lap { huber_grad } else { mse_grad };
         ws.td_rows.clear();
         if lap {

@@ -42,28 +42,45 @@ impl FusedTrainer {
     /// `pg_normalize`) and its gradient into `ws.g_actor`; returns the loss, the fraction of
     /// saturated greedy actions and the advantages' standard deviation before normalisation.
     pub(super) fn pg_gradient(&mut self, batch: &Batch) -> Result<(f32, f32, f32), LearnerError> {
-        let (b, n, d) = (batch.b, self.n, self.net.obs_dim);
-        let (k, sigma) = (self.cfg.pg_samples, self.cfg.pg_sigma);
-        let maca = match self.cfg.credit {
+        let maca = match self.common.cfg.credit {
             Credit::Maca => true,
             Credit::None => false,
-            // Refused at construction (`TrainConfig::fused_unsupported`).
+            // Refused by `TrainConfig::check` against the fused backend's `Caps`.
             _ => {
                 return Err(LearnerError::Config {
-                    field: "backend".to_owned(),
+                    field: "credit".to_owned(),
                     reason: "the fused pg update computes the maca and none credits only".into(),
                 });
             }
         };
         // mu(o) into ws.act, the replayed first layer into ws.base, the action columns.
         let saturated = self.greedy_actions(batch);
-        let h = self.critic_net.hidden1();
-        let (kb, width) = (k * b, self.critic_net.input());
+        self.sample_actions(batch);
+        self.sampled_pre_activations(batch);
+        if maca {
+            self.slot_shares(batch);
+        }
+        self.advantages(batch, maca);
+        let adv_std = self.shape_advantages(batch.b);
+        let loss = self.pg_loss_and_dmu(batch)?;
+        self.actor_backward(batch);
+        Ok((loss, saturated, adv_std))
+    }
+
+    /// `pg_samples` joint actions per state: standard normal draws into `pg.eps`, the
+    /// executed (clipped) `mu(o) + pg_sigma eps` into `pg.exec`.
+    fn sample_actions(&mut self, batch: &Batch) {
+        let (b, n) = (batch.b, self.common.n);
+        let (kb, sigma) = (self.common.cfg.pg_samples * b, self.common.cfg.pg_sigma);
         let pg = &mut self.pg;
         grow(&mut pg.eps, kb * n);
-        noise(&mut self.rng, 1.0, f64::INFINITY, &mut pg.eps[..kb * n]);
-        let ws = &mut self.ws;
-        let (mu, act) = (&ws.act[..b * n], &batch.actions);
+        noise(
+            &mut self.common.rng,
+            1.0,
+            f64::INFINITY,
+            &mut pg.eps[..kb * n],
+        );
+        let mu = &self.ws.act[..b * n];
         grow(&mut pg.exec, kb * n);
         for (r, (e, x)) in pg.eps[..kb * n]
             .chunks_exact(n)
@@ -75,7 +92,15 @@ impl FusedTrainer {
                 x[i] = (mu[s * n + i] + (sigma * f64::from(e[i])) as f32).clamp(-1.0, 1.0);
             }
         }
-        // The sampled rows' pre-activations.
+    }
+
+    /// The sampled rows' first-layer pre-activations into `pg.z`: the replayed ones plus the
+    /// action columns times the change of each action.
+    fn sampled_pre_activations(&mut self, batch: &Batch) {
+        let (b, n) = (batch.b, self.common.n);
+        let kb = self.common.cfg.pg_samples * b;
+        let h = self.critic_net.hidden1();
+        let (pg, ws, act) = (&mut self.pg, &self.ws, &batch.actions);
         let (base, cols) = (&ws.base[..b * h], &ws.cols[..n * h]);
         grow(&mut pg.z, kb * h);
         for (r, z) in pg.z.chunks_exact_mut(h).take(kb).enumerate() {
@@ -88,24 +113,40 @@ impl FusedTrainer {
                 }
             }
         }
-        let rows = if maca { kb + n * kb } else { kb };
-        if maca {
-            // Slot i's share of the replayed first layer.
-            grow(&mut pg.share, n * b * h);
-            for i in 0..n {
-                grow(&mut pg.x_absent, b * width);
-                pg.x_absent[..b * width].copy_from_slice(&ws.x[..b * width]);
-                for row in pg.x_absent.chunks_exact_mut(width).take(b) {
-                    remove_slot(row, n, d, i);
-                }
-                self.critic_net
-                    .pre_hidden1(&self.critic, &pg.x_absent, b, &mut pg.absent);
-                let share = &mut pg.share[i * b * h..(i + 1) * b * h];
-                for ((o, full), without) in share.iter_mut().zip(base).zip(&pg.absent[..b * h]) {
-                    *o = full - without;
-                }
+    }
+
+    /// `maca`: each slot's share of the replayed first layer into `pg.share` (the replayed
+    /// pre-activations minus those with the slot removed).
+    fn slot_shares(&mut self, batch: &Batch) {
+        let (b, n, d) = (batch.b, self.common.n, self.common.net.obs_dim);
+        let (h, width) = (self.critic_net.hidden1(), self.critic_net.input());
+        let (pg, ws) = (&mut self.pg, &self.ws);
+        let base = &ws.base[..b * h];
+        grow(&mut pg.share, n * b * h);
+        for i in 0..n {
+            grow(&mut pg.x_absent, b * width);
+            pg.x_absent[..b * width].copy_from_slice(&ws.x[..b * width]);
+            for row in pg.x_absent.chunks_exact_mut(width).take(b) {
+                remove_slot(row, n, d, i);
+            }
+            self.critic_net
+                .pre_hidden1(&self.critic, &pg.x_absent, b, &mut pg.absent);
+            let share = &mut pg.share[i * b * h..(i + 1) * b * h];
+            for ((o, full), without) in share.iter_mut().zip(base).zip(&pg.absent[..b * h]) {
+                *o = full - without;
             }
         }
+    }
+
+    /// The critic at the sampled rows (and, for `maca`, at each of them without each agent)
+    /// and the advantages `[k b, n]` into `pg.adv`.
+    fn advantages(&mut self, batch: &Batch, maca: bool) {
+        let (b, n) = (batch.b, self.common.n);
+        let kb = self.common.cfg.pg_samples * b;
+        let h = self.critic_net.hidden1();
+        let rows = if maca { kb + n * kb } else { kb };
+        let (pg, ws, act) = (&mut self.pg, &self.ws, &batch.actions);
+        let cols = &ws.cols[..n * h];
         let h1 = pg.acts.h1_mut(&self.critic_net, rows);
         for (row, z) in h1.chunks_exact_mut(h).zip(pg.z.chunks_exact(h)).take(kb) {
             for (o, z) in row.iter_mut().zip(z) {
@@ -131,8 +172,7 @@ impl FusedTrainer {
             .forward_from_h1(&self.critic, rows, &mut pg.acts);
         let q = &pg.acts.out()[..rows];
         grow(&mut pg.adv, kb * n);
-        let adv = &mut pg.adv[..kb * n];
-        for (r, a) in adv.chunks_exact_mut(n).enumerate() {
+        for (r, a) in pg.adv[..kb * n].chunks_exact_mut(n).enumerate() {
             for (i, a) in a.iter_mut().enumerate() {
                 *a = if maca {
                     q[r] - q[kb + i * kb + r]
@@ -141,7 +181,14 @@ impl FusedTrainer {
                 };
             }
         }
-        if self.cfg.pg_centre && k > 1 {
+    }
+
+    /// Centres the advantages per state (`pg_centre`), measures their spread and normalises
+    /// them over the batch (`pg_normalize`); returns the spread before the normalisation.
+    fn shape_advantages(&mut self, b: usize) -> f32 {
+        let (n, k) = (self.common.n, self.common.cfg.pg_samples);
+        let adv = &mut self.pg.adv[..k * b * n];
+        if self.common.cfg.pg_centre && k > 1 {
             for s in 0..b {
                 for i in 0..n {
                     let mean = (0..k)
@@ -162,12 +209,21 @@ impl FusedTrainer {
             .sum::<f64>()
             / len;
         let adv_std = var.sqrt() as f32;
-        if self.cfg.pg_normalize {
+        if self.common.cfg.pg_normalize {
             let std = adv_std + 1e-6;
             for a in adv.iter_mut() {
                 *a = (*a - mean as f32) / std;
             }
         }
+        adv_std
+    }
+
+    /// The loss `-mean sum_i log pi(a_i | o_i) A_i` and its gradient to `mu` into `ws.dmu`.
+    fn pg_loss_and_dmu(&mut self, batch: &Batch) -> Result<f32, LearnerError> {
+        let (b, n) = (batch.b, self.common.n);
+        let (kb, sigma) = (self.common.cfg.pg_samples * b, self.common.cfg.pg_sigma);
+        let (pg, ws) = (&self.pg, &mut self.ws);
+        let adv = &pg.adv[..kb * n];
         // log N(x; mu, sigma^2) with z = (x - mu) / sigma = eps; d/dmu = eps / sigma.
         let c = sigma.ln() + 0.5 * (2.0 * std::f64::consts::PI).ln();
         let mut loss = 0.0f64;
@@ -178,7 +234,7 @@ impl FusedTrainer {
         if !loss.is_finite() {
             return Err(LearnerError::NonFinite {
                 what: "actor loss",
-                update: self.updates,
+                update: self.common.updates,
             });
         }
         grow(&mut ws.dmu, b * n);
@@ -195,7 +251,6 @@ impl FusedTrainer {
                 dmu[s * n + i] += (scale * f64::from(a[i]) * f64::from(e[i])) as f32;
             }
         }
-        self.actor_backward(batch);
-        Ok((loss, saturated, adv_std))
+        Ok(loss)
     }
 }
