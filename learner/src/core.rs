@@ -8,7 +8,7 @@ use candle_core::Device;
 use maca_policy::fused::io;
 use maca_policy::{NetConfig, PlainActor, weights};
 use rand::SeedableRng;
-use rand::rngs::StdRng;
+use maca_sim::rng::SeedRng;
 use serde::{Deserialize, Serialize};
 
 use crate::average::{AVERAGE_EVERY, AVERAGE_PREFIX, ActorAverage};
@@ -64,7 +64,7 @@ pub struct LearnerCore {
     replay: Replay,
     limiter: RateLimiter,
     trainer: Trainer,
-    rng: StdRng,
+    rng: SeedRng,
     batch: Batch,
     counters: CoreCounters,
     last_losses: Losses,
@@ -88,7 +88,7 @@ impl LearnerCore {
         Ok(Self {
             replay,
             limiter: RateLimiter::new(cfg.limiter),
-            rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 23])),
+            rng: SeedRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 23])),
             trainer,
             n,
             dim,
@@ -195,11 +195,6 @@ impl LearnerCore {
         self.replay.insert(chunk);
         self.counters.transitions += chunk.len() as u64;
         Ok(Ingest::Accepted)
-    }
-
-    /// Whether the limiter would allow an update now.
-    pub fn can_train(&self) -> bool {
-        self.limiter.can_sample(self.cfg.batch as u64)
     }
 
     /// One update if the limiter allows it; `Ok(None)` means "not yet" (replay too small or

@@ -293,7 +293,7 @@ pub fn init_seeded(vars: &VarMap, seed: u64) -> Result<()> {
             1.0 / (fan_in(name) as f64).sqrt()
         };
         let mut rng =
-            rand::rngs::StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[seed, k as u64]));
+            maca_sim::rng::SeedRng::seed_from_u64(maca_sim::rng::derive_seed(&[seed, k as u64]));
         let n = var.elem_count();
         let values: Vec<f32> = (0..n)
             .map(|_| rng.random_range(-bound..=bound) as f32)

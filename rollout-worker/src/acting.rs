@@ -17,7 +17,7 @@ use maca_policy::acting::{ActingConfig, ActorUpdate, ExploreKind};
 use maca_policy::plain::Scratch;
 use maca_policy::{NetConfig, PlainActor, PolicyError, weights};
 use maca_sim::{EnvPool, PoolStep, Scenario, ScenarioError, SimError};
-use rand::rngs::SmallRng;
+use maca_sim::rng::FastRng;
 use rand::{Rng, SeedableRng};
 
 /// One acted pool step: what the pool acted on and what it returned.
@@ -38,7 +38,7 @@ pub struct Acted<'a> {
 pub struct Acting {
     pool: EnvPool,
     cfg: ActingConfig,
-    rng: SmallRng,
+    rng: FastRng,
     scratch: Scratch,
     obs: Vec<f32>,
     actions: Vec<f32>,
@@ -60,7 +60,7 @@ impl Acting {
         let pool = EnvPool::new(scenario, envs, first_seed)?;
         let rows = envs * pool.n_uavs();
         Ok(Self {
-            rng: SmallRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 31, first_seed])),
+            rng: FastRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 31, first_seed])),
             pool,
             cfg,
             scratch: Scratch::default(),

@@ -11,7 +11,7 @@
 
 use nalgebra::Vector2;
 use rand::SeedableRng;
-use rand::rngs::SmallRng;
+use crate::rng::FastRng;
 
 use crate::rng::standard_normal;
 use crate::scenario::Scenario;
@@ -113,7 +113,7 @@ pub fn eas(view: &LocalView, a: f32, params: &EasParams, seed: u64) -> EasDecisi
             feasible: true,
         };
     }
-    let mut rng = SmallRng::seed_from_u64(seed);
+    let mut rng = FastRng::seed_from_u64(seed);
     let mut candidates: Vec<f32> = Vec::with_capacity(params.samples + 2);
     for _ in 0..params.samples {
         let c = (f64::from(a) + params.sigma * standard_normal(&mut rng)).clamp(-1.0, 1.0) as f32;
@@ -234,7 +234,7 @@ mod tests {
         assert!(d.changed && d.feasible, "{d:?}");
         assert!(is_feasible(&view, &p, d.action));
         // It is the nearest feasible one among the seeded candidates: recompute them.
-        let mut rng = SmallRng::seed_from_u64(42);
+        let mut rng = FastRng::seed_from_u64(42);
         let cands: Vec<f32> = (0..p.samples)
             .map(|_| (p.sigma * standard_normal(&mut rng)).clamp(-1.0, 1.0) as f32)
             .collect();

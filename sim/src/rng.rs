@@ -6,6 +6,18 @@
 
 use rand::Rng;
 
+/// The generator of every stream that decides an episode, a network's initial weights or a
+/// training run's sampling: ChaCha with 12 rounds, by name. rand documents `StdRng` as free to
+/// change its algorithm between versions (which would change every published episode); this
+/// is the same stream as rand 0.9's `StdRng` (`sim/tests/golden.rs` pins episodes drawn with
+/// it).
+pub type SeedRng = rand_chacha::ChaCha12Rng;
+
+/// The fast generator of the acting side's exploration, EAS's candidates, E2Coop's swarms and
+/// the `random` policy: xoshiro256++, by name (rand 0.9's `SmallRng` on 64-bit targets, the
+/// same stream).
+pub type FastRng = rand_xoshiro::Xoshiro256PlusPlus;
+
 /// Mixes `parts` into one 64-bit seed (SplitMix64 finaliser over each part).
 pub fn derive_seed(parts: &[u64]) -> u64 {
     let mut h: u64 = 0x9E37_79B9_7F4A_7C15;

@@ -7,7 +7,7 @@
 
 use std::time::Instant;
 
-use rand::rngs::SmallRng;
+use crate::rng::FastRng;
 use rand::{Rng, SeedableRng};
 
 use crate::env::{MacaEnv, Outcome};
@@ -50,13 +50,13 @@ impl Policy for Straight {
 /// Uniform random actions in [-1, 1], seeded from the episode seed.
 #[derive(Debug, Clone)]
 pub struct RandomPolicy {
-    rng: SmallRng,
+    rng: FastRng,
 }
 
 impl Default for RandomPolicy {
     fn default() -> Self {
         Self {
-            rng: SmallRng::seed_from_u64(0),
+            rng: FastRng::seed_from_u64(0),
         }
     }
 }
@@ -66,7 +66,7 @@ impl Policy for RandomPolicy {
         "random"
     }
     fn begin_episode(&mut self, seed: u64) {
-        self.rng = SmallRng::seed_from_u64(derive_seed(&[seed, purpose::RANDOM_POLICY]));
+        self.rng = FastRng::seed_from_u64(derive_seed(&[seed, purpose::RANDOM_POLICY]));
     }
     fn act(&mut self, _env: &MacaEnv, actions: &mut [f32]) {
         for a in actions {

@@ -321,6 +321,13 @@ fn bad_input_gets_a_clear_error() {
         (&["--config", "AVG"][..], "actor_average"),
         (&["--config", "MIR"][..], "mirror"),
         (&["--config", "LAP"][..], "lap_alpha"),
+        (&["--set", "train.btach=3"][..], "btach"),
+        (&["--set", "train.batch=many"][..], "train.batch"),
+        (&["--set", "trian.batch=3"][..], "trian"),
+        (&["--set", "train.experimental.mirror=true"][..], "mirror"),
+        (&["--set", "scenario.n_uavs=0"][..], "scenario"),
+        // The candle backend has no action search: refused, not run as another algorithm.
+        (&["--backend", "candle"][..], "actor_search"),
     ] {
         let mut args = vec!["train", "--steps", "10", "--out", out_s];
         args.extend(flags.iter().map(|&f| match f {

@@ -42,7 +42,17 @@ fn latest_meta(out: &Path) -> Value {
 fn train_leaves_a_complete_run_directory_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    train(&out, "4000", &[]);
+    // --set reaches nested and experimental keys, and config.toml records what it set.
+    train(
+        &out,
+        "4000",
+        &[
+            "--set",
+            "train.explore.sigma=0.15",
+            "--set",
+            "train.experimental.collision_focus_steps=9",
+        ],
+    );
     for f in [
         "config.toml",
         "metrics.csv",
@@ -64,6 +74,12 @@ fn train_leaves_a_complete_run_directory_and_resumes() {
     assert!(
         config.contains("seed = 0"),
         "the seed is recorded:\n{config}"
+    );
+    let recorded: toml::Table = toml::from_str(&config).unwrap();
+    assert_eq!(recorded["train"]["explore"]["sigma"].as_float(), Some(0.15));
+    assert_eq!(
+        recorded["train"]["experimental"]["collision_focus_steps"].as_integer(),
+        Some(9)
     );
     let eval: Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();

@@ -1,7 +1,7 @@
 //! The report's statistics: means over seeds with percentile-bootstrap 95 % intervals, the
 //! interquartile mean, and the median [min, max] of the Fig. 5 cells.
 
-use rand::rngs::StdRng;
+use maca_sim::rng::SeedRng;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
@@ -73,7 +73,7 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 }
 
 /// The mean of one bootstrap resample of `xs` (drawn with replacement).
-fn resample_mean(xs: &[f64], rng: &mut StdRng) -> f64 {
+fn resample_mean(xs: &[f64], rng: &mut SeedRng) -> f64 {
     (0..xs.len())
         .map(|_| xs[rng.random_range(0..xs.len())])
         .sum::<f64>()
@@ -86,7 +86,7 @@ pub(super) fn bootstrap_mean(xs: &[f64], seed: u64) -> Ci {
     if xs.is_empty() {
         return Ci::NONE;
     }
-    let mut rng = StdRng::seed_from_u64(seed);
+    let mut rng = SeedRng::seed_from_u64(seed);
     let m = (0..BOOTSTRAP)
         .map(|_| resample_mean(xs, &mut rng))
         .collect();
@@ -100,7 +100,7 @@ pub(super) fn bootstrap_gain_pct(a: &[f64], b: &[f64], seed: u64) -> Ci {
     if a.is_empty() || b.is_empty() {
         return Ci::NONE;
     }
-    let mut rng = StdRng::seed_from_u64(seed);
+    let mut rng = SeedRng::seed_from_u64(seed);
     let g = (0..BOOTSTRAP)
         .map(|_| gain(resample_mean(a, &mut rng), resample_mean(b, &mut rng)))
         .collect();

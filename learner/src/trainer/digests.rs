@@ -30,7 +30,7 @@ fn kernel_family() -> Option<&'static str> {
     None
 }
 
-fn batch(rng: &mut StdRng, b: usize) -> Batch {
+fn batch(rng: &mut rand::rngs::StdRng, b: usize) -> Batch {
     let mut u = |len: usize, lim: f32| -> Vec<f32> {
         (0..len).map(|_| rng.random_range(-lim..lim)).collect()
     };
@@ -58,7 +58,7 @@ fn batch(rng: &mut StdRng, b: usize) -> Batch {
 /// over the bits of every reported loss.
 fn digest(cfg: &TrainConfig, updates: usize) -> u64 {
     let mut t = Trainer::new(cfg, N, D, Device::Cpu).unwrap();
-    let mut rng = StdRng::seed_from_u64(11);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(11);
     let mut losses = Vec::new();
     for _ in 0..updates {
         let l = t.update(&batch(&mut rng, cfg.batch)).unwrap();

@@ -38,7 +38,7 @@ pub use fused::FusedTrainer;
 use candle_core::Device;
 use maca_policy::{NetConfig, PlainActor, weights};
 use rand::SeedableRng;
-use rand::rngs::StdRng;
+use maca_sim::rng::SeedRng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Backend, TrainConfig};
@@ -82,7 +82,7 @@ pub(crate) const ADAM_CRITIC: &str = "adam_critic.";
 
 /// `out[k] = clamp(sigma z_k, -clip, clip)` with `z_k` standard normal draws from `rng`, in
 /// order (both backends draw the target smoothing noise this way, so they see the same noise).
-pub(crate) fn noise(rng: &mut StdRng, sigma: f64, clip: f64, out: &mut [f32]) {
+pub(crate) fn noise(rng: &mut SeedRng, sigma: f64, clip: f64, out: &mut [f32]) {
     for o in out {
         *o = (sigma * maca_sim::rng::standard_normal(rng)).clamp(-clip, clip) as f32;
     }
@@ -103,7 +103,7 @@ pub struct Common {
     /// Updates done.
     pub updates: u64,
     /// The update's generator.
-    pub rng: StdRng,
+    pub rng: SeedRng,
 }
 
 impl Common {
@@ -121,7 +121,7 @@ impl Common {
             },
             n,
             updates: 0,
-            rng: StdRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
+            rng: SeedRng::seed_from_u64(maca_sim::rng::derive_seed(&[cfg.seed, 17])),
         })
     }
 

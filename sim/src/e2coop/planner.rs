@@ -24,7 +24,7 @@
 
 use nalgebra::Vector2;
 use rand::SeedableRng;
-use rand::rngs::SmallRng;
+use crate::rng::FastRng;
 
 use super::contour::ContourEnergy;
 use super::field::{Grid, Source};
@@ -360,7 +360,7 @@ impl E2Coop {
             0.0
         };
         let omega0 = u.heading + 0.5 * kappa0 * step;
-        let mut rng = SmallRng::seed_from_u64(derive_seed(&[
+        let mut rng = FastRng::seed_from_u64(derive_seed(&[
             self.seed.unwrap_or_else(|| env.seed()),
             purpose::E2COOP,
             u64::from(t),

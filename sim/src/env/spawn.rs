@@ -3,7 +3,7 @@
 //! order, so an episode is reproducible from (scenario, seed).
 
 use nalgebra::Vector2;
-use rand::rngs::StdRng;
+use crate::rng::SeedRng;
 use rand::{Rng, SeedableRng};
 
 use super::{MacaEnv, ObstacleState, Stats, UavState};
@@ -14,7 +14,7 @@ impl MacaEnv {
     /// Starts the episode `seed`: the swarm on its circle heading +x, obstacles at their
     /// jittered spawn points. Returns the first observations.
     pub fn reset(&mut self, seed: u64) -> &[f32] {
-        let mut rng = StdRng::seed_from_u64(derive_seed(&[seed, purpose::SPAWN]));
+        let mut rng = SeedRng::seed_from_u64(derive_seed(&[seed, purpose::SPAWN]));
         self.seed = seed;
         self.t = 0;
         self.done = false;
@@ -52,7 +52,7 @@ impl MacaEnv {
 
     /// This episode's obstacles (their count drawn when it is random), each on a side with a
     /// jitter along it, flying straight across or at the swarm's centroid.
-    fn spawn_obstacles(&mut self, rng: &mut StdRng) {
+    fn spawn_obstacles(&mut self, rng: &mut SeedRng) {
         let sc = &self.sc;
         let centroid = self
             .uavs
@@ -89,7 +89,7 @@ impl MacaEnv {
 }
 
 /// An independent obstacle's side (0 right, 1 top, 2 bottom) and its jitter along the side.
-fn draw_side(o: &ObstacleSpawn, rng: &mut StdRng) -> (u8, f64) {
+fn draw_side(o: &ObstacleSpawn, rng: &mut SeedRng) -> (u8, f64) {
     let side = match o.sides {
         Sides::Right => 0,
         Sides::Any => rng.random_range(0..3u8),
