@@ -28,6 +28,7 @@ use metrics_util::MetricKindMask;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpListener;
 use tokio::sync::Semaphore;
+use tokio_util::sync::CancellationToken;
 
 use crate::Refusal;
 use crate::guard::ConnectionStats;
@@ -117,11 +118,16 @@ impl Exporter {
     }
 }
 
-/// Serves `GET /metrics` from `exporter` on `listener` until the task is dropped.
-pub async fn serve(listener: TcpListener, exporter: Arc<Exporter>) {
+/// Serves `GET /metrics` from `exporter` on `listener` until `shutdown` is cancelled (or the
+/// task is dropped).
+pub async fn serve(listener: TcpListener, exporter: Arc<Exporter>, shutdown: CancellationToken) {
     let slots = Arc::new(Semaphore::new(16));
     loop {
-        let Ok((mut sock, _)) = listener.accept().await else {
+        let accepted = tokio::select! {
+            a = listener.accept() => a,
+            () = shutdown.cancelled() => break,
+        };
+        let Ok((mut sock, _)) = accepted else {
             tokio::time::sleep(Duration::from_millis(100)).await;
             continue;
         };

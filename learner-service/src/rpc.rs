@@ -159,12 +159,12 @@ impl Learner for LearnerService {
     ) -> Result<Response<PushSummary>, Status> {
         let bound = self.state.worker_of(req.metadata())?;
         let mut stream = req.into_inner();
-        let mut shutdown = self.state.shutdown.clone();
+        let shutdown = self.state.shutdown.clone();
         let mut summary = PushSummary::default();
         loop {
             let next = tokio::select! {
                 m = stream.message() => m,
-                _ = shutdown.changed() => break,
+                () = shutdown.cancelled() => break,
             };
             let c = match next {
                 Ok(Some(c)) => c,
@@ -257,7 +257,7 @@ impl Learner for LearnerService {
         // never a queue of stale ones.
         let (tx, rx) = mpsc::channel(1);
         let mut policy = state.policy.clone();
-        let mut shutdown = state.shutdown.clone();
+        let shutdown = state.shutdown.clone();
         tokio::spawn(async move {
             let _observer = observer;
             let guard = SubscriptionGuard {
@@ -282,7 +282,7 @@ impl Learner for LearnerService {
                         if tx.send(Ok(strip(&u, r.weights))).await.is_err() { break; }
                     }
                     () = tx.closed() => break,
-                    _ = shutdown.changed() => break,
+                    () = shutdown.cancelled() => break,
                 }
             }
             drop(guard);
@@ -313,14 +313,14 @@ impl Learner for LearnerService {
         tokio::spawn(async move {
             let _observer = observer;
             let mut tick = tokio::time::interval(Duration::from_millis(u64::from(ms)));
-            let mut shutdown = state.shutdown.clone();
+            let shutdown = state.shutdown.clone();
             loop {
                 tokio::select! {
                     _ = tick.tick() => {
                         if tx.send(Ok(state.status())).await.is_err() { break; }
                     }
                     () = tx.closed() => break,
-                    _ = shutdown.changed() => break,
+                    () = shutdown.cancelled() => break,
                 }
             }
         });
@@ -377,19 +377,31 @@ fn check_hello(s: &State, h: &WorkerHello) -> Result<Transport, Status> {
             h.envs
         )));
     }
-    let transport = match h.transport.as_str() {
-        "" | "grpc" => Transport::Grpc,
-        "shm" if s.shm => Transport::Shm,
-        "shm" => {
-            return Err(Status::failed_precondition(
-                "this learner does not serve shared memory: start it with --transport shm, or run the worker with --transport grpc",
-            ));
-        }
-        other => {
-            return Err(Status::invalid_argument(format!(
-                "unknown transport '{other}' (grpc or shm)"
-            )));
-        }
-    };
+    let transport = hello_transport(h)?;
+    if transport == Transport::Shm && !s.shm {
+        return Err(Status::failed_precondition(
+            "this learner does not serve shared memory: start it with --transport shm, or run the worker with --transport grpc",
+        ));
+    }
     Ok(transport)
+}
+
+/// The transport a hello asks for: `transport_kind`, or when that is unset the text field
+/// `transport` of clients built from an older `.proto` (empty: gRPC).
+fn hello_transport(h: &WorkerHello) -> Result<Transport, Status> {
+    if let Some(t) = Transport::from_pb(h.transport_kind) {
+        return Ok(t);
+    }
+    if h.transport_kind != i32::from(maca_proto::v1::Transport::Unspecified) {
+        return Err(Status::invalid_argument(format!(
+            "unknown transport_kind {} (TRANSPORT_GRPC or TRANSPORT_SHM)",
+            h.transport_kind
+        )));
+    }
+    match h.transport.as_str() {
+        "" => Ok(Transport::Grpc),
+        name => Transport::by_name(name).ok_or_else(|| {
+            Status::invalid_argument(format!("unknown transport '{name}' (grpc or shm)"))
+        }),
+    }
 }

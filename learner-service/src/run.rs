@@ -1,12 +1,13 @@
 //! [`serve`]: binds, starts the gRPC server ([`Grpc`]), the iceoryx2 threads, the metrics
 //! endpoint and the reaper of silent workers, runs the driver on the caller's thread, then
-//! shuts them down in order. Every background task ends on the same shutdown signal.
+//! shuts them down in order. Every background task ends on the same cancellation token, the
+//! state's `shutdown`.
 
 use std::future::Future;
 use std::net::SocketAddr;
 use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64};
 use std::sync::mpsc::sync_channel;
 use std::time::Duration;
 
@@ -18,6 +19,7 @@ use maca_proto::v1::learner_server::LearnerServer;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 use tokio_stream::wrappers::ReceiverStream;
+use tokio_util::sync::{CancellationToken, DropGuard};
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::Router;
 
@@ -97,11 +99,6 @@ impl Grpc {
     }
 }
 
-/// Completes when the shutdown signal turns true (or its sender is gone).
-async fn signalled(mut shutdown: watch::Receiver<bool>) {
-    let _ = shutdown.wait_for(|stop| *stop).await;
-}
-
 fn bind(
     rt: &tokio::runtime::Runtime,
     addr: SocketAddr,
@@ -138,7 +135,11 @@ fn spawn_metrics(
         write_addr(path, bound)?;
     }
     let exporter = Arc::new(crate::prom::Exporter::new());
-    rt.spawn(crate::prom::serve(l, Arc::clone(&exporter)));
+    rt.spawn(crate::prom::serve(
+        l,
+        Arc::clone(&exporter),
+        state.shutdown.clone(),
+    ));
     let (s, conn_stats) = (Arc::clone(state), Arc::clone(conn_stats));
     every_second(rt, state, move || {
         exporter.update(&s.status(), &s.refusals.counts(), Some(&conn_stats));
@@ -147,15 +148,15 @@ fn spawn_metrics(
     Ok(())
 }
 
-/// Runs `f` once a second on `rt` until `state`'s shutdown signal.
+/// Runs `f` once a second on `rt` until `state`'s shutdown.
 fn every_second(rt: &tokio::runtime::Runtime, state: &State, mut f: impl FnMut() + Send + 'static) {
-    let mut stop = Box::pin(signalled(state.shutdown.clone()));
+    let stop = state.shutdown.clone();
     rt.spawn(async move {
         let mut tick = tokio::time::interval(Duration::from_secs(1));
         loop {
             tokio::select! {
                 _ = tick.tick() => f(),
-                () = &mut stop => break,
+                () = stop.cancelled() => break,
             }
         }
     });
@@ -206,15 +207,8 @@ pub fn serve(
         shutdown,
     } = wire(prepared, opts)?;
     let (addr, server) = start_server(&rt, &state, opts)?;
-    let shm_stop = Arc::new(AtomicBool::new(false));
     let shm_threads = if opts.shm {
-        shm_loops::spawn(
-            &state,
-            &opts.run_id,
-            opts.max_workers,
-            &shm_stop,
-            rt.handle(),
-        )?
+        shm_loops::spawn(&state, &opts.run_id, opts.max_workers, rt.handle())?
     } else {
         Vec::new()
     };
@@ -236,8 +230,9 @@ pub fn serve(
             let report = driver.finish(&summary)?;
             Ok((summary, report))
         });
-    shm_stop.store(true, Ordering::SeqCst);
-    let _ = shutdown.send(true);
+    // Cancels the state's shutdown token: the server, every stream, the background tasks and
+    // the shm threads end.
+    drop(shutdown);
     drop(rx);
     for t in shm_threads {
         let _ = t.join();
@@ -254,8 +249,9 @@ struct Wired {
     state: Arc<State>,
     /// What the RPCs and the shm reader accepted, for the driver.
     rx: std::sync::mpsc::Receiver<Experience>,
-    /// Raised once to stop the server and every stream.
-    shutdown: watch::Sender<bool>,
+    /// Cancels the state's shutdown token when dropped (also on an early return), which stops
+    /// the server, every stream and the background tasks.
+    shutdown: DropGuard,
 }
 
 /// Builds the driver and the service state around `prepared`: weights the driver publishes go
@@ -279,7 +275,7 @@ fn wire(prepared: Prepared, opts: &ServiceOptions) -> Result<Wired, ServiceError
         env_steps: resume.env_steps,
         published_unix_ns: now_unix_ns(),
     }));
-    let (shutdown, shutdown_rx) = watch::channel(false);
+    let shutdown = CancellationToken::new();
     let next_env_seed = Arc::new(AtomicU64::new(first_seed));
     let publish = Box::new(move |s: &maca_learner::PolicySnapshot, env_steps: u64| {
         policy_tx.send_replace(Arc::new(PolicyUpdate {
@@ -308,7 +304,7 @@ fn wire(prepared: Prepared, opts: &ServiceOptions) -> Result<Wired, ServiceError
             driver: driver.status(),
             next_env_seed,
             policy: policy_rx,
-            shutdown: shutdown_rx,
+            shutdown: shutdown.clone(),
             tx,
         },
     )?);
@@ -316,7 +312,7 @@ fn wire(prepared: Prepared, opts: &ServiceOptions) -> Result<Wired, ServiceError
         driver,
         state,
         rx,
-        shutdown,
+        shutdown: shutdown.drop_guard(),
     })
 }
 
@@ -338,9 +334,9 @@ fn start_server(
         let _rt = rt.enter();
         crate::guard::guarded_incoming(listener, opts.limits)
     };
-    let shutdown = state.shutdown.clone();
+    let shutdown = state.shutdown.clone().cancelled_owned();
     let server = rt.spawn(async move {
-        if let Err(e) = grpc.serve(incoming, signalled(shutdown)).await {
+        if let Err(e) = grpc.serve(incoming, shutdown).await {
             tracing::error!("{e}");
         }
     });

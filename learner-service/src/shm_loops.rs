@@ -1,8 +1,9 @@
 //! The iceoryx2 side of the service: one thread reads experience into the driver's channel,
-//! one publishes each new policy version (iceoryx2 has no async API).
+//! one publishes each new policy version (iceoryx2 has no async API). Both end on the state's
+//! shutdown token: the publisher is woken by it, the reader sees it between its 50 ms waits on
+//! iceoryx2 (which no token can wake).
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -11,18 +12,18 @@ use maca_proto::v1::ExperienceChunk;
 use maca_transport::raw_actor::{self, ActorStamp};
 use maca_transport::shm::{ExperienceReceiver, PolicyPublisher, ShmNames};
 use prost::Message;
+use tokio_util::sync::CancellationToken;
 
 use crate::error::ServiceError;
 use crate::now_unix_ns;
 use crate::state::{Refusal, State};
 
 /// Cleans up what dead processes left in shared memory, then starts the reader and the
-/// publisher of run `run_id`; both stop when `stop` turns true.
+/// publisher of run `run_id`; both stop when the state's shutdown token is cancelled.
 pub(super) fn spawn(
     state: &Arc<State>,
     run_id: &str,
     max_workers: usize,
-    stop: &Arc<AtomicBool>,
     rt: &tokio::runtime::Handle,
 ) -> Result<Vec<JoinHandle<()>>, ServiceError> {
     let names = ShmNames::for_run(run_id);
@@ -41,7 +42,7 @@ pub(super) fn spawn(
         let (state, names, stop, handle) = (
             Arc::clone(state),
             names.clone(),
-            Arc::clone(stop),
+            state.shutdown.clone(),
             rt.clone(),
         );
         let t = std::thread::Builder::new()
@@ -70,7 +71,7 @@ pub(super) fn spawn(
 }
 
 /// The shm reader: experience from iceoryx2 into the driver's channel.
-fn experience_loop(state: &State, names: &ShmNames, max_workers: usize, stop: &AtomicBool) {
+fn experience_loop(state: &State, names: &ShmNames, max_workers: usize, stop: &CancellationToken) {
     let mut rx = match ExperienceReceiver::open(names, max_workers) {
         Ok(r) => r,
         Err(e) => {
@@ -79,7 +80,7 @@ fn experience_loop(state: &State, names: &ShmNames, max_workers: usize, stop: &A
         }
     };
     let mut batch = Vec::new();
-    while !stop.load(Ordering::Relaxed) {
+    while !stop.is_cancelled() {
         let got = rx.receive(
             Duration::from_millis(50),
             |bytes| match ExperienceChunk::decode(bytes) {
@@ -114,7 +115,7 @@ fn policy_loop(
     state: &State,
     names: &ShmNames,
     max_workers: usize,
-    stop: &AtomicBool,
+    stop: &CancellationToken,
     rt: &tokio::runtime::Handle,
 ) {
     let mut publisher = match PolicyPublisher::open(names, max_workers) {
@@ -126,7 +127,7 @@ fn policy_loop(
     };
     let mut policy = state.policy.clone();
     let mut last = u64::MAX;
-    while !stop.load(Ordering::Relaxed) {
+    while !stop.is_cancelled() {
         let u = policy.borrow_and_update().clone();
         if u.version != last && !u.actor_safetensors.is_empty() {
             last = u.version;
@@ -149,8 +150,13 @@ fn policy_loop(
         if let Err(e) = publisher.update_connections() {
             tracing::warn!("shared-memory policy service: {e}");
         }
-        let _ = rt.block_on(async {
-            tokio::time::timeout(Duration::from_millis(20), policy.changed()).await
+        // Woken by a new version or the shutdown; at the latest after 20 ms, for the
+        // connection update above.
+        rt.block_on(async {
+            tokio::select! {
+                _ = tokio::time::timeout(Duration::from_millis(20), policy.changed()) => {}
+                () = stop.cancelled() => {}
+            }
         });
     }
 }

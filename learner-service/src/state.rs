@@ -8,12 +8,13 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use maca_learner::TrainConfig;
-use maca_learner::driver::{DriverStatus, EpisodeSummary, Experience};
+use maca_learner::driver::{DriverStatus, EpisodeSummary, Experience, RunState};
 use maca_proto::v1::{self as pb, ExperienceChunk, PolicyUpdate, TrainingStatus};
 use maca_sim::Scenario;
 use maca_transport::auth;
 use maca_transport::wire::decode_chunk;
 use tokio::sync::watch;
+use tokio_util::sync::CancellationToken;
 use tonic::Status;
 
 use crate::error::ServiceError;
@@ -142,7 +143,7 @@ pub struct State {
     pub(super) refusals: Refusals,
     pub(super) observers: Arc<AtomicUsize>,
     pub(super) policy: watch::Receiver<Arc<PolicyUpdate>>,
-    pub(super) shutdown: watch::Receiver<bool>,
+    pub(super) shutdown: CancellationToken,
     pub(super) tx: SyncSender<Experience>,
 }
 
@@ -155,10 +156,30 @@ pub struct Wiring {
     pub next_env_seed: Arc<AtomicU64>,
     /// The newest published weights.
     pub policy: watch::Receiver<Arc<PolicyUpdate>>,
-    /// Turns `true` when the service shuts down.
-    pub shutdown: watch::Receiver<bool>,
+    /// Cancelled when the service shuts down: every stream, the server and the background
+    /// tasks end on it.
+    pub shutdown: CancellationToken,
     /// Experience into the driver.
     pub tx: SyncSender<Experience>,
+}
+
+impl WorkerEntry {
+    /// This worker's line of the status, at `now`, with the learner at policy `version`.
+    fn status(&self, id: u64, now: Instant, version: u64) -> pb::WorkerStatus {
+        pb::WorkerStatus {
+            worker_id: id,
+            host: self.host.clone(),
+            envs: self.envs,
+            transport: self.transport.name().to_owned(),
+            transport_kind: self.transport.to_pb().into(),
+            connected_s: now.duration_since(self.registered).as_secs_f64(),
+            last_seen_ms: now.duration_since(self.last_seen).as_secs_f64() * 1e3,
+            policy_version: self.policy_version,
+            lag: version.saturating_sub(self.policy_version),
+            transitions: self.transitions,
+            chunks_refused: self.chunks_refused,
+        }
+    }
 }
 
 impl State {
@@ -351,7 +372,7 @@ impl State {
         }
     }
 
-    /// The status message.
+    /// The status message (enums and, for older readers, the same as text).
     pub fn status(&self) -> TrainingStatus {
         let d = self.driver.lock().map(|d| d.clone()).unwrap_or_default();
         let version = self.current_version();
@@ -361,18 +382,7 @@ impl State {
             .lock()
             .map(|w| {
                 w.iter()
-                    .map(|(id, e)| pb::WorkerStatus {
-                        worker_id: *id,
-                        host: e.host.clone(),
-                        envs: e.envs,
-                        transport: e.transport.name().to_owned(),
-                        connected_s: now.duration_since(e.registered).as_secs_f64(),
-                        last_seen_ms: now.duration_since(e.last_seen).as_secs_f64() * 1e3,
-                        policy_version: e.policy_version,
-                        lag: version.saturating_sub(e.policy_version),
-                        transitions: e.transitions,
-                        chunks_refused: e.chunks_refused,
-                    })
+                    .map(|(id, e)| e.status(*id, now, version))
                     .collect()
             })
             .unwrap_or_default();
@@ -423,11 +433,22 @@ impl State {
                 sample_wait_s: c.limiter.sample_wait_s,
             }),
             transport: self.local_transport.name().to_owned(),
+            transport_kind: self.local_transport.to_pb().into(),
             state: d.state.as_str().to_owned(),
+            training_state: training_state(d.state).into(),
             workers_lost: self.workers_lost.load(Ordering::Relaxed),
             chunks_accepted: self.chunks_accepted.load(Ordering::Relaxed),
             warning: d.warning.clone(),
             updates_skipped: c.updates_skipped,
         }
+    }
+}
+
+/// Wire form of the driver's state.
+fn training_state(s: RunState) -> pb::TrainingState {
+    match s {
+        RunState::WaitingForData => pb::TrainingState::WaitingForData,
+        RunState::Training => pb::TrainingState::Training,
+        RunState::Stopping => pb::TrainingState::Stopping,
     }
 }

@@ -8,7 +8,10 @@ use std::sync::{Arc, Mutex};
 use maca_learner::TrainConfig;
 use maca_learner::driver::Experience;
 use maca_proto::v1::learner_server::Learner;
-use maca_proto::v1::{EpisodeSummary as PbEpisode, ExperienceChunk, PolicyUpdate, WorkerHello};
+use maca_proto::v1::{
+    EpisodeSummary as PbEpisode, ExperienceChunk, PolicyUpdate, TrainingState,
+    Transport as PbTransport, WorkerHello,
+};
 use maca_sim::Scenario;
 use tokio::sync::watch;
 use tonic::{Code, Request};
@@ -20,7 +23,6 @@ struct Fixture {
     svc: LearnerService,
     _rx: Receiver<Experience>,
     _policy: watch::Sender<Arc<PolicyUpdate>>,
-    _shutdown: watch::Sender<bool>,
 }
 
 fn fixture(shm: bool, max_workers: usize) -> Fixture {
@@ -36,7 +38,6 @@ fn fixture(shm: bool, max_workers: usize) -> Fixture {
         version: 3,
         ..Default::default()
     }));
-    let (shutdown_tx, shutdown) = watch::channel(false);
     let (tx, rx) = sync_channel(4);
     let state = Arc::new(
         State::new(
@@ -47,7 +48,7 @@ fn fixture(shm: bool, max_workers: usize) -> Fixture {
                 driver: Arc::new(Mutex::new(Default::default())),
                 next_env_seed: Arc::new(AtomicU64::new(1000)),
                 policy,
-                shutdown,
+                shutdown: Default::default(),
                 tx,
             },
         )
@@ -58,7 +59,6 @@ fn fixture(shm: bool, max_workers: usize) -> Fixture {
         state,
         _rx: rx,
         _policy: policy_tx,
-        _shutdown: shutdown_tx,
     }
 }
 
@@ -66,7 +66,7 @@ fn hello() -> WorkerHello {
     WorkerHello {
         host: "h".into(),
         envs: 2,
-        transport: "grpc".into(),
+        transport_kind: PbTransport::Grpc.into(),
         protocol: maca_proto::PROTOCOL_VERSION,
         ..Default::default()
     }
@@ -161,6 +161,15 @@ fn register_refuses_each_bad_field_and_admits_nobody() {
             Code::FailedPrecondition,
             "protocol 999",
         ),
+        // A worker of the protocol before the transport enum: refused by number.
+        (
+            WorkerHello {
+                protocol: 2,
+                ..hello()
+            },
+            Code::FailedPrecondition,
+            "protocol 2 is not spoken here (the learner speaks 3)",
+        ),
         (
             WorkerHello {
                 run_id: "run-b".into(),
@@ -200,7 +209,25 @@ fn register_refuses_each_bad_field_and_admits_nobody() {
         ),
         (
             WorkerHello {
+                transport_kind: PbTransport::Shm.into(),
+                ..hello()
+            },
+            Code::FailedPrecondition,
+            "does not serve shared memory",
+        ),
+        (
+            WorkerHello {
+                transport_kind: 7,
+                ..hello()
+            },
+            Code::InvalidArgument,
+            "unknown transport_kind 7",
+        ),
+        // Clients built from an older .proto name the transport as text.
+        (
+            WorkerHello {
                 transport: "shm".into(),
+                transport_kind: 0,
                 ..hello()
             },
             Code::FailedPrecondition,
@@ -209,6 +236,7 @@ fn register_refuses_each_bad_field_and_admits_nobody() {
         (
             WorkerHello {
                 transport: "udp".into(),
+                transport_kind: 0,
                 ..hello()
             },
             Code::InvalidArgument,
@@ -233,7 +261,7 @@ fn register_stops_at_max_workers_and_shm_is_offered_where_served() {
     let shm = register(
         &f,
         WorkerHello {
-            transport: "shm".into(),
+            transport_kind: PbTransport::Shm.into(),
             ..hello()
         },
     )
@@ -247,6 +275,23 @@ fn register_stops_at_max_workers_and_shm_is_offered_where_served() {
     let transports: Vec<&str> = s.workers.iter().map(|w| w.transport.as_str()).collect();
     assert_eq!(transports, ["shm", "grpc"]);
     assert_eq!(s.transport, "shm");
+    // The same as enums; a text hello ("grpc", an older client) is a gRPC worker too.
+    let kinds: Vec<PbTransport> = s.workers.iter().map(|w| w.transport_kind()).collect();
+    assert_eq!(kinds, [PbTransport::Shm, PbTransport::Grpc]);
+    assert_eq!(s.transport_kind(), PbTransport::Shm);
+    assert_eq!(s.state, "waiting for data");
+    assert_eq!(s.training_state(), TrainingState::WaitingForData);
+    let f = fixture(true, 2);
+    let text = WorkerHello {
+        transport: "grpc".into(),
+        transport_kind: 0,
+        ..hello()
+    };
+    register(&f, text).unwrap();
+    assert_eq!(
+        f.state.status().workers[0].transport_kind(),
+        PbTransport::Grpc
+    );
 }
 
 #[test]

@@ -21,6 +21,9 @@ pub mod v1 {
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/maca_v1_descriptor.bin"));
 
-/// Version of the protocol spoken over `maca.v1` (`WorkerHello.protocol`). 2: workers send
-/// the key `Register` returns (`WorkerConfig.worker_key`) as `x-maca-worker-key` metadata.
-pub const PROTOCOL_VERSION: u32 = 2;
+/// Version of the protocol spoken over `maca.v1` (`WorkerHello.protocol`); a learner refuses a
+/// worker of any other version by number. 2: workers send the key `Register` returns
+/// (`WorkerConfig.worker_key`) as `x-maca-worker-key` metadata. 3: closed sets of names are
+/// enums (`Transport`, `TrainingState`): a hello names its transport in `transport_kind`, and
+/// the status carries `transport_kind` and `training_state` beside the old text fields.
+pub const PROTOCOL_VERSION: u32 = 3;

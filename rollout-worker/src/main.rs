@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::Result;
 use clap::Parser;
 use maca_transport::grpc::Transport;
-use maca_worker::worker::{WorkerOptions, run};
+use maca_worker::worker::{Stop, WorkerOptions, run};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -64,7 +64,13 @@ fn hostname() -> String {
 fn main() -> Result<()> {
     maca_transport::process::init_logging("info");
     let args = Args::parse();
-    let stop = maca_transport::process::stop_on_signals()?;
+    // Ctrl-C or SIGTERM stops the worker at once (its session wakes, not polls); a second
+    // signal while stopping exits.
+    let stop = Stop::new();
+    maca_transport::process::on_stop_signals({
+        let stop = stop.clone();
+        move || stop.stop()
+    })?;
     let opts = WorkerOptions {
         learner: args.learner,
         envs: args.envs,

@@ -54,6 +54,57 @@ pub fn error_chain(e: &(dyn std::error::Error + 'static)) -> String {
     s
 }
 
+/// What a failed connection to the learner says about its cause, for the hint that follows
+/// the error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConnectFailure {
+    /// Nothing listens at the address (the learner is not running, or another port).
+    Refused,
+    /// The TLS handshake failed (a certificate that does not match, TLS against plain gRPC).
+    Tls,
+    /// Anything else (a timeout, a name that does not resolve).
+    Other,
+}
+
+impl ConnectFailure {
+    /// Sorts `e` by the types in its source chain: an `std::io::Error` of kind
+    /// `ConnectionRefused` (what hyper's connector keeps below tonic's "transport error"), a
+    /// `rustls::Error` (itself in the chain, or inside an `io::Error`, as tokio-rustls hands
+    /// handshake failures up).
+    pub fn of(e: &(dyn std::error::Error + 'static)) -> Self {
+        let mut cur = Some(e);
+        while let Some(c) = cur {
+            if c.downcast_ref::<rustls::Error>().is_some() {
+                return ConnectFailure::Tls;
+            }
+            if let Some(io) = c.downcast_ref::<std::io::Error>() {
+                if io.kind() == std::io::ErrorKind::ConnectionRefused {
+                    return ConnectFailure::Refused;
+                }
+                // io::Error's source() skips the error it wraps: look at that one too.
+                if io
+                    .get_ref()
+                    .is_some_and(|inner| inner.is::<rustls::Error>())
+                {
+                    return ConnectFailure::Tls;
+                }
+            }
+            cur = c.source();
+        }
+        // Last resort, by the words: some of tonic's own TLS failures ("Connecting to HTTPS
+        // without TLS enabled", "HTTP/2 was not negotiated", a certificate that does not
+        // parse) are private types of tonic that cannot be downcast to.
+        let why = error_chain(e);
+        if why.contains("refused") {
+            ConnectFailure::Refused
+        } else if why.contains("certificate") || why.contains("tls") || why.contains("TLS") {
+            ConnectFailure::Tls
+        } else {
+            ConnectFailure::Other
+        }
+    }
+}
+
 /// Equality of two byte strings in time that depends only on their lengths.
 pub fn ct_eq(a: &[u8], b: &[u8]) -> bool {
     if a.len() != b.len() {
@@ -299,13 +350,15 @@ pub async fn connect(
     }
     let ch = ep.connect().await.map_err(|e| {
         let why = error_chain(&e);
-        let hint = if why.contains("refused") {
-            "; is it running? start one with `learner --listen ADDR ...` or `maca train \
-             --workers N --listen ADDR`, or check the address and port"
-        } else if why.contains("certificate") || why.contains("tls") || why.contains("TLS") {
-            "; check --tls-ca (the CA that signed the learner's certificate) and --tls-domain"
-        } else {
-            ""
+        let hint = match ConnectFailure::of(&e) {
+            ConnectFailure::Refused => {
+                "; is it running? start one with `learner --listen ADDR ...` or `maca train \
+                 --workers N --listen ADDR`, or check the address and port"
+            }
+            ConnectFailure::Tls => {
+                "; check --tls-ca (the CA that signed the learner's certificate) and --tls-domain"
+            }
+            ConnectFailure::Other => "",
         };
         TransportError::Security(format!("no learner answers at {url}: {why}{hint}"))
     })?;
@@ -388,6 +441,79 @@ mod tests {
             error_chain(&e),
             "transport error: tcp connect error: Connection refused (os error 111)"
         );
+    }
+
+    /// A layer that names no cause in its text: only its type says what went wrong below.
+    #[derive(Debug)]
+    struct Layer(Box<dyn std::error::Error + Send + Sync + 'static>);
+
+    impl std::fmt::Display for Layer {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("transport error")
+        }
+    }
+
+    impl std::error::Error for Layer {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&*self.0)
+        }
+    }
+
+    #[test]
+    fn connect_failures_are_sorted_by_the_types_of_their_causes() {
+        // A rustls error inside an io::Error (as tokio-rustls reports a failed handshake),
+        // worded so that no substring would find it.
+        let tls = Layer(Box::new(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            rustls::Error::General("peer sent garbage".into()),
+        )));
+        assert_eq!(ConnectFailure::of(&tls), ConnectFailure::Tls);
+        let tls = Layer(Box::new(rustls::Error::DecryptError));
+        assert_eq!(ConnectFailure::of(&tls), ConnectFailure::Tls);
+        let refused = Layer(Box::new(std::io::Error::from(
+            std::io::ErrorKind::ConnectionRefused,
+        )));
+        assert_eq!(ConnectFailure::of(&refused), ConnectFailure::Refused);
+        let other = Layer(Box::new(std::io::Error::from(std::io::ErrorKind::TimedOut)));
+        assert_eq!(ConnectFailure::of(&other), ConnectFailure::Other);
+        // The words, only where no type tells (tonic's private TLS errors).
+        let https_without_tls = Nested("Connecting to HTTPS without TLS enabled", None);
+        assert_eq!(ConnectFailure::of(&https_without_tls), ConnectFailure::Tls);
+    }
+
+    /// What tonic really reports: a refused port, and TLS against a server that answers
+    /// plain bytes.
+    #[tokio::test]
+    async fn real_connect_failures_are_sorted_by_type() {
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let free = l.local_addr().unwrap();
+        drop(l);
+        let e = crate::grpc::endpoint(&format!("http://{free}"))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap_err();
+        assert_eq!(ConnectFailure::of(&e), ConnectFailure::Refused, "{e:?}");
+
+        let plain = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = plain.local_addr().unwrap();
+        tokio::spawn(async move {
+            while let Ok((s, _)) = plain.accept().await {
+                if s.writable().await.is_ok() {
+                    let _ = s.try_write(b"HTTP/1.1 400 Bad Request\r\n\r\n");
+                }
+                // Keep it open: the client must fail on the bytes, not on a closed socket.
+                tokio::time::sleep(std::time::Duration::from_secs(2)).await;
+            }
+        });
+        let e = crate::grpc::endpoint(&format!("https://{addr}"))
+            .unwrap()
+            .tls_config(ClientTlsConfig::new().domain_name("localhost"))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap_err();
+        assert_eq!(ConnectFailure::of(&e), ConnectFailure::Tls, "{e:?}");
     }
 
     #[tokio::test]

@@ -68,11 +68,38 @@ pub enum Transport {
 }
 
 impl Transport {
-    /// The name in messages.
+    /// The name in logs and in the status' text fields.
     pub fn name(self) -> &'static str {
         match self {
             Transport::Shm => "shm",
             Transport::Grpc => "grpc",
+        }
+    }
+
+    /// The transport by its name (`"grpc"`, `"shm"`).
+    pub fn by_name(name: &str) -> Option<Self> {
+        match name {
+            "grpc" => Some(Transport::Grpc),
+            "shm" => Some(Transport::Shm),
+            _ => None,
+        }
+    }
+
+    /// Wire form (`maca.v1.Transport`).
+    pub fn to_pb(self) -> pb::Transport {
+        match self {
+            Transport::Shm => pb::Transport::Shm,
+            Transport::Grpc => pb::Transport::Grpc,
+        }
+    }
+
+    /// The transport of a wire value; `None` for `TRANSPORT_UNSPECIFIED` and for numbers this
+    /// build does not know.
+    pub fn from_pb(value: i32) -> Option<Self> {
+        match pb::Transport::try_from(value) {
+            Ok(pb::Transport::Grpc) => Some(Transport::Grpc),
+            Ok(pb::Transport::Shm) => Some(Transport::Shm),
+            Ok(pb::Transport::Unspecified) | Err(_) => None,
         }
     }
 }

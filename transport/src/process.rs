@@ -22,12 +22,20 @@ pub fn init_logging(default: &str) {
 pub fn stop_on_signals() -> Result<Arc<AtomicBool>, ctrlc::Error> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
+    on_stop_signals(move || flag.swap(true, Ordering::SeqCst))?;
+    Ok(stop)
+}
+
+/// Calls `stop` on Ctrl-C or SIGTERM (on the signal handler's thread), for a stop that wakes
+/// what waits on it (a cancellation token) rather than a flag that is polled. `stop` says
+/// whether the process was stopping already; if it was, the process exits at once (status
+/// 130). One handler per process: this or [`stop_on_signals`], once.
+pub fn on_stop_signals(stop: impl Fn() -> bool + Send + 'static) -> Result<(), ctrlc::Error> {
     ctrlc::set_handler(move || {
-        if flag.swap(true, Ordering::SeqCst) {
+        if stop() {
             std::process::exit(130);
         }
-    })?;
-    Ok(stop)
+    })
 }
 
 /// An exclusive lock on `path` (created if missing), held as long as the returned file lives;

@@ -2,7 +2,7 @@
 //! the experience stream.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use maca_policy::NetConfig;
@@ -11,14 +11,58 @@ use maca_transport::auth::Client;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 
-use super::{MAX_MESSAGE_BYTES, Session, Shared, WorkerError, WorkerOptions, sleep_unless_stopped};
+use super::{
+    MAX_MESSAGE_BYTES, Session, Shared, Stop, WorkerError, WorkerOptions, sleep_unless_stopped,
+};
+
+/// Why a session with the learner ended (the worker logs it and registers again, unless it
+/// is stopping).
+#[derive(Debug)]
+#[non_exhaustive]
+pub enum SessionEnd {
+    /// The worker was told to stop.
+    Stopping,
+    /// The learner refused the policy stream.
+    PolicyRefused(tonic::Status),
+    /// The learner closed the policy stream.
+    PolicyClosed,
+    /// The policy stream failed (the learner died, the network dropped).
+    PolicyFailed(tonic::Status),
+    /// The learner ended the experience stream.
+    PushEnded,
+    /// The experience stream failed.
+    PushFailed(tonic::Status),
+    /// The experience stream closed under the worker.
+    PushClosed,
+    /// The acting thread is gone: no more chunks come.
+    ActingStopped,
+}
+
+impl std::fmt::Display for SessionEnd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SessionEnd::Stopping => f.write_str("stopping"),
+            SessionEnd::PolicyRefused(e) => write!(f, "policy stream refused: {}", e.message()),
+            SessionEnd::PolicyClosed => f.write_str("the learner closed the policy stream"),
+            SessionEnd::PolicyFailed(e) => write!(f, "policy stream: {}", e.message()),
+            SessionEnd::PushEnded => f.write_str("the learner ended the experience stream"),
+            SessionEnd::PushFailed(e) => {
+                write!(f, "experience stream: {} ({:?})", e.message(), e.code())
+            }
+            SessionEnd::PushClosed => f.write_str("experience stream closed"),
+            SessionEnd::ActingStopped => f.write_str("acting stopped"),
+        }
+    }
+}
 
 fn hello(opts: &WorkerOptions, layout: Option<maca_proto::v1::ObsLayout>) -> WorkerHello {
     WorkerHello {
         run_id: opts.run_id.clone().unwrap_or_default(),
         host: opts.host.clone(),
         envs: opts.envs,
-        transport: opts.transport.name().to_owned(),
+        // Protocol 3 names the transport in `transport_kind`; the text field stays empty.
+        transport: String::new(),
+        transport_kind: opts.transport.to_pb().into(),
         scenario: opts.scenario.clone().unwrap_or_default(),
         layout,
         protocol: maca_proto::PROTOCOL_VERSION,
@@ -55,7 +99,7 @@ async fn policy_session(
     net: NetConfig,
     worker_id: u64,
     weights: bool,
-) -> String {
+) -> SessionEnd {
     let req = PolicyRequest {
         worker_id,
         after_version: 0,
@@ -63,13 +107,13 @@ async fn policy_session(
     };
     let mut s = match client.subscribe_policy(req).await {
         Ok(r) => r.into_inner(),
-        Err(e) => return format!("policy stream refused: {}", e.message()),
+        Err(e) => return SessionEnd::PolicyRefused(e),
     };
     loop {
         match s.message().await {
             Ok(Some(u)) => shared.set_actor(&net, &u),
-            Ok(None) => return "the learner closed the policy stream".to_owned(),
-            Err(e) => return format!("policy stream: {}", e.message()),
+            Ok(None) => return SessionEnd::PolicyClosed,
+            Err(e) => return SessionEnd::PolicyFailed(e),
         }
     }
 }
@@ -79,7 +123,7 @@ async fn push_session(
     mut client: Client,
     chunks: &mut mpsc::Receiver<ExperienceChunk>,
     shared: &Shared,
-) -> String {
+) -> SessionEnd {
     let (tx, rx) = mpsc::channel::<ExperienceChunk>(2);
     let call = client.push_experience(ReceiverStream::new(rx));
     tokio::pin!(call);
@@ -88,19 +132,19 @@ async fn push_session(
         tokio::select! {
             r = &mut call => {
                 return match r {
-                    Ok(_) => "the learner ended the experience stream".to_owned(),
-                    Err(e) => format!("experience stream: {} ({:?})", e.message(), e.code()),
+                    Ok(_) => SessionEnd::PushEnded,
+                    Err(e) => SessionEnd::PushFailed(e),
                 };
             }
             c = chunks.recv() => {
-                let Some(mut c) = c else { return "acting stopped".to_owned() };
+                let Some(mut c) = c else { return SessionEnd::ActingStopped };
                 if c.policy_version > shared.known_version.load(Ordering::SeqCst) {
                     // Acted with weights of a learner that no longer exists.
                     continue;
                 }
                 c.worker_id = id;
                 if tx.send(c).await.is_err() {
-                    return "experience stream closed".to_owned();
+                    return SessionEnd::PushClosed;
                 }
             }
         }
@@ -125,17 +169,26 @@ impl Retry {
 }
 
 /// One registration attempt: the client and its configuration, or `None` after waiting out
-/// the backoff (the learner is not reachable yet). A refusal (wrong scenario or layout, wrong
-/// run, wrong token) will not get better and is an error.
-/// The attempt runs on `rt`; the backoff is slept outside it, on the calling thread.
+/// the backoff (the learner is not reachable yet), or at once when `stop` ends the attempt or
+/// the wait. A refusal (wrong scenario or layout, wrong run, wrong token) will not get better
+/// and is an error. The attempt and the wait run on `rt`.
 pub(super) fn register_or_wait(
     rt: &tokio::runtime::Runtime,
     opts: &WorkerOptions,
     expected_layout: Option<maca_proto::v1::ObsLayout>,
     retry: &mut Retry,
-    stop: &AtomicBool,
+    stop: &Stop,
 ) -> Result<Option<(Client, WorkerConfig)>, WorkerError> {
-    match rt.block_on(register(opts, expected_layout)) {
+    let attempt = rt.block_on(async {
+        tokio::select! {
+            r = register(opts, expected_layout) => Some(r),
+            () = stop.stopped() => None,
+        }
+    });
+    let Some(attempt) = attempt else {
+        return Ok(None);
+    };
+    match attempt {
         Ok(x) => {
             retry.backoff = Duration::from_millis(100);
             Ok(Some(x))
@@ -161,7 +214,7 @@ pub(super) fn register_or_wait(
                 );
                 retry.last_log = Instant::now();
             }
-            sleep_unless_stopped(retry.backoff, stop);
+            sleep_unless_stopped(rt, retry.backoff, stop);
             retry.backoff = (retry.backoff * 2).min(opts.max_backoff);
             Ok(None)
         }
@@ -169,22 +222,20 @@ pub(super) fn register_or_wait(
 }
 
 /// The session with the learner: weights in (and, given `chunks`, experience out over gRPC)
-/// until the learner is lost or `stop`; says why it ended.
+/// until the learner is lost or `stop` (which ends it at once); says why it ended.
 pub(super) async fn session_until_lost(
     client: &Client,
     shared: &Arc<Shared>,
     session: &Session,
     chunks: Option<&mut mpsc::Receiver<ExperienceChunk>>,
-    stop: &AtomicBool,
-) -> String {
+    stop: &Stop,
+) -> SessionEnd {
     let id = session.cfg.worker_id;
     let grpc = chunks.is_some();
     let policy = policy_session(client.clone(), Arc::clone(shared), session.net, id, grpc);
     let stopped = async {
-        while !stop.load(Ordering::Relaxed) {
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-        "stopping".to_owned()
+        stop.stopped().await;
+        SessionEnd::Stopping
     };
     match chunks {
         Some(rx) => tokio::select! {

@@ -15,7 +15,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use maca_policy::NetConfig;
 use maca_policy::acting::ActingConfig;
@@ -25,6 +25,7 @@ use maca_transport::auth::{ClientTls, Credentials};
 use maca_transport::grpc::{Transport, layout_from_pb, layout_to_pb};
 use thiserror::Error;
 use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
 use tonic::transport::Endpoint;
 
 use crate::acting::LatestActor;
@@ -32,6 +33,7 @@ use crate::acting::LatestActor;
 mod grpc;
 mod threads;
 
+pub use grpc::SessionEnd;
 use grpc::{Retry, register_or_wait, session_until_lost};
 use threads::Threads;
 
@@ -65,6 +67,41 @@ pub enum WorkerError {
     /// The scenario is unusable.
     #[error(transparent)]
     Scenario(#[from] maca_sim::ScenarioError),
+}
+
+/// How a running worker is told to stop. [`Stop::stop`] (from a signal handler, or a test)
+/// sets the flag the acting thread reads between steps, and cancels the token that the
+/// session, a registration attempt and the backoff between attempts wait on: they end at once
+/// instead of noticing within a polling interval. Clones share the same stop.
+#[derive(Debug, Clone, Default)]
+pub struct Stop {
+    flag: Arc<AtomicBool>,
+    token: CancellationToken,
+}
+
+impl Stop {
+    /// Not stopped yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Stops the worker; whether it was stopping already (a second Ctrl-C then exits at once:
+    /// `maca_transport::process::on_stop_signals`).
+    pub fn stop(&self) -> bool {
+        let was = self.flag.swap(true, Ordering::SeqCst);
+        self.token.cancel();
+        was
+    }
+
+    /// Whether [`Stop::stop`] was called.
+    pub fn is_stopped(&self) -> bool {
+        self.token.is_cancelled()
+    }
+
+    /// Completes when [`Stop::stop`] is called (at once if it was).
+    pub async fn stopped(&self) {
+        self.token.cancelled().await;
+    }
 }
 
 /// How to run.
@@ -200,7 +237,7 @@ fn parse_config(cfg: WorkerConfig) -> Result<Session, WorkerError> {
 }
 
 /// Runs the worker until `stop`.
-pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport, WorkerError> {
+pub fn run(opts: &WorkerOptions, stop: &Stop) -> Result<WorkerReport, WorkerError> {
     let expected_layout = check_options(opts)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -221,7 +258,7 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
     let mut first: Option<Session> = None;
     let mut report = WorkerReport::default();
     let mut retry = Retry::new();
-    while !stop.load(Ordering::Relaxed) {
+    while !stop.is_stopped() {
         let Some((client, cfg)) = register_or_wait(&rt, opts, expected_layout, &mut retry, stop)?
         else {
             continue;
@@ -262,7 +299,7 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
             stop,
         ));
         shared.worker_id.store(0, Ordering::SeqCst);
-        if stop.load(Ordering::Relaxed) {
+        if stop.is_stopped() {
             break;
         }
         tracing::warn!(worker = id, "lost the learner: {why}; reconnecting");
@@ -270,7 +307,7 @@ pub fn run(opts: &WorkerOptions, stop: &Arc<AtomicBool>) -> Result<WorkerReport,
             break;
         }
     }
-    stop.store(true, Ordering::SeqCst);
+    stop.stop();
     threads.join()?;
     report.env_steps = shared.env_steps.load(Ordering::Relaxed);
     report.chunks = shared.chunks.load(Ordering::Relaxed);
@@ -297,11 +334,14 @@ fn check_options(opts: &WorkerOptions) -> Result<Option<maca_proto::v1::ObsLayou
     })
 }
 
-fn sleep_unless_stopped(d: Duration, stop: &AtomicBool) {
-    let end = Instant::now() + d;
-    while Instant::now() < end && !stop.load(Ordering::Relaxed) {
-        std::thread::sleep(Duration::from_millis(20).min(d));
-    }
+/// Waits `d` on `rt`, or until `stop` (woken by it, not polling it).
+fn sleep_unless_stopped(rt: &tokio::runtime::Runtime, d: Duration, stop: &Stop) {
+    rt.block_on(async {
+        tokio::select! {
+            () = tokio::time::sleep(d) => {}
+            () = stop.stopped() => {}
+        }
+    });
 }
 
 #[cfg(test)]
@@ -325,6 +365,65 @@ mod tests {
         raw_actor::encode_into(stamp, (d, h), &mut out, |v| actor.write_le_f32(v).unwrap())
             .unwrap();
         (out, actor)
+    }
+
+    /// A stop wakes the backoff at once instead of after its interval, and says whether it
+    /// was stopping already (a second signal then exits).
+    #[test]
+    fn a_stop_wakes_the_wait_at_once() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let stop = Stop::new();
+        let s2 = stop.clone();
+        let t = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(50));
+            s2.stop()
+        });
+        let started = std::time::Instant::now();
+        sleep_unless_stopped(&rt, Duration::from_secs(30), &stop);
+        assert!(started.elapsed() < Duration::from_secs(10));
+        assert!(!t.join().unwrap(), "the first stop");
+        assert!(stop.is_stopped() && stop.flag.load(Ordering::SeqCst));
+        assert!(stop.stop(), "the second stop");
+        // Stopped already: no wait at all.
+        let started = std::time::Instant::now();
+        sleep_unless_stopped(&rt, Duration::from_secs(30), &stop);
+        assert!(started.elapsed() < Duration::from_secs(10));
+    }
+
+    /// Why a session ended reads as it did when it was a string.
+    #[test]
+    fn session_ends_read_as_before() {
+        let cases = [
+            (SessionEnd::Stopping, "stopping"),
+            (
+                SessionEnd::PolicyRefused(tonic::Status::not_found("unknown worker 3")),
+                "policy stream refused: unknown worker 3",
+            ),
+            (
+                SessionEnd::PolicyClosed,
+                "the learner closed the policy stream",
+            ),
+            (
+                SessionEnd::PolicyFailed(tonic::Status::unavailable("gone")),
+                "policy stream: gone",
+            ),
+            (
+                SessionEnd::PushEnded,
+                "the learner ended the experience stream",
+            ),
+            (
+                SessionEnd::PushFailed(tonic::Status::invalid_argument("bad")),
+                "experience stream: bad (InvalidArgument)",
+            ),
+            (SessionEnd::PushClosed, "experience stream closed"),
+            (SessionEnd::ActingStopped, "acting stopped"),
+        ];
+        for (end, says) in cases {
+            assert_eq!(end.to_string(), says);
+        }
     }
 
     #[test]

@@ -13,7 +13,7 @@ use maca_transport::wire::ChunkBuilder;
 use prost::Message;
 use tokio::sync::mpsc;
 
-use super::{Session, Shared, WorkerError, WorkerOptions};
+use super::{Session, Shared, Stop, WorkerError, WorkerOptions};
 use crate::acting::{Acted, Acting, ActingSink, act_until_stopped};
 
 /// The worker's side of the acting loop: a wire chunk every segment, into the transport's
@@ -84,7 +84,7 @@ fn shm_loop(
     net: &NetConfig,
     shared: &Shared,
     chunks: &mut mpsc::Receiver<ExperienceChunk>,
-    stop: &AtomicBool,
+    stop: &Stop,
 ) -> Result<(), String> {
     maca_transport::shm::quiet_iceoryx2_logs();
     let mut tx = ExperienceSender::open(names, max_workers).map_err(|e| e.to_string())?;
@@ -105,7 +105,8 @@ fn shm_loop(
             Ok(()) => *last = None,
         }
     };
-    while !stop.load(Ordering::Relaxed) {
+    // iceoryx2 has no async API: this thread checks `stop` between its waits (2-200 ms).
+    while !stop.is_stopped() {
         if let Some(r) = policy.latest_with(read).map_err(|e| e.to_string())? {
             apply(r);
         }
@@ -158,7 +159,7 @@ fn spawn_acting(
     opts: &WorkerOptions,
     shared: &Arc<Shared>,
     out: mpsc::Sender<ExperienceChunk>,
-    stop: &Arc<AtomicBool>,
+    stop: &Stop,
 ) -> Result<std::thread::JoinHandle<Result<(), WorkerError>>, WorkerError> {
     let acting = Acting::new(
         session.scenario.clone(),
@@ -170,7 +171,9 @@ fn spawn_acting(
         .chunk_steps
         .unwrap_or(session.cfg.chunk_steps)
         .clamp(1, 4096) as usize;
-    let (shared, stop) = (Arc::clone(shared), Arc::clone(stop));
+    // The acting thread reads the flag between steps (`act_until_stopped`); it blocks only on
+    // its full chunk channel, which closes when the worker stops.
+    let (shared, stop) = (Arc::clone(shared), Arc::clone(&stop.flag));
     std::thread::Builder::new()
         .name("acting".into())
         .spawn(move || acting_loop(acting, chunk_steps, &shared, &out, &stop))
@@ -197,7 +200,7 @@ impl Threads {
         session: &Session,
         opts: &WorkerOptions,
         shared: &Arc<Shared>,
-        stop: &Arc<AtomicBool>,
+        stop: &Stop,
     ) -> Result<(), WorkerError> {
         if self.acting.is_none()
             && let Some(tx) = self.chunk_tx.take()
@@ -212,7 +215,7 @@ impl Threads {
             policy: session.cfg.shm_policy_service.clone(),
         };
         if let Some(mut rx) = self.chunk_rx.take() {
-            let (shared, stop, net) = (Arc::clone(shared), Arc::clone(stop), session.net);
+            let (shared, stop, net) = (Arc::clone(shared), stop.clone(), session.net);
             let max = session.cfg.shm_max_workers.max(1) as usize;
             self.shm = Some(
                 std::thread::Builder::new()
