@@ -41,7 +41,9 @@ impl Curves {
             header.iter().map(|h| (h.clone(), Vec::new())).collect();
         for (k, line) in lines.enumerate() {
             let fields: Vec<&str> = line.split(',').collect();
-            if fields.len() != header.len() {
+            // Columns are only ever appended: a run resumed by a newer version writes rows
+            // longer than its old header, whose extra trailing fields are left out here.
+            if fields.len() < header.len() {
                 bail!(
                     "{} line {}: {} fields, the header has {}",
                     path.display(),

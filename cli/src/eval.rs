@@ -46,33 +46,37 @@ pub(crate) fn print_table(scenario: &Scenario, r: &EvalReport, episodes: &[Episo
         r.first_seed
     );
     let pm = |m: &maca_sim::MeanStd| format!("{:.2} ± {:.2}", m.mean, m.std);
-    println!("  failure rate           {:.1} %", 100.0 * r.failure_rate);
     println!(
-        "  min dist obstacle      {} m   (d_obs = {} m)",
+        "  failure rate (episodes) {:.1} %   (the headline: episodes that ended in a collision)",
+        100.0 * r.failure_rate
+    );
+    print_authors_metrics(r, episodes);
+    println!(
+        "  min dist obstacle       {} m   (d_obs = {} m)",
         pm(&r.min_dist_obstacle),
         scenario.safety.d_obs
     );
     match &r.min_dist_uav {
         Some(m) => println!(
-            "  min dist UAV           {} m   (d_v2v = {} m)",
+            "  min dist UAV            {} m   (d_v2v = {} m)",
             pm(m),
             scenario.safety.d_v2v
         ),
-        None => println!("  min dist UAV           n/a (one UAV)"),
+        None => println!("  min dist UAV            n/a (one UAV)"),
     }
     println!(
-        "  energy per UAV         {:.4} ± {:.4} kJ (our model, docs/model.md, Energy model)",
+        "  energy per UAV          {:.4} ± {:.4} kJ (our model, docs/model.md, Energy model)",
         r.energy_kj.mean, r.energy_kj.std
     );
     println!(
-        "  response time          {:.3} us per step, {:.3} us per UAV",
+        "  response time           {:.3} us per step, {:.3} us per UAV",
         r.response_time_s.per_step * 1e6,
         r.response_time_s.per_uav * 1e6
     );
-    println!("  mean return            {:.3}", r.mean_return);
-    println!("  mean length            {:.1} steps", r.mean_length);
+    println!("  mean return             {:.3}", r.mean_return);
+    println!("  mean length             {:.1} steps", r.mean_length);
     println!(
-        "  EAS interventions      {:.2} per episode",
+        "  EAS interventions       {:.2} per episode",
         r.mean_eas_interventions
     );
     let counts = outcome_counts(episodes)
@@ -80,7 +84,7 @@ pub(crate) fn print_table(scenario: &Scenario, r: &EvalReport, episodes: &[Episo
         .map(|(o, c)| format!("{} {c}", format!("{o:?}").to_lowercase()))
         .collect::<Vec<_>>()
         .join(", ");
-    println!("  outcomes               {counts}");
+    println!("  outcomes                {counts}");
     let uav = r.min_dist_uav.as_ref().map_or("n/a".to_owned(), pm);
     println!(
         "Fig. 5 row: d_obs {} ; d_v2v {uav} | {:.0}% | {:.4} kJ | {:.6} s",
@@ -89,4 +93,24 @@ pub(crate) fn print_table(scenario: &Scenario, r: &EvalReport, episodes: &[Episo
         r.energy_kj.mean,
         r.response_time_s.per_step
     );
+}
+
+/// The authors' per-step failure rate and the per-UAV safety, labelled so that neither reads as
+/// the per-episode failure rate (docs/model.md, Metrics).
+fn print_authors_metrics(r: &EvalReport, episodes: &[EpisodeMetrics]) {
+    let failures = episodes.iter().filter(|e| e.failed()).count();
+    match (r.authors_failure_rate, r.authors_near_obstacle_steps) {
+        (Some(rate), Some(near)) => println!(
+            "  authors' per-step rate  {:.1} %   ({failures} collided episodes / ({near} near-obstacle steps + 1); their formula, NOT per episode, not comparable with the failure rate)",
+            100.0 * rate
+        ),
+        _ => println!("  authors' per-step rate  n/a"),
+    }
+    match r.per_uav_safety {
+        Some(safe) => println!(
+            "  UAVs safe               {:.1} %   (UAVs in no collision, of all the episodes' UAVs)",
+            100.0 * safe
+        ),
+        None => println!("  UAVs safe               n/a"),
+    }
 }

@@ -94,6 +94,10 @@ pub(crate) fn metrics_dict<'py>(
     d.set_item("min_dist_uav", m.min_dist_uav)?;
     d.set_item("energy_kj", m.energy_kj)?;
     d.set_item("eas_interventions", m.eas_interventions)?;
+    // The per-episode counts behind the authors' per-step failure rate and the per-UAV
+    // safety (docs/model.md, Metrics).
+    d.set_item("near_obstacle_steps", m.near_obstacle_steps)?;
+    d.set_item("uavs_collided", m.uavs_collided)?;
     Ok(d)
 }
 

@@ -73,7 +73,8 @@ def test_episode_metrics_equal_maca_rollout(run_maca):
         _, _, _, _, infos = env.step({a: np.zeros(1, np.float32) for a in env.agents})
     got = infos["uav_0"]["episode"]
     for key in ["seed", "outcome", "length", "episode_return", "min_dist_obstacle",
-                "min_dist_uav", "energy_kj", "eas_interventions"]:
+                "min_dist_uav", "energy_kj", "eas_interventions", "near_obstacle_steps",
+                "uavs_collided"]:
         assert got[key] == want[key], key
 
 

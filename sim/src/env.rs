@@ -113,6 +113,10 @@ struct Stats {
     energy_j: f64,
     ret: f64,
     eas_interventions: u32,
+    /// Steps counted by the authors' `avoid_times` (docs/model.md, Metrics).
+    near_obstacle_steps: u32,
+    /// UAVs in the episode's collisions.
+    uavs_collided: u32,
 }
 
 /// The MACAEnv simulator. See the module documentation.
@@ -212,6 +216,8 @@ impl MacaEnv {
                 energy_j: 0.0,
                 ret: 0.0,
                 eas_interventions: 0,
+                near_obstacle_steps: 0,
+                uavs_collided: 0,
             },
             sc: scenario,
         };
@@ -348,6 +354,9 @@ impl MacaEnv {
             return Err(SimError::EpisodeOver);
         }
         check_actions(actions, self.sc.n_uavs)?;
+        // The authors' `avoid_times` looks at the state the action was decided in, before
+        // anything moves (docs/model.md, Metrics); it only reads distances, never a generator.
+        let near_before = self.any_uav_closer_than(2.0 * self.sc.safety.d_obs);
         let dt = self.sc.dt;
         let speed = self.sc.uav_speed;
         for (k, ob) in self.obstacles.iter_mut().enumerate() {
@@ -386,6 +395,9 @@ impl MacaEnv {
         let collided = !self.collisions.is_empty();
         if collided {
             reward -= self.sc.reward.collision_penalty;
+            self.stats.uavs_collided += self.uavs_in_collisions();
+        } else if near_before {
+            self.stats.near_obstacle_steps += 1;
         }
         let (w, h) = (self.sc.arena_width, self.sc.arena_height);
         let all_left = self
@@ -452,9 +464,13 @@ impl MacaEnv {
             min_dist_uav: (self.sc.n_uavs >= 2).then_some(self.stats.min_uav),
             energy_kj: self.stats.energy_j / self.sc.n_uavs as f64 / 1000.0,
             eas_interventions: self.stats.eas_interventions,
+            near_obstacle_steps: self.stats.near_obstacle_steps,
+            uavs_collided: self.stats.uavs_collided,
         }
     }
 }
 
+#[cfg(test)]
+mod safety_tests;
 #[cfg(test)]
 mod tests;

@@ -2,7 +2,8 @@
 //!
 //! Per episode: minimum true UAV-obstacle and UAV-UAV distance over every state (the spawn
 //! included), collision, energy per UAV (our model, docs/model.md, Energy model), return and length. Over episodes:
-//! mean and (population) standard deviation, the failure rate as a fraction of episodes, and the
+//! mean and (population) standard deviation, the failure rate as a fraction of episodes (the
+//! headline), beside it the authors' per-step failure rate and the per-UAV safety, and the
 //! response time per control step and per UAV.
 
 use serde::{Deserialize, Serialize};
@@ -38,6 +39,15 @@ pub struct EpisodeMetrics {
     pub energy_kj: f64,
     /// Actions EAS replaced.
     pub eas_interventions: u32,
+    /// Steps the authors' failure rate counts (their `avoid_times`, docs/model.md, Metrics):
+    /// steps that began with some UAV closer than 2 d_obs to an obstacle and ended without a
+    /// collision.
+    #[serde(default)]
+    pub near_obstacle_steps: u32,
+    /// Distinct UAVs in the episode's collisions: 0 unless it ended in one, 1 for a
+    /// UAV-obstacle collision, 2 for two UAVs, more when several collide on the same step.
+    #[serde(default)]
+    pub uavs_collided: u32,
 }
 
 impl EpisodeMetrics {
@@ -95,8 +105,22 @@ pub struct EvalReport {
     pub episodes: usize,
     /// First seed.
     pub first_seed: u64,
-    /// Fraction of episodes that ended in a collision, in [0, 1].
+    /// Fraction of episodes that ended in a collision, in [0, 1]: the headline.
     pub failure_rate: f64,
+    /// The authors' per-step failure rate (their public code, docs/model.md, Metrics):
+    /// collided episodes / (near-obstacle steps without a collision + 1), over all episodes.
+    /// Not a per-episode rate and not comparable with `failure_rate`. `None` only in a report
+    /// written before it existed.
+    #[serde(default)]
+    pub authors_failure_rate: Option<f64>,
+    /// The authors' `avoid_times` over all episodes, the denominator above less 1 (`None` as
+    /// above).
+    #[serde(default)]
+    pub authors_near_obstacle_steps: Option<u64>,
+    /// Fraction of the UAVs of all episodes that were in no collision, in [0, 1] (`None` as
+    /// above).
+    #[serde(default)]
+    pub per_uav_safety: Option<f64>,
     /// Per-episode minimum UAV-obstacle distance, metres.
     pub min_dist_obstacle: MeanStd,
     /// Per-episode minimum UAV-UAV distance, metres (`null` for one UAV).
@@ -130,6 +154,13 @@ impl EvalReport {
             mean: f64::NAN,
             std: f64::NAN,
         };
+        let failures = episodes.iter().filter(|e| e.failed()).count();
+        let near: u64 = episodes
+            .iter()
+            .map(|e| u64::from(e.near_obstacle_steps))
+            .sum();
+        let collided: u64 = episodes.iter().map(|e| u64::from(e.uavs_collided)).sum();
+        let uavs = (n_uavs as u64 * episodes.len() as u64).max(1);
         let per_step = if decide_steps > 0 {
             decide_secs / decide_steps as f64
         } else {
@@ -141,7 +172,10 @@ impl EvalReport {
             eas,
             episodes: episodes.len(),
             first_seed: episodes.iter().map(|e| e.seed).min().unwrap_or(0),
-            failure_rate: episodes.iter().filter(|e| e.failed()).count() as f64 / count,
+            failure_rate: failures as f64 / count,
+            authors_failure_rate: Some(failures as f64 / (near + 1) as f64),
+            authors_near_obstacle_steps: Some(near),
+            per_uav_safety: Some(1.0 - collided as f64 / uavs as f64),
             min_dist_obstacle: MeanStd::of(episodes.iter().map(|e| e.min_dist_obstacle))
                 .unwrap_or(nan),
             min_dist_uav: MeanStd::of(episodes.iter().filter_map(|e| e.min_dist_uav)),
@@ -184,6 +218,8 @@ mod tests {
             min_dist_uav: Some(80.0),
             energy_kj: 1.0,
             eas_interventions: 2,
+            near_obstacle_steps: 4,
+            uavs_collided: u32::from(outcome == Outcome::Collision),
         };
         let eps = [
             ep(0, Outcome::Collision),
@@ -195,5 +231,69 @@ mod tests {
         assert!((r.response_time_s.per_step - 0.01).abs() < 1e-12);
         assert!((r.response_time_s.per_uav - 0.01 / 3.0).abs() < 1e-12);
         assert_eq!(r.mean_eas_interventions, 2.0);
+    }
+
+    #[test]
+    fn authors_rate_and_per_uav_safety_by_hand() {
+        // Four episodes of 3 UAVs: a UAV-obstacle crash after 3 near steps, a UAV-UAV crash
+        // (2 UAVs) after 5, and two clean episodes with 7 and 0 near steps. Authors' rate:
+        // 2 failures / (3 + 5 + 7 + 0 + 1) = 2 / 16 = 0.125; per episode 2 / 4 = 0.5. UAVs
+        // safe: 1 - (1 + 2) / (3 x 4) = 0.75.
+        let ep = |seed, outcome, near, uavs| EpisodeMetrics {
+            seed,
+            outcome: Some(outcome),
+            length: 20,
+            episode_return: 0.0,
+            min_dist_obstacle: 30.0,
+            min_dist_uav: Some(80.0),
+            energy_kj: 1.0,
+            eas_interventions: 0,
+            near_obstacle_steps: near,
+            uavs_collided: uavs,
+        };
+        let eps = [
+            ep(0, Outcome::Collision, 3, 1),
+            ep(1, Outcome::Collision, 5, 2),
+            ep(2, Outcome::Cleared, 7, 0),
+            ep(3, Outcome::Timeout, 0, 0),
+        ];
+        let r = EvalReport::from_episodes("3u1o", "straight", false, 3, &eps, 0.0, 0);
+        assert_eq!(r.failure_rate, 0.5);
+        assert_eq!(r.authors_failure_rate, Some(0.125));
+        assert_eq!(r.authors_near_obstacle_steps, Some(15));
+        assert_eq!(r.per_uav_safety, Some(0.75));
+        // No episodes: nothing failed, every (absent) UAV safe, and the +1 keeps it finite.
+        let r = EvalReport::from_episodes("3u1o", "straight", false, 3, &[], 0.0, 0);
+        assert_eq!(r.authors_failure_rate, Some(0.0));
+        assert_eq!(r.per_uav_safety, Some(1.0));
+    }
+
+    #[test]
+    fn a_report_written_before_the_authors_metrics_still_reads() {
+        let ep = EpisodeMetrics {
+            seed: 0,
+            outcome: Some(Outcome::Cleared),
+            length: 51,
+            episode_return: 150.0,
+            min_dist_obstacle: 30.0,
+            min_dist_uav: Some(80.0),
+            energy_kj: 3.0,
+            eas_interventions: 0,
+            near_obstacle_steps: 0,
+            uavs_collided: 0,
+        };
+        let r = EvalReport::from_episodes("3u1o", "straight", false, 3, &[ep], 0.0, 0);
+        let mut v = serde_json::to_value(&r).unwrap();
+        let o = v.as_object_mut().unwrap();
+        for k in [
+            "authors_failure_rate",
+            "authors_near_obstacle_steps",
+            "per_uav_safety",
+        ] {
+            assert!(o.remove(k).is_some(), "{k}");
+        }
+        let old: EvalReport = serde_json::from_value(v).unwrap();
+        assert_eq!(old.authors_failure_rate, None);
+        assert_eq!(old.per_uav_safety, None);
     }
 }

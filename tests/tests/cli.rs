@@ -149,6 +149,53 @@ fn eval_prints_the_fig5_row() {
 }
 
 #[test]
+fn eval_reports_the_authors_per_step_rate_and_per_uav_safety_beside_ours() {
+    // Flying straight on 3U1O, 50 episodes: about half fail, but the authors' formula divides
+    // the same failures by the steps spent near an obstacle (docs/model.md, Metrics).
+    let out = maca_ok(&[
+        "eval",
+        "--policy",
+        "straight",
+        "--scenario",
+        "3u1o",
+        "--episodes",
+        "50",
+        "--json",
+    ]);
+    let r: Value = serde_json::from_str(&out).unwrap();
+    let num = |k: &str| {
+        r[k].as_f64()
+            .unwrap_or_else(|| panic!("{k} is not a number in {out}"))
+    };
+    let (fr, authors, safe) = (
+        num("failure_rate"),
+        num("authors_failure_rate"),
+        num("per_uav_safety"),
+    );
+    for (k, v) in [("authors_failure_rate", authors), ("per_uav_safety", safe)] {
+        assert!((0.0..=1.0).contains(&v), "{k} = {v} in {out}");
+    }
+    assert!(fr > 0.0 && authors < fr, "authors {authors} vs ours {fr}");
+    // The formula, from its own counts: failed episodes / (near-obstacle steps + 1).
+    let near = r["authors_near_obstacle_steps"].as_u64().unwrap() as f64;
+    assert!(
+        (authors - (fr * 50.0).round() / (near + 1.0)).abs() < 1e-12,
+        "{out}"
+    );
+    // Each 3U1O failure is one UAV hitting the one obstacle (neighbours fly 86.6 m apart).
+    assert!((safe - (1.0 - fr / 3.0)).abs() < 1e-12, "{out}");
+    // The table names all three so that none reads as another.
+    let table = maca_ok(&["eval", "--scenario", "3u1o", "--episodes", "10"]);
+    for label in [
+        "failure rate (episodes)",
+        "authors' per-step rate",
+        "UAVs safe",
+    ] {
+        assert!(table.contains(label), "missing {label:?} in\n{table}");
+    }
+}
+
+#[test]
 fn baseline_e2coop_prints_its_row_and_pays_for_its_radio() {
     // The full preset on 3U1O, 5 episodes: no failures there (100 episodes: 0 %, BENCHMARKS.md),
     // and the energy includes 2 W of radio that flying straight does not pay.

@@ -64,11 +64,12 @@ fn train_leaves_a_complete_run_directory_and_resumes() {
     }
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     let mut lines = csv.lines();
+    let header = lines.next().unwrap();
+    assert!(header.starts_with("wall_s,env_steps,episodes,updates"));
+    // Columns are appended at the end, never moved.
     assert!(
-        lines
-            .next()
-            .unwrap()
-            .starts_with("wall_s,env_steps,episodes,updates")
+        header.ends_with(",batch_terminal,eval_authors_failure_rate,eval_per_uav_safety"),
+        "{header}"
     );
     let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
     assert!(
@@ -89,6 +90,15 @@ fn train_leaves_a_complete_run_directory_and_resumes() {
     // The last policy is reported beside the best.
     assert_eq!(eval["last"]["episodes"], 100);
     assert!(eval["last"]["mean_return"].is_number(), "{eval}");
+    // The authors' per-step rate and the per-UAV safety beside ours, in every eval file.
+    let eas: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval_eas.json")).unwrap()).unwrap();
+    for r in [&eval, &eval["last"], &eas] {
+        for k in ["failure_rate", "authors_failure_rate", "per_uav_safety"] {
+            let v = r[k].as_f64().unwrap_or(f64::NAN);
+            assert!((0.0..=1.0).contains(&v), "{k} in {r}");
+        }
+    }
     let meta = latest_meta(&out);
     let updates = meta["counters"]["updates"].as_u64().unwrap();
     let steps = meta["env_steps"].as_u64().unwrap();

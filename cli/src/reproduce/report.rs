@@ -42,6 +42,9 @@ type TableSpec = (
 /// A Fig. 3 measure of one cell: a return, or `None` where the cell has none.
 type Measure = fn(&Cell) -> Option<f64>;
 
+/// The title of the authors' per-step failure rate table: it must not read as ours.
+const AUTHORS_RATE_TITLE: &str = "Authors' per-step failure rate % (their formula; NOT per episode, not comparable with the above)";
+
 /// The rows of every Fig. 5 table, in order.
 fn row_specs() -> Vec<RowSpec> {
     vec![
@@ -67,13 +70,26 @@ fn row_specs() -> Vec<RowSpec> {
 }
 
 /// The Fig. 5 tables: one per measure of the paper's table.
-fn table_specs() -> [TableSpec; 6] {
+fn table_specs() -> [TableSpec; 8] {
     [
         (
-            "Failure rate %",
+            "Failure rate % (per episode, ours: the headline)",
             |r| 100.0 * r.failure_rate,
             |p| p.failure_pct,
             0,
+        ),
+        (
+            // docs/model.md, Metrics: the formula of the authors' code, beside ours.
+            AUTHORS_RATE_TITLE,
+            |r| r.authors_failure_rate.map_or(f64::NAN, |x| 100.0 * x),
+            |p| p.failure_pct,
+            1,
+        ),
+        (
+            "UAVs safe % (UAVs in no collision; ours, not in the paper's table)",
+            |r| r.per_uav_safety.map_or(f64::NAN, |x| 100.0 * x),
+            |_| f64::NAN,
+            1,
         ),
         (
             // Not in the paper's table: without it a policy that flees its lane (no
@@ -212,7 +228,13 @@ fn fig5_section(md: &mut String, s: &Settings, cells: &[Cell]) -> std::fmt::Resu
          prints inconsistently. Energy is our model (docs/model.md, Energy model), not the paper's; E2Coop's includes \
          2 W of radio per UAV. The return table is ours: a failure rate means little without it (a \
          policy that leaves its lane for good collides with nothing and earns far less than flying \
-         straight).\n\n",
+         straight). The failure rate is ours, per episode, and the headline. The authors' per-step \
+         rate is the formula of their public code (docs/model.md, Metrics): collided episodes / \
+         (steps without a collision that began with a UAV within 2 d_obs of an obstacle + 1), \
+         over all test episodes. It is not a per-episode rate and is far lower for the same \
+         episodes; the paper's failure column stands beside it too, since the paper does not say \
+         which of the two it printed. UAVs safe: the share of the UAVs of all test episodes that \
+         were in no collision.\n\n",
     );
     for g in fig5_grids(s, cells) {
         md.push_str(&g.markdown());
@@ -370,7 +392,7 @@ fn paper_gain(m: Method, scenario: &str) -> String {
 /// The table of every cell: steps, updates, wall time, and the best, best + EAS and last
 /// policies' failure rate and return.
 fn cells_section(md: &mut String, cells: &[Cell]) -> std::fmt::Result {
-    md.push_str("## Cells\n\n| scenario | method | seed | env steps | updates | wall (s) | at once | best: failure % / return | best + EAS: failure % | last: failure % / return |\n|---|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str("## Cells\n\n| scenario | method | seed | env steps | updates | wall (s) | at once | best: failure % / return | best: authors' per-step % | best + EAS: failure % | last: failure % / return |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
     for c in cells {
         let last = c.last.as_ref().map_or("-".to_owned(), |r| {
             format!("{:.0} / {:+.1}", 100.0 * r.failure_rate, r.mean_return)
@@ -379,9 +401,13 @@ fn cells_section(md: &mut String, cells: &[Cell]) -> std::fmt::Result {
             .with_eas
             .as_ref()
             .map_or("-".to_owned(), |r| format!("{:.0}", 100.0 * r.failure_rate));
+        let authors = c
+            .no_eas
+            .authors_failure_rate
+            .map_or("-".to_owned(), |x| format!("{:.1}", 100.0 * x));
         writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {:.0} | {} | {:.0} / {:+.1} | {eas} | {last} |",
+            "| {} | {} | {} | {} | {} | {:.0} | {} | {:.0} / {:+.1} | {authors} | {eas} | {last} |",
             c.scenario,
             c.method.name(),
             c.seed.map_or("-".to_owned(), |s| s.to_string()),

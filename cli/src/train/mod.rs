@@ -452,6 +452,17 @@ fn print_report(
         100.0 * straight.failure_rate,
         straight.mean_return
     );
+    let authors = |r: &maca_sim::EvalReport| {
+        r.authors_failure_rate
+            .map_or("n/a".to_owned(), |x| format!("{:.1} %", 100.0 * x))
+    };
+    println!(
+        "  authors' per-step rate (their formula, NOT per episode; docs/model.md, Metrics): best {} ({} with EAS), last {}, flying straight {}",
+        authors(no_eas),
+        authors(with_eas),
+        authors(last),
+        authors(&straight)
+    );
     for (what, r) in [("best", no_eas), ("last", last)] {
         if r.mean_return < straight.mean_return {
             println!(

@@ -12,7 +12,7 @@ use crate::trainer::Losses;
 use super::Validation;
 
 /// Columns of `metrics.csv`.
-pub const METRICS_HEADER: &str = "wall_s,env_steps,episodes,updates,policy_version,train_return,train_failure_rate,eval_failure_rate,eval_return,eval_min_dist_obstacle,critic_loss,actor_loss,q_mean,updates_per_s,inserts_blocked,samples_blocked,eval_mc_return,eval_q_s0,eval_final_lateral_m,eval_saturated,td_abs,critic_grad_norm,actor_grad_norm,batch_saturated,explore_sigma,best,search_share,adv_std,batch_terminal";
+pub const METRICS_HEADER: &str = "wall_s,env_steps,episodes,updates,policy_version,train_return,train_failure_rate,eval_failure_rate,eval_return,eval_min_dist_obstacle,critic_loss,actor_loss,q_mean,updates_per_s,inserts_blocked,samples_blocked,eval_mc_return,eval_q_s0,eval_final_lateral_m,eval_saturated,td_abs,critic_grad_norm,actor_grad_norm,batch_saturated,explore_sigma,best,search_share,adv_std,batch_terminal,eval_authors_failure_rate,eval_per_uav_safety";
 
 /// What one row holds.
 #[derive(Debug, Clone, Copy)]
@@ -41,7 +41,7 @@ impl MetricsRow<'_> {
         );
         writeln!(
             w,
-            "{:.2},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{:.4},{:.1},{},{},{:.4},{:.4},{:.3},{:.4},{:.5},{:.4},{:.4},{:.4},{:.4},{},{:.4},{:.5},{:.4}",
+            "{:.2},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{:.4},{:.1},{},{},{:.4},{:.4},{:.3},{:.4},{:.5},{:.4},{:.4},{:.4},{:.4},{},{:.4},{:.5},{:.4},{:.4},{:.4}",
             self.wall_s,
             self.env_steps,
             self.episodes,
@@ -71,6 +71,8 @@ impl MetricsRow<'_> {
             l.search_share,
             l.adv_std,
             l.batch_terminal,
+            r.authors_failure_rate.unwrap_or(f64::NAN),
+            r.per_uav_safety.unwrap_or(f64::NAN),
         )
     }
 }

@@ -47,6 +47,29 @@ impl MacaEnv {
         }
     }
 
+    /// Whether some UAV is closer than `radius` to some obstacle of this episode, at the
+    /// current distances (the authors' `obs_flag`: strictly closer, docs/model.md, Metrics).
+    pub(super) fn any_uav_closer_than(&self, radius: f64) -> bool {
+        let cols = self.sc.n_obstacles;
+        let m = self.obstacles.len();
+        (0..self.sc.n_uavs).any(|i| {
+            self.d_uo[i * cols..i * cols + m]
+                .iter()
+                .any(|&d| d < radius)
+        })
+    }
+
+    /// How many distinct UAVs the collisions of the step just flown involve.
+    pub(super) fn uavs_in_collisions(&self) -> u32 {
+        let involved = |i: usize| {
+            self.collisions.iter().any(|c| match *c {
+                Collision::UavObstacle { uav, .. } => uav == i,
+                Collision::UavUav { a, b, .. } => a == i || b == i,
+            })
+        };
+        (0..self.sc.n_uavs).filter(|&i| involved(i)).count() as u32
+    }
+
     /// Lowers the episode's closest approaches to the current distances.
     pub(super) fn track_minima(&mut self) {
         let n = self.sc.n_uavs;

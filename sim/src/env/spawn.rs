@@ -2,8 +2,8 @@
 //! points. Every random draw comes from one generator seeded by the episode seed, in a fixed
 //! order, so an episode is reproducible from (scenario, seed).
 
-use nalgebra::Vector2;
 use crate::rng::SeedRng;
+use nalgebra::Vector2;
 use rand::{Rng, SeedableRng};
 
 use super::{MacaEnv, ObstacleState, Stats, UavState};
@@ -28,6 +28,8 @@ impl MacaEnv {
             energy_j: 0.0,
             ret: 0.0,
             eas_interventions: 0,
+            near_obstacle_steps: 0,
+            uavs_collided: 0,
         };
         self.compute_distances();
         self.track_minima();
