@@ -152,19 +152,7 @@ impl TrainerBackend for CandleTrainer {
 
         if self.common.actor_turn() {
             self.actor_step(&obs, &act)?;
-            soft_update_fused(
-                &self.target_critic.vars,
-                &self.critic.vars,
-                self.common.cfg.tau,
-            )?;
-            if let (Some(t2), Some(c2)) = (&self.target_critic2, &self.critic2) {
-                soft_update_fused(&t2.vars, &c2.vars, self.common.cfg.tau)?;
-            }
-            soft_update_fused(
-                &self.target_actor.vars,
-                &self.actor.vars,
-                self.common.cfg.tau,
-            )?;
+            self.soft_update_targets()?;
         }
         self.common.updates += 1;
         // batch_terminal is filled in by the core, which holds the batch.
@@ -348,6 +336,17 @@ impl CandleTrainer {
             }
         };
         Ok((loss, mu, adv_std))
+    }
+
+    /// `target <- tau net + (1 - tau) target` for the critics and the actor.
+    fn soft_update_targets(&self) -> Result<(), LearnerError> {
+        let tau = self.common.cfg.tau;
+        soft_update_fused(&self.target_critic.vars, &self.critic.vars, tau)?;
+        if let (Some(t2), Some(c2)) = (&self.target_critic2, &self.critic2) {
+            soft_update_fused(&t2.vars, &c2.vars, tau)?;
+        }
+        soft_update_fused(&self.target_actor.vars, &self.actor.vars, tau)?;
+        Ok(())
     }
 
     fn actor_step(&mut self, obs: &Tensor, act: &Tensor) -> Result<(), LearnerError> {
