@@ -340,8 +340,11 @@ pub(crate) enum PlotCommand {
     /// Fig. 4-style picture of one episode from a trace JSON: one colour per UAV, obstacles
     /// grey, planned lanes dashed, safeguard circles at the closest approach, and for an
     /// E2Coop trace (`maca rollout --policy e2coop --trace`) the planner's arcs in thin dashes.
+    /// With --gif, an animated GIF too: one frame per step (UAVs as triangles along their
+    /// heading, their pre-planned positions as rings, obstacles inside their collision radius,
+    /// trails so far, rings where EAS replaced an action).
     ///
-    /// Example: maca plot trajectory --trace t.json --out t.png
+    /// Example: maca plot trajectory --trace t.json --out t.png --gif t.gif
     Trajectory(PlotTrajectoryArgs),
     /// Training diagnostics of one or more runs (e.g. one per seed), one panel per signal
     /// against env steps: validation failure and return, Q(s0) against the Monte-Carlo return,
@@ -382,12 +385,20 @@ pub(crate) struct PlotTrajectoryArgs {
     /// Trace JSON written by `maca rollout --trace`.
     #[arg(long)]
     pub(crate) trace: PathBuf,
-    /// Output PNG.
+    /// Output PNG (the whole episode in one picture).
+    #[arg(long, required_unless_present = "gif")]
+    pub(crate) out: Option<PathBuf>,
+    /// Output animated GIF: one frame per step of the episode, spawn first.
     #[arg(long)]
-    pub(crate) out: PathBuf,
-    /// Image width and height in pixels.
-    #[arg(long, default_value_t = 900, value_parser = clap::value_parser!(u32).range(200..=8000))]
-    pub(crate) size: u32,
+    pub(crate) gif: Option<PathBuf>,
+    /// Image width and height in pixels: default 900 for the PNG, 480 for the GIF (at most
+    /// 2000 for a GIF).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(200..=8000))]
+    pub(crate) size: Option<u32>,
+    /// GIF frames per second (each frame is one step; at the default 10 a 100-step episode
+    /// plays in 10 s, the last frame held 2 s longer).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=50))]
+    pub(crate) fps: u32,
 }
 
 #[derive(Debug, Subcommand)]

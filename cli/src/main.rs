@@ -4,7 +4,7 @@
 //! - `rollout`: one seeded episode, optionally recorded as a trace JSON;
 //! - `eval`: the Fig. 5 row of a policy over seeded episodes;
 //! - `baseline e2coop`: the same row for the E2Coop planner;
-//! - `plot trajectory`: a Fig. 4-style PNG of a trace;
+//! - `plot trajectory`: a Fig. 4-style PNG of a trace, or its animation (`--gif`);
 //! - `export`: a trained actor as one safetensors file for PyTorch or numpy;
 //! - `reproduce`: the paper's comparison over scenarios, methods and seeds;
 //! - `train`: in-process, or the learner service with local worker processes;
@@ -15,6 +15,7 @@
 //! `main` only parses arguments, sets up logging and prints errors; the work is in the
 //! modules below.
 
+mod anim;
 mod args;
 mod baseline;
 mod bench;

@@ -1,9 +1,12 @@
 //! What every figure shares: the font plotters draws text with, and the colours (the
-//! trajectory plot, the learning curves and the Fig. 5 tables all take them from here).
+//! trajectory plot, the learning curves and the Fig. 5 tables all take them from here; the
+//! colours themselves are maca-render's).
 
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
+use maca_render::{Chart, View};
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -46,17 +49,36 @@ pub(crate) fn register_font() -> Result<()> {
     )
 }
 
-/// The plots' colours, one per run (or per UAV in `maca plot trajectory`).
-pub(crate) fn palette(k: usize) -> RGBColor {
-    const C: [RGBColor; 8] = [
-        RGBColor(31, 119, 180),
-        RGBColor(214, 39, 40),
-        RGBColor(44, 160, 44),
-        RGBColor(148, 103, 189),
-        RGBColor(255, 127, 14),
-        RGBColor(140, 86, 75),
-        RGBColor(227, 119, 194),
-        RGBColor(23, 190, 207),
-    ];
-    C[k % C.len()]
+/// The plots' colours, one per run (or per UAV in `maca plot trajectory`): maca-render's, so
+/// the trajectory pictures and the curves agree.
+pub(crate) use maca_render::palette;
+
+/// A chart over `view` on `area` with a title and metre axes (fonts scaled to the picture's
+/// `size`; needs [`register_font`]): the trajectory PNG's and the GIF frames' chart.
+pub(crate) fn titled_chart<'a, 'b>(
+    area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    title: String,
+    view: View,
+    size: u32,
+) -> Result<Chart<'a, 'b>> {
+    // The default 900 px gets the sizes written here; smaller pictures shrink them less
+    // than the picture, so a 480 px GIF frame stays legible.
+    let k = (f64::from(size) / 900.0).sqrt();
+    // Font and label sizes of a few dozen pixels.
+    #[allow(clippy::cast_possible_truncation)]
+    let px = |p: f64| (p * k).round().max(8.0) as u32;
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, (FONT, px(22.0)))
+        .margin(px(15.0))
+        .x_label_area_size(px(40.0))
+        .y_label_area_size(px(50.0))
+        .build_cartesian_2d(view.x.0..view.x.1, view.y.0..view.y.1)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style((FONT, px(14.0)))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    Ok(chart)
 }

@@ -145,13 +145,17 @@ def parallel_env(
     *,
     eas: bool = False,
     render_mode: Optional[str] = None,
+    render_size: int = 480,
     **overrides: Any,
 ) -> "MacaParallelEnv":
     """A PettingZoo ``ParallelEnv`` of the scenario (see :func:`scenario` for ``scenario`` and
     the keyword overrides). With ``eas=True`` the emergency avoidance scheme filters every
     joint action before it is flown, and ``infos[agent]["eas"]`` says whether it replaced the
-    agent's action."""
-    return MacaParallelEnv(scenario, eas=eas, render_mode=render_mode, **overrides)
+    agent's action. With ``render_mode="rgb_array"``, ``render()`` returns the episode so far
+    as a ``uint8 [render_size, render_size, 3]`` picture."""
+    return MacaParallelEnv(
+        scenario, eas=eas, render_mode=render_mode, render_size=render_size, **overrides
+    )
 
 
 class MacaParallelEnv(ParallelEnv):
@@ -171,9 +175,20 @@ class MacaParallelEnv(ParallelEnv):
     ``reset(seed=s)`` starts the episode ``s`` (the same seed gives the same episode, also in
     ``maca rollout --seed s``); later ``reset()`` calls take ``s + 1``, ``s + 2``, ...; before
     any seed is given the first one is drawn at random.
+
+    ``render_mode="rgb_array"``: ``render()`` returns the episode so far as a ``uint8
+    [render_size, render_size, 3]`` array (a frame of ``maca plot trajectory --gif``: UAVs as
+    triangles along their heading, pre-planned positions as rings, obstacles inside their
+    collision radius, trails, rings where EAS replaced an action; no text), for video
+    recorders; ``metadata["render_fps"]`` is 10, one step per frame.
     """
 
-    metadata = {"name": "maca_v0", "render_modes": [], "is_parallelizable": True}
+    metadata = {
+        "name": "maca_v0",
+        "render_modes": ["rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
 
     def __init__(
         self,
@@ -181,15 +196,22 @@ class MacaParallelEnv(ParallelEnv):
         *,
         eas: bool = False,
         render_mode: Optional[str] = None,
+        render_size: int = 480,
         **overrides: Any,
     ) -> None:
-        if render_mode is not None:
+        if render_mode not in (None, "rgb_array"):
             raise ValueError(
-                f"render_mode {render_mode!r} is not supported: MACAEnv draws episodes with "
-                "`maca plot trajectory` from a trace"
+                f"render_mode {render_mode!r} is not supported: the modes are None and "
+                "'rgb_array' (frames as numpy arrays); `maca plot trajectory --gif` animates "
+                "a trace"
             )
-        self.render_mode = None
-        self._env = _Env(_scenario_json(scenario, overrides))
+        if isinstance(render_size, bool) or not isinstance(render_size, (int, np.integer)):
+            raise TypeError(f"render_size must be an int, got {type(render_size).__name__}")
+        if not 64 <= render_size <= 4096:
+            raise ValueError(f"render_size must be in 64..=4096 pixels, got {render_size}")
+        self.render_mode = render_mode
+        self.render_size = int(render_size)
+        self._env = _Env(_scenario_json(scenario, overrides), record=render_mode == "rgb_array")
         self.scenario = json.loads(self._env.scenario_json)
         self.eas = bool(eas)
         n = self._env.n_uavs
@@ -319,5 +341,12 @@ class MacaParallelEnv(ParallelEnv):
             "obstacle_velocities": self._env.obstacle_velocities(),
         }
 
-    def render(self) -> None:
-        return None
+    def render(self) -> Optional[np.ndarray]:
+        """With ``render_mode="rgb_array"``: the episode so far, ``uint8 [H, W, 3]`` (after the
+        episode ended, its last state, until the next ``reset``). Without a render mode:
+        None."""
+        if self.render_mode is None:
+            return None
+        if self._next_seed is None:
+            raise RuntimeError("nothing to render yet: call reset(seed) first")
+        return self._env.render(self.render_size)

@@ -1,9 +1,10 @@
 //! `Env`: one MacaEnv, observations as fresh numpy arrays.
 
 use maca_sim::eas::LocalView;
+use maca_sim::trace::TraceStep;
 use maca_sim::{MacaEnv, SimError};
-use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray1, PyArray2};
+use numpy::ndarray::{Array2, Array3};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -16,21 +17,30 @@ use crate::eas::view_dict;
 use crate::scenario::scenario_from_json;
 
 /// One MacaEnv. Observations come back as fresh `float32` arrays `[n_uavs, obs_dim]`.
+///
+/// With `record`, every state of the current episode is kept (as a trace step), so that
+/// `render(size)` can draw the episode so far.
 #[pyclass(module = "maca._maca")]
 #[derive(Debug)]
 pub(crate) struct Env {
     env: MacaEnv,
     started: bool,
+    record: bool,
+    /// The current episode's states, spawn first (only with `record`).
+    history: Vec<TraceStep>,
 }
 
 #[pymethods]
 impl Env {
     #[new]
-    fn new(scenario: &str) -> PyResult<Self> {
+    #[pyo3(signature = (scenario, record=false))]
+    fn new(scenario: &str, record: bool) -> PyResult<Self> {
         let scenario = scenario_from_json(scenario)?;
         Ok(Self {
             env: MacaEnv::new(scenario).map_err(scenario_err)?,
             started: false,
+            record,
+            history: Vec::new(),
         })
     }
 
@@ -100,6 +110,13 @@ impl Env {
     fn reset<'py>(&mut self, py: Python<'py>, seed: u64) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let obs = self.env.reset(seed).to_vec();
         self.started = true;
+        if self.record {
+            self.history.clear();
+            let none = vec![0.0; self.env.n_uavs()];
+            let eas = vec![false; self.env.n_uavs()];
+            let spawn = TraceStep::capture(&self.env, 0.0, false, &none, &none, &eas);
+            self.history.push(spawn);
+        }
         self.obs_array(py, obs)
     }
 
@@ -135,17 +152,27 @@ impl Env {
         let mut joint = Vec::with_capacity(n);
         read_actions(actions, &[n], &mut joint)?;
         let mut changed = vec![false; n];
+        let proposed = if self.record {
+            joint.clone()
+        } else {
+            Vec::new()
+        };
         if eas {
             self.env.apply_eas(&mut joint, &mut changed);
         }
         let step = self.env.step(&joint).map_err(sim_err)?;
         let (reward, terminated, truncated) = (step.reward, step.terminated, step.truncated);
         let outcome = step.outcome.map(outcome_name);
+        let collided = !step.collisions.is_empty();
         let collisions = PyList::empty(py);
         for c in step.collisions {
             collisions.append(collision_dict(py, c)?)?;
         }
         let obs = step.obs.to_vec();
+        if self.record {
+            let s = TraceStep::capture(&self.env, reward, collided, &joint, &proposed, &changed);
+            self.history.push(s);
+        }
         Ok((
             self.obs_array(py, obs)?,
             reward,
@@ -212,6 +239,27 @@ impl Env {
             .flat_map(|o| [o.vel.x, o.vel.y])
             .collect();
         xy_array(py, flat)
+    }
+
+    /// The episode so far as a `size` x `size` RGB picture, `uint8 [size, size, 3]`: what
+    /// `maca plot trajectory --gif` draws for this step, without title or axes (the view is
+    /// the arena and everything that flew outside it so far). Needs `record`.
+    fn render<'py>(&self, py: Python<'py>, size: u32) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        if !self.record {
+            return Err(PyRuntimeError::new_err(
+                "this environment records no frames: create it with render_mode=\"rgb_array\"",
+            ));
+        }
+        let sc = self.env.scenario();
+        let view = maca_render::square_view(sc, &self.history);
+        let rgb = maca_render::rgb_frame(sc, &self.history, view, size).map_err(|e| match e {
+            maca_render::RenderError::Size(_) => PyValueError::new_err(e.to_string()),
+            _ => PyRuntimeError::new_err(e.to_string()),
+        })?;
+        let side = size as usize;
+        let a = Array3::from_shape_vec((side, side, 3), rgb)
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        Ok(a.into_pyarray(py))
     }
 
     /// The episode's metrics so far (final once it has ended): the Fig. 5 quantities.

@@ -8,7 +8,8 @@
 //!
 //! Every error reaches Python as an exception that says what was wrong; a refused step leaves
 //! the environment exactly as it was (actions are checked before EAS runs or anything moves).
-//! Only `maca-sim` is linked: no candle, tokio or iceoryx2 in the wheel.
+//! Only `maca-sim` and `maca-render` (the frames of `render_mode="rgb_array"`, plotters' bitmap
+//! backend) are linked: no candle, tokio or iceoryx2 in the wheel.
 
 mod convert;
 mod eas;

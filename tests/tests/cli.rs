@@ -278,6 +278,47 @@ fn plot_trajectory_writes_a_png() {
 }
 
 #[test]
+fn plot_trajectory_gif_has_one_frame_per_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let (trace, gif) = (dir.path().join("t.json"), dir.path().join("t.gif"));
+    let t = trace.to_str().unwrap();
+    maca_ok(&["rollout", "--scenario", "3u1o", "--seed", "7", "--trace", t]);
+    let steps =
+        serde_json::from_str::<Value>(&std::fs::read_to_string(&trace).unwrap()).unwrap()["steps"]
+            .as_array()
+            .unwrap()
+            .len();
+    let out = maca_ok(&[
+        "plot",
+        "trajectory",
+        "--trace",
+        t,
+        "--gif",
+        gif.to_str().unwrap(),
+        "--fps",
+        "20",
+    ]);
+    assert!(out.contains(&format!("{steps} frames")), "{out}");
+    let mut opts = gif::DecodeOptions::new();
+    opts.set_color_output(gif::ColorOutput::RGBA);
+    let mut dec = opts.read_info(std::fs::File::open(&gif).unwrap()).unwrap();
+    assert_eq!((dec.width(), dec.height()), (480, 480));
+    let (mut frames, mut delays) = (0, Vec::new());
+    while let Some(f) = dec.read_next_frame().unwrap() {
+        frames += 1;
+        delays.push(f.delay);
+    }
+    assert_eq!(frames, steps, "one frame per trace step");
+    // 20 fps: 5 cs a frame, the last held 2 s longer.
+    assert!(delays[..steps - 1].iter().all(|&d| d == 5), "{delays:?}");
+    assert_eq!(delays[steps - 1], 205);
+    // Without --out or --gif there is nothing to draw: a usage error.
+    let none = maca(&["plot", "trajectory", "--trace", t]);
+    assert_eq!(none.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&none.stderr).contains("--out"));
+}
+
+#[test]
 fn bench_env_prints_its_json() {
     let out = maca_ok(&[
         "bench",

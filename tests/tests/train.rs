@@ -427,11 +427,14 @@ fn the_first_command_reports_progress_and_leaves_the_files_it_names() {
         "curves.png",
         "trajectory-seed0.png",
         "trajectory-seed0.json",
+        "trajectory-seed0.gif",
         "metrics.csv",
     ] {
         assert!(stdout.contains(f), "the report names {f}:\n{stdout}");
         assert!(out.join(f).is_file(), "{f} missing");
     }
+    let gif = std::fs::read(out.join("trajectory-seed0.gif")).unwrap();
+    assert!(gif.starts_with(b"GIF89a") && gif.len() > 10_000);
     for png in ["curves.png", "trajectory-seed0.png"] {
         let bytes = std::fs::read(out.join(png)).unwrap();
         assert!(

@@ -213,8 +213,9 @@ pub(crate) fn run_one(
 }
 
 /// After a run: its learning curves (`curves.png`) and one test episode of the best policy
-/// (seed 0, no EAS: `trajectory-seed0.json` and `.png`), then where everything is. A picture
-/// that cannot be drawn (no font) is a warning: the run itself is complete.
+/// (seed 0, no EAS: `trajectory-seed0.json`, `.png` and its animation `.gif`), then where
+/// everything is. A picture that cannot be drawn (no font) is a warning: the run itself is
+/// complete.
 fn draw_run_pictures(out: &Path, scenario: &Scenario) {
     let curves = out.join("curves.png");
     let drawn = crate::curves::Curves::load(out).and_then(|c| {
@@ -226,24 +227,7 @@ fn draw_run_pictures(out: &Path, scenario: &Scenario) {
     if let Err(e) = &drawn {
         eprintln!("warning: no learning-curve plot: {e:#}");
     }
-    let (trace_json, trace_png) = (
-        out.join("trajectory-seed0.json"),
-        out.join("trajectory-seed0.png"),
-    );
-    let traced = (|| -> Result<()> {
-        let (_, mut policy) = maca_learner::driver::load_checkpoint_policy(&out.join("best"))?;
-        let mut env = maca_sim::MacaEnv::new(scenario.clone())?;
-        let run = maca_sim::rollout::run_episode(&mut env, &mut policy, 0, false, true)?;
-        let trace = run
-            .trace
-            .ok_or_else(|| anyhow!("the episode recorded no trace"))?;
-        maca_learner::driver::write_json_atomically(&trace_json, &trace)?;
-        crate::plot::register_font()?;
-        crate::plot::draw(&trace, &trace_png, 900)
-    })();
-    if let Err(e) = &traced {
-        eprintln!("warning: no trajectory plot: {e:#}");
-    }
+    let (traced, animated) = draw_test_episode(out, scenario);
     println!("  files in {}:", out.display());
     println!(
         "    eval.json (best and last policy), eval_eas.json, metrics.csv (one row per validation)"
@@ -251,16 +235,52 @@ fn draw_run_pictures(out: &Path, scenario: &Scenario) {
     if drawn.is_ok() {
         println!("    curves.png (validation failure and return, critic diagnostics)");
     }
-    if traced.is_ok() {
+    if traced {
         println!(
             "    trajectory-seed0.png (best policy, test seed 0, no EAS; trace in trajectory-seed0.json)"
         );
+    }
+    if animated {
+        println!("    trajectory-seed0.gif (the same episode, one frame per step)");
     }
     println!(
         "    best/ and checkpoint/ (maca eval --checkpoint {}/best; maca train --resume --out {})",
         out.display(),
         out.display()
     );
+}
+
+/// The best policy's test episode 0 without EAS: its trace, PNG and GIF in `out`. Says which
+/// of the PNG and the GIF were drawn; a failure is a warning.
+fn draw_test_episode(out: &Path, scenario: &Scenario) -> (bool, bool) {
+    let trace = (|| -> Result<maca_sim::Trace> {
+        let (_, mut policy) = maca_learner::driver::load_checkpoint_policy(&out.join("best"))?;
+        let mut env = maca_sim::MacaEnv::new(scenario.clone())?;
+        let run = maca_sim::rollout::run_episode(&mut env, &mut policy, 0, false, true)?;
+        let trace = run
+            .trace
+            .ok_or_else(|| anyhow!("the episode recorded no trace"))?;
+        maca_learner::driver::write_json_atomically(&out.join("trajectory-seed0.json"), &trace)?;
+        Ok(trace)
+    })();
+    let trace = match trace {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("warning: no trajectory plot: {e:#}");
+            return (false, false);
+        }
+    };
+    let png = crate::plot::register_font()
+        .and_then(|()| crate::plot::draw(&trace, &out.join("trajectory-seed0.png"), 900));
+    if let Err(e) = &png {
+        eprintln!("warning: no trajectory plot: {e:#}");
+    }
+    let gif_path = out.join("trajectory-seed0.gif");
+    let gif = crate::anim::write_gif(&trace, &gif_path, crate::anim::DEFAULT_SIZE, 10);
+    if let Err(e) = &gif {
+        eprintln!("warning: no trajectory animation: {e:#}");
+    }
+    (png.is_ok(), gif.is_ok())
 }
 
 /// `--workers 0`: one acting thread in this process, the learner loop on this thread.
