@@ -28,11 +28,13 @@ def cases(scenario):
         ("learner fused", ["bench", "learner", "--scenario", scenario, "--batch", "64",
                            "--backend", "fused", "--actor-search", "0", "--updates", "150",
                            "--json"],
-         [("update fused", ["update_ms", "median"], "ms", False)]),
+         [("update fused, median", ["update_ms", "median"], "ms", False),
+          ("update fused, min", ["update_ms", "min"], "ms", False)]),
         ("learner candle", ["bench", "learner", "--scenario", scenario, "--batch", "64",
                             "--backend", "candle", "--actor-search", "0", "--updates", "100",
                             "--json"],
-         [("update candle", ["update_ms", "median"], "ms", False)]),
+         [("update candle, median", ["update_ms", "median"], "ms", False),
+          ("update candle, min", ["update_ms", "min"], "ms", False)]),
         ("transport", ["bench", "transport", "--scenario", scenario, "--repeats", "3",
                        "--seconds", "1", "--broadcasts", "200", "--json"],
          [("ingest gRPC transitions/s", ["grpc", "transitions_per_s", "median"], "1/s", True),
@@ -65,13 +67,14 @@ def main():
                 for label, path, unit, higher in metrics:
                     got.setdefault((label, unit, higher), {"old": [], "new": []})[tag].append(
                         dig(report, path))
-    print(f"| measure | old (median of {a.rounds}) | new | new / old |")
+    print(f"| measure | old, each run | new, each run | new / old (medians of {a.rounds}) |")
     print("|---|---|---|---|")
     for (label, unit, higher), v in got.items():
         old, new = statistics.median(v["old"]), statistics.median(v["new"])
         ratio = new / old if old else float("nan")
         better = "higher is better" if higher else "lower is better"
-        print(f"| {label} ({unit}, {better}) | {old:.4g} | {new:.4g} | {ratio:.2f} |")
+        each = lambda xs: ", ".join(f"{x:.3g}" for x in xs)
+        print(f"| {label} ({unit}, {better}) | {each(v['old'])} | {each(v['new'])} | {ratio:.2f} |")
 
 
 if __name__ == "__main__":

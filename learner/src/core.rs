@@ -7,8 +7,8 @@
 use candle_core::Device;
 use maca_policy::fused::io;
 use maca_policy::{NetConfig, PlainActor, weights};
-use rand::SeedableRng;
 use maca_sim::rng::SeedRng;
+use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::average::{AVERAGE_EVERY, AVERAGE_PREFIX, ActorAverage};

@@ -16,8 +16,8 @@ use std::time::Duration;
 use maca_policy::acting::{ActingConfig, ActorUpdate, ExploreKind};
 use maca_policy::plain::Scratch;
 use maca_policy::{NetConfig, PlainActor, PolicyError, weights};
-use maca_sim::{EnvPool, PoolStep, Scenario, ScenarioError, SimError};
 use maca_sim::rng::FastRng;
+use maca_sim::{EnvPool, PoolStep, Scenario, ScenarioError, SimError};
 use rand::{Rng, SeedableRng};
 
 /// One acted pool step: what the pool acted on and what it returned.

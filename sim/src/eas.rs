@@ -9,9 +9,9 @@
 //! added) with the largest safety margin min(d_obs_pred - d_obs, d_v2v_pred - d_v2v) is taken.
 //! The draws come from `seed`, so the same inputs always give the same decision.
 
+use crate::rng::FastRng;
 use nalgebra::Vector2;
 use rand::SeedableRng;
-use crate::rng::FastRng;
 
 use crate::rng::standard_normal;
 use crate::scenario::Scenario;

@@ -37,8 +37,8 @@ pub use fused::FusedTrainer;
 
 use candle_core::Device;
 use maca_policy::{NetConfig, PlainActor, weights};
-use rand::SeedableRng;
 use maca_sim::rng::SeedRng;
+use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Backend, TrainConfig};

@@ -22,9 +22,9 @@
 //!
 //! Every random draw comes from (episode seed, step, UAV), so an episode is reproducible.
 
+use crate::rng::FastRng;
 use nalgebra::Vector2;
 use rand::SeedableRng;
-use crate::rng::FastRng;
 
 use super::contour::ContourEnergy;
 use super::field::{Grid, Source};
