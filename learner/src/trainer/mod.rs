@@ -88,6 +88,20 @@ pub(crate) fn noise(rng: &mut SeedRng, sigma: f64, clip: f64, out: &mut [f32]) {
     }
 }
 
+/// The mean and the standard deviation of `adv` (both accumulated in `f64`): the spread of
+/// the `pg` advantages both backends report as `Losses::adv_std`, and the fused backend's
+/// normalisation.
+pub(crate) fn mean_and_std(adv: &[f32]) -> (f64, f32) {
+    let len = adv.len().max(1) as f64;
+    let mean = adv.iter().map(|a| f64::from(*a)).sum::<f64>() / len;
+    let var = adv
+        .iter()
+        .map(|a| (f64::from(*a) - mean).powi(2))
+        .sum::<f64>()
+        / len;
+    (mean, var.sqrt() as f32)
+}
+
 /// What every backend keeps the same way: the configuration, the network sizes, the swarm
 /// size, the update count and the generator of the update's noise (target smoothing, `pg`'s
 /// samples, `critic_dropout`'s agents), seeded the same way on both so that they draw the

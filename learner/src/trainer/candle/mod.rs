@@ -11,7 +11,7 @@ use crate::config::{ActorUpdate, DpgOthers, TrainConfig};
 use crate::error::LearnerError;
 use crate::replay::Batch;
 
-use super::{ADAM_ACTOR, ADAM_CRITIC, Caps, Common, Losses, TrainerBackend, noise};
+use super::{ADAM_ACTOR, ADAM_CRITIC, Caps, Common, Losses, TrainerBackend, mean_and_std, noise};
 use crate::config::Backend;
 use maca_policy::Credit;
 
@@ -324,7 +324,7 @@ impl CandleTrainer {
                     let mean = per_state.mean_keepdim(0)?;
                     adv = per_state.broadcast_sub(&mean)?.reshape((k * b, n))?;
                 }
-                adv_std = spread(&adv.flatten_all()?.to_vec1::<f32>()?);
+                adv_std = mean_and_std(&adv.flatten_all()?.to_vec1::<f32>()?).1;
                 if self.common.cfg.pg_normalize {
                     let mean = adv.mean_all()?;
                     let centred = adv.broadcast_sub(&mean)?;
@@ -377,19 +377,6 @@ impl CandleTrainer {
         };
         Ok(())
     }
-}
-
-/// The standard deviation of `adv` (mean and variance accumulated in `f64`, as the fused
-/// backend computes `Losses::adv_std`).
-fn spread(adv: &[f32]) -> f32 {
-    let len = adv.len().max(1) as f64;
-    let mean = adv.iter().map(|a| f64::from(*a)).sum::<f64>() / len;
-    let var = adv
-        .iter()
-        .map(|a| (f64::from(*a) - mean).powi(2))
-        .sum::<f64>()
-        / len;
-    var.sqrt() as f32
 }
 
 /// The deterministic actor loss: `-mean_b sum_i Q(s, a^(i))`, where `a^(i)` carries

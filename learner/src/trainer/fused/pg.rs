@@ -14,6 +14,7 @@ use maca_policy::fused::Activations;
 use super::{FusedTrainer, grow, noise, remove_slot};
 use crate::error::LearnerError;
 use crate::replay::Batch;
+use crate::trainer::mean_and_std;
 
 /// Buffers of the `pg` step, grown to the largest batch seen and reused.
 #[derive(Debug, Default)]
@@ -201,14 +202,7 @@ impl FusedTrainer {
                 }
             }
         }
-        let len = adv.len() as f64;
-        let mean = adv.iter().map(|a| f64::from(*a)).sum::<f64>() / len;
-        let var = adv
-            .iter()
-            .map(|a| (f64::from(*a) - mean).powi(2))
-            .sum::<f64>()
-            / len;
-        let adv_std = var.sqrt() as f32;
+        let (mean, adv_std) = mean_and_std(adv);
         if self.common.cfg.pg_normalize {
             let std = adv_std + 1e-6;
             for a in adv.iter_mut() {
