@@ -10,7 +10,7 @@
 use super::*;
 use crate::config::ActorUpdate;
 use maca_policy::Credit;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 
 const N: usize = 3;
 const D: usize = 9;
@@ -31,27 +31,7 @@ fn kernel_family() -> Option<&'static str> {
 }
 
 fn batch(rng: &mut rand::rngs::StdRng, b: usize) -> Batch {
-    let mut u = |len: usize, lim: f32| -> Vec<f32> {
-        (0..len).map(|_| rng.random_range(-lim..lim)).collect()
-    };
-    let (obs, next_obs, actions, rewards) = (
-        u(b * N * D, 1.0),
-        u(b * N * D, 1.0),
-        u(b * N, 1.0),
-        u(b, 2.0),
-    );
-    let terminated: Vec<f32> = (0..b).map(|k| if k % 7 == 0 { 1.0 } else { 0.0 }).collect();
-    let discount = terminated.iter().map(|t| 0.99 * (1.0 - t)).collect();
-    Batch {
-        b,
-        obs,
-        actions,
-        rewards,
-        next_obs,
-        terminated,
-        discount,
-        slots: Vec::new(),
-    }
+    super::random_batch(rng, b, (N, D), 7)
 }
 
 /// FNV-1a over every weight, target and optimiser state after `updates` seeded updates, and

@@ -325,6 +325,41 @@ impl Trainer {
     }
 }
 
+/// A batch of uniform random transitions of `n` UAVs with `d` observation values (the
+/// backends' comparison tests and the pinned digests): every `terminal_every`-th row
+/// terminated, discount 0.99 elsewhere.
+#[cfg(test)]
+pub(crate) fn random_batch(
+    rng: &mut impl rand::Rng,
+    b: usize,
+    (n, d): (usize, usize),
+    terminal_every: usize,
+) -> Batch {
+    let mut u = |len: usize, lim: f32| -> Vec<f32> {
+        (0..len).map(|_| rng.random_range(-lim..lim)).collect()
+    };
+    let (obs, next_obs, actions, rewards) = (
+        u(b * n * d, 1.0),
+        u(b * n * d, 1.0),
+        u(b * n, 1.0),
+        u(b, 2.0),
+    );
+    let terminated: Vec<f32> = (0..b)
+        .map(|k| if k % terminal_every == 0 { 1.0 } else { 0.0 })
+        .collect();
+    let discount = terminated.iter().map(|t| 0.99 * (1.0 - t)).collect();
+    Batch {
+        b,
+        obs,
+        actions,
+        rewards,
+        next_obs,
+        terminated,
+        discount,
+        slots: Vec::new(),
+    }
+}
+
 /// The small fast-learning configuration of both backends' TD-target tests: batches of 8 of
 /// one transition, gamma 0.5, the target network copied at every update, the actor all but
 /// frozen.

@@ -12,7 +12,7 @@ use candle_nn::VarMap;
 use maca_policy::Credit;
 use maca_policy::nets::{Actor, Critic, Owned};
 use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 
 const N: usize = 3;
 const D: usize = 9;
@@ -33,27 +33,7 @@ fn cfg() -> TrainConfig {
 }
 
 fn random_batch(rng: &mut StdRng, b: usize) -> Batch {
-    let mut u = |len: usize, lim: f32| -> Vec<f32> {
-        (0..len).map(|_| rng.random_range(-lim..lim)).collect()
-    };
-    let (obs, next_obs, actions, rewards) = (
-        u(b * N * D, 1.0),
-        u(b * N * D, 1.0),
-        u(b * N, 1.0),
-        u(b, 2.0),
-    );
-    let terminated: Vec<f32> = (0..b).map(|k| if k % 5 == 0 { 1.0 } else { 0.0 }).collect();
-    let discount = terminated.iter().map(|t| 0.99 * (1.0 - t)).collect();
-    Batch {
-        b,
-        obs,
-        actions,
-        rewards,
-        next_obs,
-        terminated,
-        discount,
-        slots: Vec::new(),
-    }
+    crate::trainer::random_batch(rng, b, (N, D), 5)
 }
 
 /// `a` and `b` agree within `rel` of the larger of |b| and a tenth of b's largest value
