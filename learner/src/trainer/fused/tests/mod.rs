@@ -11,8 +11,8 @@ use candle_core::Tensor;
 use candle_nn::VarMap;
 use maca_policy::Credit;
 use maca_policy::nets::{Actor, Critic, Owned};
-use rand::rngs::StdRng;
 use rand::SeedableRng;
+use rand::rngs::StdRng;
 
 const N: usize = 3;
 const D: usize = 9;
