@@ -249,14 +249,9 @@ impl Trainer {
                          another device"
                     .to_owned(),
             }),
-            Backend::Fused => {
-                cfg.check(&FusedTrainer::caps())?;
-                Ok(Self(Box::new(FusedTrainer::new(cfg, n, obs_dim)?)))
-            }
-            _ => {
-                cfg.check(&CandleTrainer::caps())?;
-                Ok(Self(Box::new(CandleTrainer::new(cfg, n, obs_dim, device)?)))
-            }
+            // Each backend's constructor checks `cfg` against its own `Caps`.
+            Backend::Fused => Ok(Self(Box::new(FusedTrainer::new(cfg, n, obs_dim)?))),
+            _ => Ok(Self(Box::new(CandleTrainer::new(cfg, n, obs_dim, device)?))),
         }
     }
 
