@@ -11,6 +11,9 @@ use serde::{Deserialize, Serialize};
 pub const EGO_DIM: usize = 8;
 /// Values in one neighbour or obstacle slot.
 pub const SLOT_DIM: usize = 6;
+/// Ego value that tells an alive UAV (1, the planned direction's x part) from one a collision
+/// removed in a scene that removes UAVs (`on_collision = "remove_uav"`; its whole row is 0).
+pub const ALIVE_INDEX: usize = 4;
 /// Version of the layout definition; bump it when the meaning of any value changes.
 pub const LAYOUT_VERSION: u32 = 1;
 
