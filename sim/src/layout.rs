@@ -27,6 +27,24 @@ pub fn reward_share(ego: &[f32; EGO_DIM], action: f32) -> f32 {
     ego[2] - action.abs() - ego[6].hypot(ego[7])
 }
 
+/// UAV i's own reward for one step in a scene that removes UAVs (`on_collision =
+/// "remove_uav"`), recomputed from its observation rows before (`obs`) and after (`next`) the
+/// step and the action it took: `None` when it had been removed before the step (alive flag
+/// [`ALIVE_INDEX`] 0: it has no reward to learn from), `-collision_penalty` when the step
+/// removed it, else its [`reward_share`]. In such a scene the step's reward is the sum of these
+/// over the UAVs (tested against `MacaEnv::step`); the per-UAV critic trains on them.
+pub fn agent_reward(obs: &[f32], next: &[f32], action: f32, collision_penalty: f64) -> Option<f32> {
+    if obs.len() < EGO_DIM || next.len() < EGO_DIM || obs[ALIVE_INDEX] == 0.0 {
+        return None;
+    }
+    if next[ALIVE_INDEX] == 0.0 {
+        return Some(-collision_penalty as f32);
+    }
+    let mut ego = [0.0; EGO_DIM];
+    ego.copy_from_slice(&next[..EGO_DIM]);
+    Some(reward_share(&ego, action))
+}
+
 /// Shape of one UAV's observation vector.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct ObsLayout {
@@ -114,5 +132,22 @@ mod tests {
         let mut short = vec![0.5f32; 10];
         lay.mirror_in_place(&mut short);
         assert_eq!(short, vec![0.5f32; 10]);
+    }
+
+    #[test]
+    fn agent_reward_by_hand() {
+        let mut alive = [0.0f32; 10];
+        alive[ALIVE_INDEX] = 1.0;
+        let mut next = alive;
+        next[2] = 0.8;
+        next[6] = 0.3;
+        next[7] = 0.4;
+        // 0.8 - |-0.5| - hypot(0.3, 0.4) = -0.2.
+        let r = agent_reward(&alive, &next, -0.5, 10.0).unwrap();
+        assert!((r + 0.2).abs() < 1e-6, "{r}");
+        let removed = [0.0f32; 10];
+        assert_eq!(agent_reward(&alive, &removed, 0.3, 10.0), Some(-10.0));
+        assert_eq!(agent_reward(&removed, &removed, 0.3, 10.0), None);
+        assert_eq!(agent_reward(&alive[..4], &next, 0.0, 1.0), None);
     }
 }

@@ -55,7 +55,7 @@ pub use bounds::{OutOfBounds, ValueBounds};
 pub use eas::{EasDecision, EasParams, Entity, LocalView};
 pub use env::{Collision, MacaEnv, Outcome, Step};
 pub use error::{ScenarioError, SimError};
-pub use layout::ObsLayout;
+pub use layout::{ObsLayout, agent_reward};
 pub use metrics::{EpisodeMetrics, EvalReport, MeanStd};
 pub use pool::{EnvPool, PoolStep};
 pub use scenario::Scenario;
