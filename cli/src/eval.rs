@@ -73,7 +73,11 @@ pub(crate) fn print_table(scenario: &Scenario, r: &EvalReport, episodes: &[Episo
         r.response_time_s.per_step * 1e6,
         r.response_time_s.per_uav * 1e6
     );
-    println!("  mean return             {:.3}", r.mean_return);
+    println!(
+        "  mean return             {:.3}   ({:.3} per UAV)",
+        r.mean_return,
+        r.mean_return / scenario.n_uavs.max(1) as f64
+    );
     println!("  mean length             {:.1} steps", r.mean_length);
     println!(
         "  EAS interventions       {:.2} per episode",

@@ -102,6 +102,13 @@ impl LearnerCore {
         })
     }
 
+    /// The scenario's per-UAV collision penalty (`reward.collision_penalty`): the reward the
+    /// per-UAV critic (`critic_scope = "local"`) gives a UAV on the step a collision removes
+    /// it. The joint critic reads the replayed global reward instead.
+    pub fn set_collision_penalty(&mut self, penalty: f64) {
+        self.trainer.set_collision_penalty(penalty);
+    }
+
     /// Turns on the configuration's `collision_focus` (if it is above 0) for observations of
     /// `layout`: the replay recognises a collision by the obstacle slots' presence flags.
     pub fn set_observation_layout(&mut self, layout: &maca_sim::ObsLayout) {

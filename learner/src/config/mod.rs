@@ -75,6 +75,44 @@ impl std::str::FromStr for Backend {
     }
 }
 
+/// What one critic evaluates (docs/training.md "Critic scope").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CriticScope {
+    /// `local` for a scene that removes a UAV on a collision (the `swarm-N` family), `joint`
+    /// otherwise; a run records the choice it made.
+    #[default]
+    Auto,
+    /// One critic of the joint observation and action (the paper's; input and cost grow
+    /// with N).
+    Joint,
+    /// One critic shared by every UAV, of its own observation and action, trained on each
+    /// UAV's own reward (recomputed from its observation rows): the cost per sample does
+    /// not depend on N, and the policy runs at any N of the same observation layout.
+    Local,
+}
+
+impl CriticScope {
+    /// The name in configs and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            CriticScope::Auto => "auto",
+            CriticScope::Joint => "joint",
+            CriticScope::Local => "local",
+        }
+    }
+
+    /// `auto` resolved for a scene that does (`removes_uavs`) or does not remove a UAV on a
+    /// collision; `joint` and `local` stay.
+    pub fn resolve(self, removes_uavs: bool) -> Self {
+        match self {
+            CriticScope::Auto if removes_uavs => CriticScope::Local,
+            CriticScope::Auto => CriticScope::Joint,
+            other => other,
+        }
+    }
+}
+
 /// Every training hyper-parameter.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -176,6 +214,10 @@ pub struct TrainConfig {
     /// The implementation of the updates: `auto` (fused where supported), `fused` or
     /// `candle`.
     pub backend: Backend,
+    /// What one critic evaluates: `joint` (the paper's), `local` (per UAV, shared; `dpg`
+    /// with 1-step returns on the fused backend) or `auto` (`local` for scenes that remove
+    /// a UAV on a collision).
+    pub critic_scope: CriticScope,
 }
 
 impl Default for TrainConfig {
@@ -235,6 +277,7 @@ impl Default for TrainConfig {
             experimental: Experimental::default(),
             update_threads: 1,
             backend: Backend::Auto,
+            critic_scope: CriticScope::Auto,
         }
     }
 }

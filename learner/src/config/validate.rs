@@ -2,7 +2,7 @@
 
 use maca_policy::Credit;
 
-use super::{ActorUpdate, DpgOthers, TrainConfig};
+use super::{ActorUpdate, Backend, CriticScope, DpgOthers, TrainConfig};
 use crate::error::LearnerError;
 
 impl TrainConfig {
@@ -14,7 +14,53 @@ impl TrainConfig {
         self.validate_limiter()?;
         self.validate_explore()?;
         self.validate_update()?;
-        self.validate_networks()
+        self.validate_networks()?;
+        self.validate_scope()
+    }
+
+    /// What the per-UAV critic (`critic_scope = "local"`) computes: the deterministic update
+    /// with 1-step returns, on the fused backend (the rewards of each UAV are recomputed
+    /// from its observation rows one step apart, so a longer return has no per-UAV reward to
+    /// sum, and the `pg` credit methods compare joint actions).
+    fn validate_scope(&self) -> Result<(), LearnerError> {
+        if self.critic_scope != CriticScope::Local {
+            return Ok(());
+        }
+        let refuse = |field: &str, what: String| {
+            bad(
+                field,
+                format!(
+                    "critic_scope = \"local\" (the per-UAV critic) {what}; or set                      critic_scope = \"joint\""
+                ),
+            )
+        };
+        if self.actor_update != ActorUpdate::Dpg {
+            return refuse(
+                "actor_update",
+                "trains the deterministic update only: set actor_update = \"dpg\"".to_owned(),
+            );
+        }
+        if self.n_step != 1 {
+            return refuse(
+                "n_step",
+                format!("needs 1-step returns: set n_step = 1 (got {})", self.n_step),
+            );
+        }
+        if self.experimental.lap_alpha > 0.0 {
+            return refuse(
+                "experimental.lap_alpha",
+                "keeps no per-row TD errors for prioritised replay: set \
+                 experimental.lap_alpha = 0"
+                    .to_owned(),
+            );
+        }
+        if self.backend == Backend::Candle {
+            return refuse(
+                "backend",
+                "runs on the fused backend: set backend = \"fused\" or \"auto\"".to_owned(),
+            );
+        }
+        Ok(())
     }
 
     /// Discount, target rate, learning rates and the `pg` policy's width.

@@ -23,17 +23,21 @@
 //! Two backends compute it ([`Backend`]): [`FusedTrainer`] (flat buffers, hand-written
 //! backward passes, one thread: the default where it applies) and [`CandleTrainer`] (candle's
 //! autograd: every configuration, and the reference the fused one is tested against).
-//! [`Trainer`] is the one the rest of the learner holds.
+//! [`Trainer`] is the one the rest of the learner holds. With `critic_scope = "local"` it is a
+//! [`LocalTrainer`]: the fused update for one agent, on every UAV's own rows of the joint
+//! batch (one critic shared by the UAVs, of their own observation and action).
 
 mod candle;
 mod caps;
 #[cfg(test)]
 mod digests;
 mod fused;
+mod local;
 
 pub use candle::{CandleTrainer, dpg_loss};
 pub use caps::{Caps, Unsupported};
 pub use fused::FusedTrainer;
+pub use local::LocalTrainer;
 
 use candle_core::Device;
 use maca_policy::{NetConfig, PlainActor, weights};
@@ -41,7 +45,7 @@ use maca_sim::rng::SeedRng;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Backend, TrainConfig};
+use crate::config::{Backend, CriticScope, TrainConfig};
 use crate::error::LearnerError;
 use crate::replay::Batch;
 
@@ -207,11 +211,17 @@ pub trait TrainerBackend: Send + std::fmt::Debug {
         let (a, c) = (cfg.lr_actor * scale, cfg.lr_critic * scale);
         self.set_learning_rates(a, c);
     }
+    /// The scenario's per-UAV collision penalty, for a backend that recomputes each UAV's
+    /// reward (the joint critics read the replayed global reward and ignore it).
+    fn set_collision_penalty(&mut self, _penalty: f64) {}
 }
 
 /// The capabilities of the backend [`Trainer::new`] takes for `cfg` on the CPU.
 pub fn caps_for(cfg: &TrainConfig) -> Caps {
     let fused = FusedTrainer::caps();
+    if cfg.critic_scope == CriticScope::Local {
+        return LocalTrainer::caps();
+    }
     match cfg.backend {
         Backend::Fused => fused,
         Backend::Auto if cfg.unsupported(&fused).is_empty() => fused,
@@ -236,6 +246,17 @@ impl Trainer {
     ) -> Result<Self, LearnerError> {
         cfg.validate()?;
         let cpu = matches!(device, Device::Cpu);
+        if cfg.critic_scope == CriticScope::Local {
+            if !cpu {
+                return Err(LearnerError::Config {
+                    field: "critic_scope".to_owned(),
+                    reason: "the per-UAV critic runs on the fused CPU backend; use the CPU \
+                             or critic_scope = \"joint\""
+                        .to_owned(),
+                });
+            }
+            return Ok(Self(Box::new(LocalTrainer::new(cfg, n, obs_dim)?)));
+        }
         let fused = cpu && cfg.unsupported(&FusedTrainer::caps()).is_empty();
         let backend = match cfg.backend {
             Backend::Auto if fused => Backend::Fused,
@@ -258,6 +279,11 @@ impl Trainer {
     /// Sets both learning rates to `scale` times the configured ones (`lr_anneal_to`).
     pub fn set_lr_scale(&mut self, scale: f64) {
         self.0.set_lr_scale(scale);
+    }
+
+    /// The scenario's per-UAV collision penalty (used by the per-UAV critic only).
+    pub fn set_collision_penalty(&mut self, penalty: f64) {
+        self.0.set_collision_penalty(penalty);
     }
 
     /// The backend in use (`fused` or `candle`).
