@@ -38,6 +38,27 @@ pub(crate) enum Command {
         #[command(subcommand)]
         what: BaselineCommand,
     },
+    /// The oracle: what failure rate a scene allows, from a full-information centralised
+    /// planner flown in the simulator; prints the same row as `maca eval` (method "oracle").
+    ///
+    /// The oracle knows what no policy is shown: every obstacle's whole future (they fly
+    /// straight at constant speed), every UAV's exact state and when the episode will end.
+    /// It plans the whole episode at once by prioritized planning: the UAVs whose straight
+    /// flight would collide plan first (earliest collision first), each by a beam search over
+    /// its whole action sequence (actions -1, -0.5, 0, 0.5, 1) that avoids the obstacles and
+    /// the UAVs planned before it with a 0.5 m margin and then maximises the reward terms of
+    /// Eq. 1; the others fly straight unless something planned before them is in the way. A
+    /// UAV that finds no collision-free plan is moved to the front of the order and all are
+    /// planned again (--max-reorders times at most). The plan is then flown step by step in
+    /// the simulator, which alone judges collisions.
+    ///
+    /// Its failure rate is a floor of what is achievable, not a guarantee of optimality:
+    /// prioritized planning is incomplete and the actions are discretised, so a scene it fails
+    /// may still have a safe plan; a scene it fails more than 2 % of the time is to be
+    /// redesigned, not trained on.
+    ///
+    /// Example: maca oracle --scenario 4u2o --episodes 200 --first-seed 1000000 --json
+    Oracle(OracleArgs),
     /// Train a swarm policy: in this process (--workers 0), or as a learner service with N
     /// local rollout-worker processes (--workers N, over shm or gRPC).
     ///
@@ -159,6 +180,30 @@ pub(crate) struct BaselineE2coopArgs {
     #[arg(long, value_enum, default_value_t = Toggle::Off)]
     pub(crate) eas: Toggle,
     /// Print the eval JSON on stdout instead of the table.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+/// Settings of `maca oracle`.
+#[derive(Debug, Args)]
+pub(crate) struct OracleArgs {
+    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
+    pub(crate) scenario: String,
+    /// Episodes, with seeds first-seed .. first-seed + episodes.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub(crate) episodes: u32,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) first_seed: u64,
+    /// The most nodes each UAV's beam search keeps per step (wider: slower, finds more).
+    #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub(crate) beam: u32,
+    /// How many times a UAV without a collision-free plan is moved to the front of the
+    /// priority order before the best plan found is flown.
+    #[arg(long, default_value_t = 4)]
+    pub(crate) max_reorders: usize,
+    /// Print the eval JSON (docs/model.md) on stdout instead of the table.
     #[arg(long)]
     pub(crate) json: bool,
 }

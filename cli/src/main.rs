@@ -4,6 +4,7 @@
 //! - `rollout`: one seeded episode, optionally recorded as a trace JSON;
 //! - `eval`: the Fig. 5 row of a policy over seeded episodes;
 //! - `baseline e2coop`: the same row for the E2Coop planner;
+//! - `oracle`: the same row for a full-information planner, the floor of a scene's failures;
 //! - `plot trajectory`: a Fig. 4-style PNG of a trace, or its animation (`--gif`);
 //! - `export`: a trained actor as one safetensors file for PyTorch or numpy;
 //! - `reproduce`: the paper's comparison over scenarios, methods and seeds;
@@ -25,6 +26,7 @@ mod distributed;
 mod eval;
 mod export;
 mod method;
+mod oracle;
 mod plot;
 mod progress;
 mod reproduce;
@@ -78,6 +80,7 @@ fn main() -> ExitCode {
         Command::Baseline {
             what: BaselineCommand::E2coop(a),
         } => baseline::e2coop(&a),
+        Command::Oracle(a) => oracle::run(&a),
         Command::Train(a) => train::run(&a),
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Status(a) => status::run(&a),

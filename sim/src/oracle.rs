@@ -201,16 +201,7 @@ fn initial_order(world: &World, straight: &[Option<Track>]) -> Vec<usize> {
     let mut keyed: Vec<(usize, usize)> = (0..n)
         .filter_map(|i| {
             let t = straight[i].as_ref()?;
-            let first = (1..t.pos.len())
-                .find(|&s| {
-                    let single = Track {
-                        pos: t.pos[..=s].to_vec(),
-                        actions: Vec::new(),
-                        reward: 0.0,
-                    };
-                    !search::clear(world, others, i, &single, zero)
-                })
-                .unwrap_or(usize::MAX);
+            let first = search::first_conflict(world, others, i, t, zero).unwrap_or(usize::MAX);
             Some((first, i))
         })
         .collect();
@@ -248,7 +239,7 @@ fn plan_in_order(world: &World, p: &SearchParams, cfg: &OracleConfig, order: &[u
             roles: &roles,
             index: &index,
         };
-        if !search::clear(world, others, i, straight, margins) {
+        if search::first_conflict(world, others, i, straight, margins).is_some() {
             searched += 1;
             let mut found = search::beam(world, p, i, others, margins);
             if !found.feasible {

@@ -116,18 +116,19 @@ fn contacts(
     Some(soft)
 }
 
-/// Whether UAV `i` flying `track` avoids every obstacle and every committed UAV.
-pub(super) fn clear(
+/// The first step at which UAV `i` flying `track` comes too close to an obstacle or a
+/// committed UAV, if it does.
+pub(super) fn first_conflict(
     world: &World,
     others: Others<'_>,
     i: usize,
     track: &Track,
     m: Margins,
-) -> bool {
-    (1..track.pos.len()).all(|s| {
+) -> Option<usize> {
+    (1..track.pos.len()).find(|&s| {
         let seg = (track.pos[s - 1], track.pos[s]);
-        !world.hits_obstacle(seg.0, seg.1, s, m.obstacle)
-            && contacts(world, others, i, seg, s, m.uav).is_some()
+        world.hits_obstacle(seg.0, seg.1, s, m.obstacle)
+            || contacts(world, others, i, seg, s, m.uav).is_none()
     })
 }
 

@@ -1,0 +1,66 @@
+//! `maca oracle`: the failure rate a scene allows, from a full-information planner
+//! (`maca_sim::oracle`) flown through the same evaluator as `maca eval`, so its row has the
+//! same fields (method "oracle").
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use maca_sim::Scenario;
+use maca_sim::oracle::{Oracle, OracleConfig};
+use maca_sim::rollout::evaluate_with;
+
+use crate::args::OracleArgs;
+
+pub(crate) fn run(args: &OracleArgs) -> Result<()> {
+    let scenario = Scenario::resolve(&args.scenario)
+        .with_context(|| format!("--scenario {}", args.scenario))?;
+    let config = OracleConfig {
+        beam_width: args.beam as usize,
+        max_reorders: args.max_reorders,
+        ..OracleConfig::default()
+    };
+    let mut oracle = Oracle::new(config).context("oracle settings (--beam, --max-reorders)")?;
+    let progress = ProgressBar::new(u64::from(args.episodes)).with_style(
+        ProgressStyle::with_template(
+            "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} episodes, eta {eta} {msg}",
+        )?
+        .progress_chars("=> "),
+    );
+    progress.set_prefix(format!("oracle {}", scenario.name));
+    let started = Instant::now();
+    let (report, all) = evaluate_with(
+        &scenario,
+        &mut oracle,
+        args.episodes as usize,
+        args.first_seed,
+        false,
+        &mut |p| {
+            let failed = p.episodes.iter().filter(|m| m.failed()).count();
+            progress.set_message(format!(
+                "{failed} failed, {:.0} ms/episode",
+                1e3 * started.elapsed().as_secs_f64() / p.episodes.len().max(1) as f64
+            ));
+            progress.inc(1);
+        },
+    )?;
+    let wall = started.elapsed().as_secs_f64();
+    progress.finish_and_clear();
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    crate::eval::print_table(&scenario, &report, &all);
+    let s = oracle.stats();
+    println!(
+        "oracle: {} plans ({} made again after the state left a plan), {} UAV searches, {} \
+         UAVs predicted to collide (the simulator's verdict is the failure rate above)",
+        s.plans, s.replans, s.searched, s.predicted_collisions
+    );
+    println!(
+        "wall time {:.1} ms per episode ({:.1} ms of it planning)",
+        1e3 * wall / all.len().max(1) as f64,
+        1e3 * s.plan_secs / all.len().max(1) as f64
+    );
+    Ok(())
+}
