@@ -102,11 +102,12 @@ impl LearnerCore {
         })
     }
 
-    /// The scenario's per-UAV collision penalty (`reward.collision_penalty`): the reward the
-    /// per-UAV critic (`critic_scope = "local"`) gives a UAV on the step a collision removes
-    /// it. The joint critic reads the replayed global reward instead.
-    pub fn set_collision_penalty(&mut self, penalty: f64) {
-        self.trainer.set_collision_penalty(penalty);
+    /// What the per-UAV critic (`critic_scope = "local"`) needs of `scenario`: the reward of
+    /// the step a collision removes a UAV, and the geometry to find each UAV's neighbours. The
+    /// joint critic reads the replayed global reward instead.
+    pub fn set_agent_terms(&mut self, scenario: &maca_sim::Scenario) {
+        self.trainer
+            .set_agent_terms(crate::trainer::AgentTerms::of(scenario));
     }
 
     /// Turns on the configuration's `collision_focus` (if it is above 0) for observations of

@@ -218,6 +218,9 @@ pub struct TrainConfig {
     /// with 1-step returns on the fused backend) or `auto` (`local` for scenes that remove
     /// a UAV on a collision).
     pub critic_scope: CriticScope,
+    /// `critic_scope = "local"`: the nearest alive UAVs within sensing range whose
+    /// observation and action each UAV's critic also reads (0 = its own only; at most 16).
+    pub critic_neighbors: usize,
 }
 
 impl Default for TrainConfig {
@@ -278,6 +281,7 @@ impl Default for TrainConfig {
             update_threads: 1,
             backend: Backend::Auto,
             critic_scope: CriticScope::Auto,
+            critic_neighbors: 0,
         }
     }
 }

@@ -23,6 +23,12 @@ impl TrainConfig {
     /// from its observation rows one step apart, so a longer return has no per-UAV reward to
     /// sum, and the `pg` credit methods compare joint actions).
     fn validate_scope(&self) -> Result<(), LearnerError> {
+        if self.critic_neighbors > 16 {
+            return bad(
+                "critic_neighbors",
+                format!("must be in 0..=16, got {}", self.critic_neighbors),
+            );
+        }
         if self.critic_scope != CriticScope::Local {
             return Ok(());
         }

@@ -24,6 +24,75 @@ use crate::config::{Backend, TrainConfig};
 use crate::error::LearnerError;
 use crate::replay::Batch;
 
+/// What the per-UAV critic needs of the scene: the reward of the step that removes a UAV, and
+/// the geometry that turns the ego block's normalised position back into metres (to find each
+/// UAV's neighbours in a joint observation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentTerms {
+    /// `reward.collision_penalty`: a UAV removed by a collision earns minus this.
+    pub collision_penalty: f64,
+    /// Arena width and height, metres (the ego block holds `x / W`, `y / H`).
+    pub arena: [f64; 2],
+    /// Sensing radius, metres: the neighbours a UAV's critic reads are within it.
+    pub sensing_radius: f64,
+}
+
+impl AgentTerms {
+    /// The terms of `scenario`.
+    pub fn of(scenario: &maca_sim::Scenario) -> Self {
+        Self {
+            collision_penalty: scenario.reward.collision_penalty,
+            arena: [scenario.arena_width, scenario.arena_height],
+            sensing_radius: scenario.sensing.radius,
+        }
+    }
+}
+
+impl Default for AgentTerms {
+    /// The paper's 3U1O geometry without a penalty.
+    fn default() -> Self {
+        Self::of(&maca_sim::Scenario::default())
+    }
+}
+
+/// UAV `i`'s group in the joint observation `obs [n, d]` into `group`: `i` itself, then up to
+/// `k` alive UAVs within the sensing radius, nearest first (ties by index, as the environment
+/// fills the neighbour slots); `usize::MAX` marks an empty place (`near`: scratch).
+fn pick_group(
+    obs: &[f32],
+    (i, n, d, k): (usize, usize, usize, usize),
+    terms: &AgentTerms,
+    near: &mut Vec<(f64, usize)>,
+    group: &mut Vec<usize>,
+) {
+    let [w, h] = terms.arena;
+    let pos = |j: usize| (f64::from(obs[j * d]) * w, f64::from(obs[j * d + 1]) * h);
+    let (xi, yi) = pos(i);
+    near.clear();
+    for j in (0..n).filter(|&j| j != i && obs[j * d + ALIVE_INDEX] != 0.0) {
+        let (x, y) = pos(j);
+        let dist = (x - xi).hypot(y - yi);
+        if dist <= terms.sensing_radius {
+            near.push((dist, j));
+        }
+    }
+    near.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    group.clear();
+    group.push(i);
+    group.extend(near.iter().take(k).map(|&(_, j)| j));
+    group.resize(1 + k, usize::MAX);
+}
+
+/// Appends UAV `j`'s observation row of `obs [n, d]` to `out`, or `d` zeros for an empty
+/// place of a group.
+fn push_row(out: &mut Vec<f32>, obs: &[f32], j: usize, d: usize) {
+    if j == usize::MAX {
+        out.extend(std::iter::repeat_n(0.0, d));
+    } else {
+        out.extend_from_slice(&obs[j * d..(j + 1) * d]);
+    }
+}
+
 /// See the module documentation.
 #[derive(Debug)]
 pub struct LocalTrainer {
@@ -31,10 +100,14 @@ pub struct LocalTrainer {
     /// UAVs per joint transition.
     n: usize,
     dim: usize,
-    /// The scenario's per-UAV collision penalty (the reward of the step that removes a UAV).
-    penalty: f64,
+    /// Neighbours in each row's group besides the UAV itself (`critic_neighbors`).
+    k: usize,
+    terms: AgentTerms,
     /// The per-UAV rows of the last update (reused).
     rows: Batch,
+    /// Scratch: (distance, UAV) candidates and the chosen group.
+    near: Vec<(f64, usize)>,
+    group: Vec<usize>,
 }
 
 impl LocalTrainer {
@@ -50,12 +123,16 @@ impl LocalTrainer {
                 ),
             });
         }
+        let k = cfg.critic_neighbors;
         Ok(Self {
-            inner: FusedTrainer::new(cfg, 1, obs_dim)?,
+            inner: FusedTrainer::new(cfg, 1 + k, obs_dim)?,
             n,
             dim: obs_dim,
-            penalty: 0.0,
+            k,
+            terms: AgentTerms::default(),
             rows: Batch::default(),
+            near: Vec::new(),
+            group: Vec::new(),
         })
     }
 
@@ -84,26 +161,35 @@ impl LocalTrainer {
             v.clear();
         }
         r.slots.clear();
-        for k in 0..b {
+        for row in 0..b {
+            let at = row * n * d;
+            let (o, o2) = (&batch.obs[at..at + n * d], &batch.next_obs[at..at + n * d]);
+            let acts = &batch.actions[row * n..(row + 1) * n];
             for i in 0..n {
-                let at = (k * n + i) * d;
-                let (o, o2) = (&batch.obs[at..at + d], &batch.next_obs[at..at + d]);
-                let a = batch.actions[k * n + i];
-                let Some(reward) = maca_sim::agent_reward(o, o2, a, self.penalty) else {
+                let (oi, o2i) = (&o[i * d..(i + 1) * d], &o2[i * d..(i + 1) * d]);
+                let Some(reward) =
+                    maca_sim::agent_reward(oi, o2i, acts[i], self.terms.collision_penalty)
+                else {
                     continue;
                 };
-                let removed = o2[ALIVE_INDEX] == 0.0;
-                let ended = batch.terminated[k] > 0.5;
-                r.obs.extend_from_slice(o);
-                r.next_obs.extend_from_slice(o2);
-                r.actions.push(a);
+                let removed = o2i[ALIVE_INDEX] == 0.0;
+                let ended = batch.terminated[row] > 0.5;
+                let g = &mut self.group;
+                pick_group(o, (i, n, d, self.k), &self.terms, &mut self.near, g);
+                let r = &mut self.rows;
+                for &j in g.iter() {
+                    push_row(&mut r.obs, o, j, d);
+                    push_row(&mut r.next_obs, o2, j, d);
+                    r.actions.push(if j == usize::MAX { 0.0 } else { acts[j] });
+                }
                 r.rewards.push(reward);
                 let terminal = removed || ended;
                 r.terminated.push(if terminal { 1.0 } else { 0.0 });
                 r.discount
-                    .push(if terminal { 0.0 } else { batch.discount[k] });
+                    .push(if terminal { 0.0 } else { batch.discount[row] });
             }
         }
+        let r = &mut self.rows;
         r.b = r.rewards.len();
         Ok(())
     }
@@ -162,11 +248,11 @@ impl TrainerBackend for LocalTrainer {
         self.inner.load_all_bytes(bytes)
     }
 
-    fn set_collision_penalty(&mut self, penalty: f64) {
-        self.penalty = penalty;
+    fn set_agent_terms(&mut self, terms: AgentTerms) {
+        self.terms = terms;
     }
 
-    /// The sum over the alive UAVs of each joint observation of `Q(o_i, mu(o_i))`: the
+    /// The sum over the alive UAVs of each joint observation of `Q(o_i, mu(o_i), ...)`: the
     /// estimate of the global return (the sum of the UAVs' rewards).
     fn q_greedy(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>, LearnerError> {
         let (n, d) = (self.n, self.dim);
@@ -176,7 +262,17 @@ impl TrainerBackend for LocalTrainer {
                 obs.len()
             )));
         }
-        let per_uav = self.inner.q_greedy(obs, rows * n)?;
+        let mut groups = Vec::with_capacity(rows * n * (1 + self.k) * d);
+        let (mut near, mut group) = (Vec::new(), Vec::new());
+        for o in obs.chunks_exact(n * d) {
+            for i in 0..n {
+                pick_group(o, (i, n, d, self.k), &self.terms, &mut near, &mut group);
+                for &j in &group {
+                    push_row(&mut groups, o, j, d);
+                }
+            }
+        }
+        let per_uav = self.inner.q_greedy(&groups, rows * n)?;
         Ok(per_uav
             .chunks_exact(n)
             .zip(obs.chunks_exact(n * d))

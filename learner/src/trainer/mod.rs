@@ -37,7 +37,7 @@ mod local;
 pub use candle::{CandleTrainer, dpg_loss};
 pub use caps::{Caps, Unsupported};
 pub use fused::FusedTrainer;
-pub use local::LocalTrainer;
+pub use local::{AgentTerms, LocalTrainer};
 
 use candle_core::Device;
 use maca_policy::{NetConfig, PlainActor, weights};
@@ -211,9 +211,9 @@ pub trait TrainerBackend: Send + std::fmt::Debug {
         let (a, c) = (cfg.lr_actor * scale, cfg.lr_critic * scale);
         self.set_learning_rates(a, c);
     }
-    /// The scenario's per-UAV collision penalty, for a backend that recomputes each UAV's
-    /// reward (the joint critics read the replayed global reward and ignore it).
-    fn set_collision_penalty(&mut self, _penalty: f64) {}
+    /// What the per-UAV critic needs of the scene (the joint critics read the replayed
+    /// global reward and ignore it).
+    fn set_agent_terms(&mut self, _terms: AgentTerms) {}
 }
 
 /// The capabilities of the backend [`Trainer::new`] takes for `cfg` on the CPU.
@@ -281,9 +281,9 @@ impl Trainer {
         self.0.set_lr_scale(scale);
     }
 
-    /// The scenario's per-UAV collision penalty (used by the per-UAV critic only).
-    pub fn set_collision_penalty(&mut self, penalty: f64) {
-        self.0.set_collision_penalty(penalty);
+    /// What the per-UAV critic needs of the scene (ignored by the joint critics).
+    pub fn set_agent_terms(&mut self, terms: AgentTerms) {
+        self.0.set_agent_terms(terms);
     }
 
     /// The backend in use (`fused` or `candle`).

@@ -10,6 +10,14 @@ use maca_sim::rng::SeedRng;
 
 const D: usize = 38;
 
+fn terms(collision_penalty: f64) -> AgentTerms {
+    AgentTerms {
+        collision_penalty,
+        arena: [300.0, 300.0],
+        sensing_radius: 50.0,
+    }
+}
+
 fn local_cfg() -> TrainConfig {
     TrainConfig {
         critic_scope: CriticScope::Local,
@@ -63,7 +71,7 @@ fn hand_batch() -> Batch {
 #[test]
 fn split_recomputes_each_uavs_reward_and_end() {
     let mut t = LocalTrainer::new(&local_cfg(), 2, D).unwrap();
-    t.set_collision_penalty(10.0);
+    t.set_agent_terms(terms(10.0));
     t.split(&hand_batch()).unwrap();
     let r = &t.rows;
     // Three rows: UAV 0 and 1 of the first transition, UAV 0 of the second (UAV 1 removed).
@@ -102,13 +110,13 @@ fn an_update_is_the_one_agent_update_on_the_split_rows() {
         }
     }
     let mut local = LocalTrainer::new(&cfg, n, D).unwrap();
-    local.set_collision_penalty(5.0);
+    local.set_agent_terms(terms(5.0));
     local.split(&batch).unwrap();
     let rows = local.rows.clone();
     assert_eq!(rows.b, 8 * n);
     let one_agent = TrainConfig {
         critic_scope: CriticScope::Joint,
-        ..cfg
+        ..cfg.clone()
     };
     let mut reference = FusedTrainer::new(&one_agent, 1, D).unwrap();
     for _ in 0..4 {
@@ -167,4 +175,62 @@ fn the_local_scope_refuses_what_it_does_not_compute() {
     assert_eq!(CriticScope::Auto.resolve(true), CriticScope::Local);
     assert_eq!(CriticScope::Auto.resolve(false), CriticScope::Joint);
     assert_eq!(CriticScope::Joint.resolve(true), CriticScope::Joint);
+}
+
+/// A UAV at (x, y) metres in a 300 m arena, alive, with `cos psi` 1.
+fn at(x: f32, y: f32) -> Vec<f32> {
+    let mut r = row(true, 1.0, (0.0, 0.0));
+    r[0] = x / 300.0;
+    r[1] = y / 300.0;
+    r
+}
+
+#[test]
+fn each_row_reads_its_nearest_alive_neighbours_within_range() {
+    // Four UAVs: 0 at (100, 100); 1 at 30 m, 2 at 20 m (both in range), 3 at 60 m (out of
+    // range); in the second transition UAV 2 is removed already.
+    let cfg = TrainConfig {
+        critic_neighbors: 2,
+        ..local_cfg()
+    };
+    let mut t = LocalTrainer::new(&cfg, 4, D).unwrap();
+    t.set_agent_terms(terms(10.0));
+    let first = [
+        at(100.0, 100.0),
+        at(130.0, 100.0),
+        at(100.0, 120.0),
+        at(160.0, 100.0),
+    ];
+    let mut second = first.clone();
+    second[2] = row(false, 0.0, (0.0, 0.0));
+    let (mut obs, mut next) = (Vec::new(), Vec::new());
+    for r in first.iter().chain(&second) {
+        obs.extend_from_slice(r);
+        next.extend_from_slice(r);
+    }
+    let batch = Batch {
+        b: 2,
+        obs,
+        actions: vec![0.1, 0.2, 0.3, 0.4, 0.1, 0.2, 0.3, 0.4],
+        rewards: vec![0.0; 2],
+        next_obs: next,
+        terminated: vec![0.0; 2],
+        discount: vec![0.99; 2],
+        slots: Vec::new(),
+    };
+    t.split(&batch).unwrap();
+    let r = &t.rows;
+    // Rows: 4 in the first transition, 3 in the second (UAV 2 removed); groups of 3.
+    assert_eq!(r.b, 7);
+    assert_eq!(r.actions.len(), 7 * 3);
+    // UAV 0's group: itself, UAV 2 (20 m), UAV 1 (30 m); UAV 3 is 60 m away.
+    assert_eq!(&r.actions[..3], &[0.1, 0.3, 0.2]);
+    assert_eq!(&r.obs[D..2 * D], &first[2][..]);
+    // UAV 3's group: itself and UAV 1 (30 m); the third place empty (zeros, action 0).
+    assert_eq!(&r.actions[9..12], &[0.4, 0.2, 0.0]);
+    assert!(r.obs[11 * D..12 * D].iter().all(|&v| v == 0.0));
+    // Second transition, UAV 0: UAV 2 is gone, so UAV 1 then nothing.
+    assert_eq!(&r.actions[12..15], &[0.1, 0.2, 0.0]);
+    // The critic-estimate diagnostic builds the same groups.
+    assert_eq!(t.q_greedy(&batch.obs, 2).unwrap().len(), 2);
 }
