@@ -10,7 +10,10 @@
 //! With `L = uav_speed * dt * max_steps` the furthest a UAV can fly in an episode:
 //! - reward per step (Eq. 1): at most `N` (every UAV on its heading, no action, no deviation);
 //!   at least `-N - N - N * dev_max / D_max - C` with `dev_max = 2 L` for the time-indexed
-//!   deviation (|p - p_plan| <= |p - p0| + |p_plan - p0|) and `L` for the lateral one;
+//!   deviation (|p - p_plan| <= |p - p0| + |p_plan - p0|) and `L` for the lateral one; with
+//!   `on_collision = "remove_uav"` the penalty is per UAV, so `N C` instead of `C`;
+//! - a removed UAV's observation row is all zeros, which every bound below admits (no
+//!   column's range excludes 0, and 0 is a valid presence flag);
 //! - ego block: `x / W`, `y / H` within the spawn box grown by `L`; heading and planned
 //!   direction within [-1, 1]; deviations within `dev_max / D_max`;
 //! - neighbour slots: a flag in {0, 1}, offsets and distance within the sensing radius (so
@@ -18,7 +21,7 @@
 //! - obstacle slots: the same, with the obstacle speed; with `share_detections` an obstacle
 //!   is observed at any range, so offsets are bounded by the spawn areas grown by both travels.
 
-use crate::scenario::{Scenario, Sides};
+use crate::scenario::{OnCollision, Scenario, Sides};
 
 /// Relative slack added to every bound (f32 rounding of f64 values).
 const SLACK: f64 = 1e-3;
@@ -79,7 +82,11 @@ impl Scenario {
         };
         let d_max = self.reward.d_max;
         let reward_max = grow(n);
-        let reward_min = -grow(2.0 * n + n * dev_max / d_max + self.reward.collision_penalty.abs());
+        let penalty = match self.on_collision {
+            OnCollision::EndEpisode => self.reward.collision_penalty.abs(),
+            OnCollision::RemoveUav => n * self.reward.collision_penalty.abs(),
+        };
+        let reward_min = -grow(2.0 * n + n * dev_max / d_max + penalty);
 
         // Where UAVs can be: the spawn points grown by the travel.
         let uav_box = grown_box(&self.spawn_points(), travel);
@@ -239,7 +246,7 @@ mod tests {
     #[test]
     fn every_emitted_value_is_within_the_bounds() {
         let mut scenarios = Vec::new();
-        for name in ["2u1o", "3u1o", "4u2o", "8u4o"] {
+        for name in ["2u1o", "3u1o", "4u2o", "8u4o", "swarm-8", "swarm-16"] {
             scenarios.push(Scenario::named(name).unwrap());
         }
         let mut shared = Scenario::named("3u1o").unwrap();
@@ -259,6 +266,7 @@ mod tests {
             let n = sc.n_uavs;
             let mut env = MacaEnv::new(sc.clone()).unwrap();
             let (mut rmin, mut rmax) = (f64::MAX, f64::MIN);
+            let mut removed_rows = 0usize;
             for seed in 0..300u64 {
                 b.check_obs(env.reset(seed)).unwrap();
                 // Constant turns (circles, far deviations), random, and straight flight.
@@ -277,6 +285,11 @@ mod tests {
                         .unwrap_or_else(|e| panic!("{}: {e:?}", sc.name));
                     b.check_obs(step.obs)
                         .unwrap_or_else(|e| panic!("{} seed {seed}: {e:?}", sc.name));
+                    removed_rows += step
+                        .obs
+                        .chunks(b.obs_abs_max.len())
+                        .filter(|row| row.iter().all(|&v| v == 0.0))
+                        .count();
                     rmin = rmin.min(step.reward);
                     rmax = rmax.max(step.reward);
                     if step.done() {
@@ -292,11 +305,24 @@ mod tests {
                 sc.name,
                 b.reward_max
             );
+            // With per-UAV penalties the bound assumes every UAV removed in one step.
+            let reach = if sc.on_collision == OnCollision::RemoveUav {
+                0.1
+            } else {
+                0.2
+            };
             assert!(
-                rmin < 0.2 * b.reward_min,
+                rmin < reach * b.reward_min,
                 "{}: {rmin} vs {}",
                 sc.name,
                 b.reward_min
+            );
+            // Scenes that remove UAVs did emit all-zero rows, and they passed.
+            assert_eq!(
+                removed_rows > 0,
+                sc.on_collision == OnCollision::RemoveUav,
+                "{}",
+                sc.name
             );
         }
     }

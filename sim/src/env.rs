@@ -6,6 +6,13 @@
 //! reward of Eq. 1 is paid; the episode terminates on a collision or once every obstacle has
 //! left the arena, and is truncated at `max_steps`. Observations of every UAV are written into
 //! one buffer owned by the environment (no allocation per step).
+//!
+//! With `on_collision = "remove_uav"` (the `swarm-N` family) a collision removes the UAVs in
+//! it instead: a removed UAV stays where it is, is sensed by no one, collides with nothing,
+//! earns nothing and observes an all-zero row; the episode terminates once every obstacle has
+//! left or every UAV is removed. Proximity (observations, collisions) comes from distance
+//! matrices for small swarms and from a spatial grid for large ones ([`Proximity`]), with the
+//! same results either way.
 
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
@@ -16,15 +23,44 @@ use crate::error::{ScenarioError, SimError};
 use crate::layout::ObsLayout;
 use crate::metrics::EpisodeMetrics;
 use crate::rng::{derive_seed, purpose};
-use crate::scenario::{Deviation, Scenario};
+use crate::scenario::{Deviation, OnCollision, Scenario};
 
 // Defined with the metrics, which read it (so metrics.rs imports nothing from here); this
 // path stays.
 pub use crate::metrics::Outcome;
 
 mod collide;
+mod grid;
 mod observe;
 mod spawn;
+
+/// How a step finds which entities are near each UAV. Both give the same observations,
+/// collisions and metrics bit for bit; they differ in cost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Proximity {
+    /// Every UAV-UAV and UAV-obstacle distance, `n x n` and `n x m` matrices: the faster for
+    /// small swarms (the paper's scenes).
+    Matrix,
+    /// A uniform spatial grid: O(N) per step (the `swarm-N` family's large swarms).
+    Grid,
+}
+
+/// Swarms of at least this many UAVs use the grid by default ([`Proximity::for_scenario`]).
+/// Measured with `maca bench env` (BENCHMARKS.md, "Swarm family"): the matrices are faster
+/// below it, the grid above.
+pub const GRID_MIN_UAVS: usize = 32;
+
+impl Proximity {
+    /// The default for `scenario`: the grid from [`GRID_MIN_UAVS`] UAVs on, else the matrices.
+    pub fn for_scenario(scenario: &Scenario) -> Self {
+        if scenario.n_uavs >= GRID_MIN_UAVS {
+            Proximity::Grid
+        } else {
+            Proximity::Matrix
+        }
+    }
+}
 
 /// What collided.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -57,15 +93,19 @@ pub struct Step<'a> {
     pub obs: &'a [f32],
     /// Observation dimension (row length of `obs`).
     pub dim: usize,
-    /// Global reward R_t of Eq. 1.
+    /// Global reward R_t of Eq. 1 (with `remove_uav`, the sum of the per-UAV rewards,
+    /// [`MacaEnv::uav_rewards`]).
     pub reward: f64,
-    /// The episode ended by a collision or by clearing every obstacle.
+    /// The episode ended by a collision or by clearing every obstacle (with `remove_uav`: by
+    /// clearing every obstacle or by every UAV being removed; a removal that leaves UAVs
+    /// flying is not terminal).
     pub terminated: bool,
     /// The episode was cut at `max_steps`.
     pub truncated: bool,
     /// Set when the episode ended with this step.
     pub outcome: Option<Outcome>,
-    /// Collisions of this step (empty unless `outcome` is `Collision`).
+    /// Collisions of this step (with `end_episode`, empty unless `outcome` is `Collision`;
+    /// with `remove_uav`, the collisions that removed UAVs in this step).
     pub collisions: &'a [Collision],
 }
 
@@ -115,8 +155,10 @@ struct Stats {
     eas_interventions: u32,
     /// Steps counted by the authors' `avoid_times` (docs/model.md, Metrics).
     near_obstacle_steps: u32,
-    /// UAVs in the episode's collisions.
+    /// UAVs in the episode's collisions (with `remove_uav`: every UAV removed).
     uavs_collided: u32,
+    /// Some collision happened in this episode.
+    collided: bool,
 }
 
 /// The MACAEnv simulator. See the module documentation.
@@ -135,10 +177,20 @@ pub struct MacaEnv {
     obstacles: Vec<ObstacleState>,
     obs: Vec<f32>,
     collisions: Vec<Collision>,
-    /// Pairwise UAV-UAV distances, n x n.
+    /// How proximity is computed.
+    prox: Proximity,
+    /// Pairwise UAV-UAV distances, n x n (empty with the grid).
     d_uu: Vec<f64>,
-    /// UAV-obstacle distances, n x m.
+    /// UAV-obstacle distances, n x m (empty with the grid).
     d_uo: Vec<f64>,
+    /// The grid's candidate lists (unused with the matrices).
+    near: grid::Near,
+    /// Whether each UAV is still flying (always all true with `end_episode`).
+    alive: Vec<bool>,
+    /// UAVs still flying.
+    n_alive: usize,
+    /// Per-UAV reward of the last step.
+    uav_rewards: Vec<f64>,
     /// Scratch for the nearest-first slot selection.
     scratch: Vec<(f64, usize)>,
     prev_pos: Vec<Vector2<f64>>,
@@ -191,6 +243,18 @@ impl MacaEnv {
         let n = scenario.n_uavs;
         let m = scenario.n_obstacles;
         let layout = scenario.layout();
+        let prox = Proximity::for_scenario(&scenario);
+        let (nn, nm) = match prox {
+            Proximity::Matrix => (n * n, n * m),
+            Proximity::Grid => (0, 0),
+        };
+        let sf = &scenario.safety;
+        let near = grid::Near::new(
+            scenario.sensing.radius,
+            sf.d_obs,
+            sf.d_v2v,
+            (scenario.uav_speed + scenario.obstacles.speed.max(scenario.uav_speed)) * scenario.dt,
+        );
         let mut env = Self {
             layout,
             eas_params: EasParams::from_scenario(&scenario),
@@ -204,8 +268,13 @@ impl MacaEnv {
             obstacles: Vec::with_capacity(m),
             obs: vec![0.0; n * layout.dim],
             collisions: Vec::new(),
-            d_uu: vec![0.0; n * n],
-            d_uo: vec![0.0; n * m],
+            prox,
+            d_uu: vec![0.0; nn],
+            d_uo: vec![0.0; nm],
+            near,
+            alive: vec![true; n],
+            n_alive: n,
+            uav_rewards: vec![0.0; n],
             scratch: Vec::with_capacity(n.max(m)),
             prev_pos: vec![Vector2::zeros(); n],
             prev_obs_pos: vec![Vector2::zeros(); m],
@@ -218,6 +287,7 @@ impl MacaEnv {
                 eas_interventions: 0,
                 near_obstacle_steps: 0,
                 uavs_collided: 0,
+                collided: false,
             },
             sc: scenario,
         };
@@ -238,6 +308,55 @@ impl MacaEnv {
     /// Swarm size N.
     pub fn n_uavs(&self) -> usize {
         self.sc.n_uavs
+    }
+
+    /// Whether UAV `i` is still flying (false once a collision removed it, with
+    /// `on_collision = "remove_uav"`; false for an index out of range).
+    pub fn is_alive(&self, i: usize) -> bool {
+        self.alive.get(i).copied().unwrap_or(false)
+    }
+
+    /// Which UAVs are still flying, one flag per UAV.
+    pub fn alive(&self) -> &[bool] {
+        &self.alive
+    }
+
+    /// How many UAVs are still flying.
+    pub fn n_alive(&self) -> usize {
+        self.n_alive
+    }
+
+    /// Each UAV's reward of the last step (zeros after a reset): its Eq. 1 term
+    /// `cos psi_i - |a_i| - dev_i / D_max`; with `remove_uav`, `-C` for a UAV removed in that
+    /// step and 0 for one removed earlier. With `remove_uav` the step's reward is their sum;
+    /// with `end_episode` it is their sum minus C on a collision step.
+    pub fn uav_rewards(&self) -> &[f64] {
+        &self.uav_rewards
+    }
+
+    /// How this environment computes proximity.
+    pub fn proximity(&self) -> Proximity {
+        self.prox
+    }
+
+    /// Switches between the distance matrices and the grid (tests and benchmarks: both give
+    /// the same results). The current observations are rebuilt.
+    pub fn set_proximity(&mut self, prox: Proximity) {
+        let n = self.sc.n_uavs;
+        let m = self.sc.n_obstacles;
+        self.prox = prox;
+        match prox {
+            Proximity::Matrix => {
+                self.d_uu.resize(n * n, 0.0);
+                self.d_uo.resize(n * m, 0.0);
+            }
+            Proximity::Grid => {
+                self.d_uu = Vec::new();
+                self.d_uo = Vec::new();
+            }
+        }
+        self.compute_distances();
+        self.build_observations();
     }
 
     /// Seed of the current episode.
@@ -339,6 +458,10 @@ impl MacaEnv {
         self.done = false;
         self.outcome = None;
         self.collisions.clear();
+        self.alive.fill(true);
+        self.n_alive = self.sc.n_uavs;
+        self.uav_rewards.fill(0.0);
+        self.size_grid_cells();
         self.compute_distances();
         self.track_minima();
         self.build_observations();
@@ -367,6 +490,10 @@ impl MacaEnv {
         let mut heading_reward = 0.0;
         for (i, (u, &a)) in self.uavs.iter_mut().zip(actions).enumerate() {
             self.prev_pos[i] = u.pos;
+            if !self.alive[i] {
+                // Removed: frozen where it collided; its action is ignored.
+                continue;
+            }
             let prev_vel = u.vel;
             u.heading = wrap_angle(u.heading + f64::from(a) * self.yaw_max);
             let (s, c) = u.heading.sin_cos();
@@ -375,43 +502,75 @@ impl MacaEnv {
             energy += self.energy.power_at_speed_w(prev_vel, u.vel, speed, dt) * dt;
             // The pre-planned heading is 0 (+x), so <v/|v|, v_plan/|v_plan|> = cos(psi).
             heading_reward += c;
+            self.uav_rewards[i] = c;
         }
         self.t += 1;
         self.stats.energy_j += energy;
         self.compute_distances();
         self.track_minima();
         self.judge_collisions();
-
         let mut reward = heading_reward;
         let d_max = self.sc.reward.d_max;
         let plan_dx = speed * dt * f64::from(self.t);
-        for (u, &a) in self.uavs.iter().zip(actions) {
+        for (i, (u, &a)) in self.uavs.iter().zip(actions).enumerate() {
+            if !self.alive[i] {
+                self.uav_rewards[i] = 0.0;
+                continue;
+            }
             let dev = match self.sc.reward.deviation {
                 Deviation::TimeIndexed => (u.pos - (u.start + Vector2::new(plan_dx, 0.0))).norm(),
                 Deviation::Lateral => (u.pos.y - u.start.y).abs(),
             };
-            reward -= f64::from(a.abs()) + dev / d_max;
+            let cost = f64::from(a.abs()) + dev / d_max;
+            reward -= cost;
+            self.uav_rewards[i] -= cost;
         }
         let collided = !self.collisions.is_empty();
+        let remove = self.sc.on_collision == OnCollision::RemoveUav;
         if collided {
-            reward -= self.sc.reward.collision_penalty;
-            self.stats.uavs_collided += self.uavs_in_collisions();
+            self.stats.collided = true;
+            if remove {
+                self.remove_collided();
+            } else {
+                reward -= self.sc.reward.collision_penalty;
+                self.stats.uavs_collided += self.uavs_in_collisions();
+            }
         } else if near_before {
             self.stats.near_obstacle_steps += 1;
+        }
+        if remove {
+            reward = self.uav_rewards.iter().sum();
         }
         let (w, h) = (self.sc.arena_width, self.sc.arena_height);
         let all_left = self
             .obstacles
             .iter()
             .all(|o| o.pos.x < 0.0 || o.pos.x > w || o.pos.y < 0.0 || o.pos.y > h);
-        let outcome = if collided {
-            Some(Outcome::Collision)
-        } else if all_left {
-            Some(Outcome::Cleared)
-        } else if self.t >= self.sc.max_steps {
-            Some(Outcome::Timeout)
+        let (outcome, terminated) = if remove {
+            let terminal = all_left || self.n_alive == 0;
+            let ending = if self.stats.collided {
+                Outcome::Collision
+            } else if terminal {
+                Outcome::Cleared
+            } else {
+                Outcome::Timeout
+            };
+            let outcome = (terminal || self.t >= self.sc.max_steps).then_some(ending);
+            (outcome, terminal)
         } else {
-            None
+            let outcome = if collided {
+                Some(Outcome::Collision)
+            } else if all_left {
+                Some(Outcome::Cleared)
+            } else if self.t >= self.sc.max_steps {
+                Some(Outcome::Timeout)
+            } else {
+                None
+            };
+            (
+                outcome,
+                matches!(outcome, Some(Outcome::Collision | Outcome::Cleared)),
+            )
         };
         self.outcome = outcome;
         self.done = outcome.is_some();
@@ -421,19 +580,44 @@ impl MacaEnv {
             obs: &self.obs,
             dim: self.layout.dim,
             reward,
-            terminated: matches!(outcome, Some(Outcome::Collision | Outcome::Cleared)),
-            truncated: outcome == Some(Outcome::Timeout),
+            terminated,
+            truncated: outcome.is_some() && !terminated,
             outcome,
             collisions: &self.collisions,
         })
     }
 
+    /// With `remove_uav`: removes every UAV in this step's collisions, pays each of them
+    /// `-C` instead of its Eq. 1 term (a removed UAV's reward is 0 from then on).
+    fn remove_collided(&mut self) {
+        let penalty = self.sc.reward.collision_penalty;
+        for c in &self.collisions {
+            let (a, b) = match *c {
+                Collision::UavObstacle { uav, .. } => (uav, None),
+                Collision::UavUav { a, b, .. } => (a, Some(b)),
+            };
+            for i in std::iter::once(a).chain(b) {
+                if self.alive[i] {
+                    self.alive[i] = false;
+                    self.n_alive -= 1;
+                    self.stats.uavs_collided += 1;
+                    self.uav_rewards[i] = -penalty;
+                }
+            }
+        }
+    }
+
     /// Runs EAS for every UAV on the proposed joint action, in place; `changed[i]` tells
     /// whether UAV i's action was replaced. The candidates are seeded from (episode seed,
     /// step, UAV), so the episode stays reproducible. Returns how many actions changed.
+    /// A removed UAV is left alone (its action is ignored anyway): unchanged, not counted.
     pub fn apply_eas(&mut self, actions: &mut [f32], changed: &mut [bool]) -> usize {
         let mut count = 0;
         for i in 0..self.sc.n_uavs.min(actions.len()).min(changed.len()) {
+            if !self.alive[i] {
+                changed[i] = false;
+                continue;
+            }
             let d = self.eas_decision(i, actions[i]);
             actions[i] = d.action;
             changed[i] = d.changed;
@@ -443,7 +627,8 @@ impl MacaEnv {
         count
     }
 
-    /// The EAS decision for UAV `i` proposing `action` at the current step.
+    /// The EAS decision for UAV `i` proposing `action` at the current step (a removed UAV
+    /// senses nothing, so its action is kept).
     pub fn eas_decision(&mut self, i: usize, action: f32) -> EasDecision {
         let mut view = std::mem::take(&mut self.view);
         self.local_view_into(i, &mut view);
@@ -472,5 +657,7 @@ impl MacaEnv {
 
 #[cfg(test)]
 mod safety_tests;
+#[cfg(test)]
+mod swarm_tests;
 #[cfg(test)]
 mod tests;

@@ -6,7 +6,8 @@
 //! tokio, tonic or iceoryx2, so workers, the learner and tests share one simulator.
 //!
 //! # Layout
-//! - [`scenario`]: every parameter in a [`Scenario`], from a name or TOML, validated.
+//! - [`scenario`]: every parameter in a [`Scenario`], from a name (`3u1o`, `swarm-64`) or
+//!   TOML, validated.
 //! - [`layout`]: the observation layout ([`ObsLayout`]), a serde value for the wire.
 //! - [`mod@env`]: [`MacaEnv`] with seeded `reset(seed)` and `step(joint_action) -> Step`.
 //! - [`pool`]: [`EnvPool`], many environments stepped together into one buffer.
@@ -14,6 +15,8 @@
 //! - [`bounds`]: the range of every value a scenario can emit ([`ValueBounds`]), for
 //!   checking experience that comes from outside.
 //! - [`energy`], [`metrics`]: the energy model and the Fig. 5 row.
+//! - [`density`]: how crowded a scene is for one UAV flying straight (the `swarm-N` family
+//!   is tuned to 4U2O's numbers).
 //! - [`rollout`]: scripted policies, the episode runner, the evaluator; [`trace`]: traces.
 //! - [`e2coop`]: the E2Coop baseline planner (APF + contour + PSO over arcs), a policy.
 //!
@@ -36,6 +39,7 @@
 //! ```
 
 pub mod bounds;
+pub mod density;
 pub mod e2coop;
 pub mod eas;
 pub mod energy;
@@ -54,7 +58,7 @@ pub mod trace;
 
 pub use bounds::{OutOfBounds, ValueBounds};
 pub use eas::{EasDecision, EasParams, Entity, LocalView};
-pub use env::{Collision, MacaEnv, Outcome, Step};
+pub use env::{Collision, MacaEnv, Outcome, Proximity, Step};
 pub use error::{ScenarioError, SimError};
 pub use layout::{ObsLayout, agent_reward};
 pub use metrics::{EpisodeMetrics, EvalReport, MeanStd};

@@ -12,7 +12,10 @@ use serde::{Deserialize, Serialize};
 use crate::error::ScenarioError;
 use crate::layout::ObsLayout;
 
+mod swarm;
 mod validate;
+
+pub use swarm::{SWARM_COLLISION_PENALTY, SWARM_MIN_UAVS, SWARM_SPACING, swarm_obstacle_count};
 
 /// Which sides of the arena obstacles may enter from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -32,6 +35,59 @@ pub enum Aim {
     Straight,
     /// Towards the centroid of the swarm at spawn time.
     Swarm,
+    /// On an intercept course with one UAV drawn uniformly from the swarm: aimed at the point
+    /// where that UAV will be, given the obstacle's constant velocity and the UAV flying its
+    /// planned path (+x at `uav_speed`) from its spawn point; at the UAV's spawn point when no
+    /// such point exists (a UAV that flies away faster than the obstacle can follow).
+    Intercept,
+}
+
+/// How the swarm is placed at spawn.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Formation {
+    /// The paper's: evenly spaced on a circle of radius `spawn_radius` around `spawn_center`,
+    /// UAV k at -90 deg + 360 deg * k / N.
+    #[default]
+    Circle,
+    /// A square-ish lattice centred on `spawn_center`: `cols = ceil(sqrt N)` columns and
+    /// `rows = ceil(N / cols)` rows, `spacing` metres apart along x and y. UAV k sits in row
+    /// `k / cols` (rows counted upwards from the bottom) and column `k % cols` (left to right);
+    /// a short last row is left-aligned on the lattice, and the bounding box of the full
+    /// `cols x rows` lattice is centred on `spawn_center`. `spawn_radius` is unused.
+    Grid {
+        /// Distance between neighbouring lattice points, metres (must exceed `safety.d_v2v`).
+        spacing: f64,
+    },
+}
+
+impl Formation {
+    /// Whether this is the default (circle): then the field is left out of the serialised
+    /// scenario, so scenarios, traces and checkpoints written before it existed read and
+    /// write unchanged.
+    pub fn is_circle(&self) -> bool {
+        matches!(self, Formation::Circle)
+    }
+}
+
+/// What a collision does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnCollision {
+    /// The first collision ends the episode (the paper's scenes).
+    #[default]
+    EndEpisode,
+    /// Every UAV in a collision is removed: it stops, is no longer sensed, collides with
+    /// nothing, and its observation row is all zeros. The episode goes on until every obstacle
+    /// has left, every UAV is removed, or `max_steps` (the `swarm-N` family's rule).
+    RemoveUav,
+}
+
+impl OnCollision {
+    /// Whether this is the default (`end_episode`), left out of the serialised scenario.
+    pub fn is_end_episode(&self) -> bool {
+        matches!(self, OnCollision::EndEpisode)
+    }
 }
 
 /// How many obstacles an episode has.
@@ -164,6 +220,8 @@ pub struct RewardConfig {
     /// D_max in metres: normalises the deviation term (and the deviation in the observation).
     pub d_max: f64,
     /// C: subtracted from the global reward on a collision step (0 in the paper's experiments).
+    /// With `on_collision = "remove_uav"` it is per UAV instead: each UAV removed by a
+    /// collision in a step earns `-C` for that step (in place of its Eq. 1 term).
     pub collision_penalty: f64,
     /// Time-indexed (paper) or lateral (code) deviation.
     pub deviation: Deviation,
@@ -264,10 +322,16 @@ pub struct Scenario {
     pub uav_speed: f64,
     /// Yaw change for |a| = 1, in degrees (a in [-1, 1] turns by a * yaw_max_deg).
     pub yaw_max_deg: f64,
-    /// Centre of the spawn circle.
+    /// Centre of the spawn circle (or of the lattice, with `formation.kind = "grid"`).
     pub spawn_center: [f64; 2],
     /// Radius r of the spawn circle.
     pub spawn_radius: f64,
+    /// How the swarm is placed at spawn: the paper's circle (default) or a lattice.
+    #[serde(default, skip_serializing_if = "Formation::is_circle")]
+    pub formation: Formation,
+    /// What a collision does: end the episode (default, the paper's) or remove the UAVs in it.
+    #[serde(default, skip_serializing_if = "OnCollision::is_end_episode")]
+    pub on_collision: OnCollision,
     /// Episode truncation, in steps.
     pub max_steps: u32,
     /// Obstacle spawning.
@@ -297,6 +361,8 @@ impl Default for Scenario {
             yaw_max_deg: 45.0,
             spawn_center: [50.0, 150.0],
             spawn_radius: 50.0,
+            formation: Formation::Circle,
+            on_collision: OnCollision::EndEpisode,
             max_steps: 100,
             obstacles: ObstacleSpawn::default(),
             safety: Safety::default(),
@@ -308,12 +374,14 @@ impl Default for Scenario {
     }
 }
 
-/// Largest swarm or obstacle count accepted; far beyond what the observation slots can show,
-/// and small enough that a typo (`3000u1o`) is caught.
-pub const MAX_ENTITIES: usize = 256;
+/// Largest swarm or obstacle count accepted: four times the largest swarm of the `swarm-N`
+/// family we benchmark (1024), small enough that a typo (`30000u1o`) is caught. Large swarms
+/// step through a spatial grid (O(N) per step), so only memory for the observations grows.
+pub const MAX_ENTITIES: usize = 4096;
 
 impl Scenario {
-    /// The scenario named `<N>u<M>o` (case-insensitive), e.g. `3u1o` or `8u4o`.
+    /// The scenario named `<N>u<M>o` (case-insensitive), e.g. `3u1o` or `8u4o`, or
+    /// `swarm-N` (the scalable family, [`Scenario::swarm`]).
     ///
     /// Swarms of up to 4 UAVs with up to 2 obstacles use K_n = 3, K_o = 2 (dimension 38);
     /// larger ones K_n = K_o = 4 (dimension 56), as docs/model.md, Observations, explains.
@@ -322,6 +390,14 @@ impl Scenario {
             name: name.to_owned(),
         };
         let lower = name.trim().to_ascii_lowercase();
+        if let Some(n) = lower.strip_prefix("swarm-") {
+            if n.is_empty() || !n.bytes().all(|b| b.is_ascii_digit()) {
+                return Err(unknown());
+            }
+            // Too many digits for a usize is still a swarm size, just far too large.
+            let n_uavs = n.parse().unwrap_or(usize::MAX);
+            return Self::swarm(n_uavs);
+        }
         let rest = lower.strip_suffix('o').ok_or_else(unknown)?;
         let (n, m) = rest.split_once('u').ok_or_else(unknown)?;
         let all_digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
@@ -399,9 +475,22 @@ impl Scenario {
     }
 
     /// Spawn points of the swarm: a circle of radius r around the centre, at angles
-    /// -90 deg + 360 deg * k / N (float coordinates).
+    /// -90 deg + 360 deg * k / N (float coordinates), or the lattice of [`Formation::Grid`].
     pub fn spawn_points(&self) -> Vec<[f64; 2]> {
         let n = self.n_uavs;
+        if let Formation::Grid { spacing } = self.formation {
+            let (cols, rows) = grid_shape(n);
+            let x0 = self.spawn_center[0] - 0.5 * (cols - 1) as f64 * spacing;
+            let y0 = self.spawn_center[1] - 0.5 * (rows - 1) as f64 * spacing;
+            return (0..n)
+                .map(|k| {
+                    [
+                        x0 + (k % cols) as f64 * spacing,
+                        y0 + (k / cols) as f64 * spacing,
+                    ]
+                })
+                .collect();
+        }
         (0..n)
             .map(|k| {
                 let ang = (-90.0 + 360.0 * k as f64 / n as f64).to_radians();
@@ -445,6 +534,21 @@ impl Scenario {
             })
             .collect()
     }
+}
+
+/// Columns and rows of the lattice of `n` UAVs: `cols = ceil(sqrt n)`, `rows = ceil(n / cols)`
+/// (both at least 1).
+pub fn grid_shape(n: usize) -> (usize, usize) {
+    let n = n.max(1);
+    let mut cols = (n as f64).sqrt().ceil() as usize;
+    // Guard the float square root at perfect squares and beyond 2^52.
+    while cols > 1 && (cols - 1) * (cols - 1) >= n {
+        cols -= 1;
+    }
+    while cols.saturating_mul(cols) < n {
+        cols += 1;
+    }
+    (cols, n.div_ceil(cols))
 }
 
 #[cfg(test)]

@@ -27,6 +27,11 @@ pub struct TraceUav {
     pub plan_x: f64,
     /// Pre-planned position y at this step.
     pub plan_y: f64,
+    /// Removed by a collision at or before this step (scenes with `on_collision =
+    /// "remove_uav"`): it stays where it collided. Left out of the JSON while false, so traces
+    /// of the paper's scenes are unchanged.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub removed: bool,
 }
 
 /// One obstacle at one step.
@@ -49,7 +54,8 @@ pub struct TraceStep {
     pub t: u32,
     /// Global reward of this step (0 at spawn).
     pub reward: f64,
-    /// Whether this step ended in a collision.
+    /// Whether a collision happened in this step (it ends the episode unless the scene
+    /// removes UAVs).
     pub collision: bool,
     /// Every UAV.
     pub uavs: Vec<TraceUav>,
@@ -103,6 +109,7 @@ impl TraceStep {
                     eas: eas.get(i).copied().unwrap_or(false),
                     plan_x: plan.x,
                     plan_y: plan.y,
+                    removed: !env.is_alive(i),
                 }
             })
             .collect();

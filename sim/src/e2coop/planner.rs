@@ -257,7 +257,11 @@ impl E2Coop {
         let r = env.scenario().sensing.radius;
         for (k, ob) in env.obstacles().iter().enumerate() {
             if self.detected_at[k].is_none()
-                && env.uavs().iter().any(|u| (u.pos - ob.pos).norm() <= r)
+                && env
+                    .uavs()
+                    .iter()
+                    .enumerate()
+                    .any(|(i, u)| env.is_alive(i) && (u.pos - ob.pos).norm() <= r)
             {
                 self.detected_at[k] = Some(t);
             }
@@ -270,8 +274,12 @@ impl E2Coop {
         env.uavs()[i].start + Vector2::new(sc.uav_speed * sc.dt * f64::from(sc.max_steps), 0.0)
     }
 
-    /// Whether UAV `i` must avoid: near a known obstacle it has not passed.
+    /// Whether UAV `i` must avoid: near a known obstacle it has not passed (a removed UAV
+    /// never does).
     fn must_avoid(&self, env: &MacaEnv, i: usize) -> bool {
+        if !env.is_alive(i) {
+            return false;
+        }
         let sc = env.scenario();
         let u = &env.uavs()[i];
         let dest = self.destination(env, i);
@@ -325,7 +333,8 @@ impl E2Coop {
         let level = self.field_value_at(env, u.pos).min(level_cap);
         self.neighbours.clear();
         for (j, v) in env.uavs().iter().enumerate() {
-            if j != i {
+            // A removed UAV is in no collision any more: nothing to keep clear of.
+            if j != i && env.is_alive(j) {
                 self.neighbours.push(if self.planned[j] {
                     self.plans[j]
                 } else {
@@ -430,7 +439,12 @@ impl Policy for E2Coop {
             let u = env.uavs()[i];
             self.planned[i] = false;
             self.last_results[i] = None;
-            if self.must_avoid(env, i) {
+            if !env.is_alive(i) {
+                // Removed: its action is ignored; plan it straight on, as it stands.
+                self.modes[i] = Mode::Follow;
+                self.plans[i] = ArcPlan::straight(u.pos, u.heading, step);
+                self.planned[i] = true;
+            } else if self.must_avoid(env, i) {
                 let nearest = env
                     .obstacles()
                     .iter()

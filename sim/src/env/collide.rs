@@ -3,7 +3,7 @@
 
 use nalgebra::Vector2;
 
-use super::{Collision, MacaEnv};
+use super::{Collision, MacaEnv, Proximity};
 use crate::scenario::CollisionCheck;
 
 /// Minimum distance between two points moving linearly from `a0`/`b0` to `a1`/`b1` over the
@@ -21,11 +21,24 @@ fn swept_distance(a0: Vector2<f64>, a1: Vector2<f64>, b0: Vector2<f64>, b1: Vect
 }
 
 impl MacaEnv {
-    /// The UAV-UAV and UAV-obstacle distances of the current positions; with shared
-    /// detections, marks the obstacles that some UAV now senses.
+    /// The UAV-UAV and UAV-obstacle distances of the current positions (the matrices, or the
+    /// grid's candidate lists); with shared detections, marks the obstacles that some UAV
+    /// now senses.
     pub(super) fn compute_distances(&mut self) {
         let n = self.sc.n_uavs;
         let cols = self.sc.n_obstacles;
+        if self.prox == Proximity::Grid {
+            self.gather_near();
+            if self.sc.sensing.share_detections {
+                let r = self.sc.sensing.radius;
+                for &(d, k) in &self.near.ob {
+                    if d <= r {
+                        self.obstacles[k].detected = true;
+                    }
+                }
+            }
+            return;
+        }
         for i in 0..n {
             let pi = self.uavs[i].pos;
             for j in (i + 1)..n {
@@ -40,7 +53,7 @@ impl MacaEnv {
         if self.sc.sensing.share_detections {
             let r = self.sc.sensing.radius;
             for (k, ob) in self.obstacles.iter_mut().enumerate() {
-                if (0..n).any(|i| self.d_uo[i * cols + k] <= r) {
+                if (0..n).any(|i| self.alive[i] && self.d_uo[i * cols + k] <= r) {
                     ob.detected = true;
                 }
             }
@@ -49,13 +62,18 @@ impl MacaEnv {
 
     /// Whether some UAV is closer than `radius` to some obstacle of this episode, at the
     /// current distances (the authors' `obs_flag`: strictly closer, docs/model.md, Metrics).
+    /// Removed UAVs do not count. With the grid `radius` must not exceed `2 d_obs`.
     pub(super) fn any_uav_closer_than(&self, radius: f64) -> bool {
         let cols = self.sc.n_obstacles;
         let m = self.obstacles.len();
         (0..self.sc.n_uavs).any(|i| {
-            self.d_uo[i * cols..i * cols + m]
-                .iter()
-                .any(|&d| d < radius)
+            self.alive[i]
+                && match self.prox {
+                    Proximity::Matrix => self.d_uo[i * cols..i * cols + m]
+                        .iter()
+                        .any(|&d| d < radius),
+                    Proximity::Grid => self.near.obstacles(i).iter().any(|&(d, _)| d < radius),
+                }
         })
     }
 
@@ -70,14 +88,42 @@ impl MacaEnv {
         (0..self.sc.n_uavs).filter(|&i| involved(i)).count() as u32
     }
 
-    /// Lowers the episode's closest approaches to the current distances.
+    /// Lowers the episode's closest approaches to the current distances (alive UAVs only).
     pub(super) fn track_minima(&mut self) {
+        if self.prox == Proximity::Grid {
+            for (i, &alive) in self.alive.iter().enumerate() {
+                if !alive {
+                    continue;
+                }
+                for &(d, _) in self.near.neighbours(i) {
+                    self.stats.min_uav = self.stats.min_uav.min(d);
+                }
+                for &(d, _) in self.near.obstacles(i) {
+                    self.stats.min_obs = self.stats.min_obs.min(d);
+                }
+            }
+            // Pairs beyond the lists are farther than `exact`: they matter only while the
+            // running minimum is still beyond it.
+            let (all_uav, all_obs) = (
+                self.stats.min_uav > self.near.exact,
+                self.stats.min_obs > self.near.exact,
+            );
+            if all_uav || all_obs {
+                self.every_pair_minima(all_uav, all_obs, false);
+            }
+            return;
+        }
         let n = self.sc.n_uavs;
         let cols = self.sc.n_obstacles;
         let m = self.obstacles.len();
         for i in 0..n {
+            if !self.alive[i] {
+                continue;
+            }
             for j in (i + 1)..n {
-                self.stats.min_uav = self.stats.min_uav.min(self.d_uu[i * n + j]);
+                if self.alive[j] {
+                    self.stats.min_uav = self.stats.min_uav.min(self.d_uu[i * n + j]);
+                }
             }
             for k in 0..m {
                 self.stats.min_obs = self.stats.min_obs.min(self.d_uo[i * cols + k]);
@@ -85,23 +131,74 @@ impl MacaEnv {
         }
     }
 
-    /// The collisions of the step just flown: distances within a safeguard distance (with
-    /// swept checks the minimum along the segments, which also lowers the closest approaches).
+    /// Lowers the closest approaches over every pair of alive UAVs (`uav`) and every
+    /// alive UAV-obstacle pair (`obs`), at the end points or (`swept`) along the segments:
+    /// the grid's fallback while a running minimum is still beyond the lists' range.
+    fn every_pair_minima(&mut self, uav: bool, obs: bool, swept: bool) {
+        let n = self.sc.n_uavs;
+        for i in 0..n {
+            if !self.alive[i] {
+                continue;
+            }
+            let (p0, p1) = (self.prev_pos[i], self.uavs[i].pos);
+            if obs {
+                for (k, ob) in self.obstacles.iter().enumerate() {
+                    let d = if swept {
+                        swept_distance(p0, p1, self.prev_obs_pos[k], ob.pos)
+                    } else {
+                        (ob.pos - p1).norm()
+                    };
+                    self.stats.min_obs = self.stats.min_obs.min(d);
+                }
+            }
+            if uav {
+                for j in (i + 1)..n {
+                    if self.alive[j] {
+                        let q1 = self.uavs[j].pos;
+                        let d = if swept {
+                            swept_distance(p0, p1, self.prev_pos[j], q1)
+                        } else {
+                            (q1 - p1).norm()
+                        };
+                        self.stats.min_uav = self.stats.min_uav.min(d);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The collisions of the step just flown between alive UAVs and obstacles or other
+    /// alive UAVs: distances within a safeguard distance (with swept checks the minimum
+    /// along the segments, which also lowers the closest approaches). Ordered by UAV, then
+    /// its obstacles by index, then the UAVs of higher index.
     pub(super) fn judge_collisions(&mut self) {
         self.collisions.clear();
         let n = self.sc.n_uavs;
         let cols = self.sc.n_obstacles;
         let swept = self.sc.safety.check == CollisionCheck::Swept;
         let (d_obs, d_v2v) = (self.sc.safety.d_obs, self.sc.safety.d_v2v);
+        let grid = self.prox == Proximity::Grid;
         for i in 0..n {
-            for (k, ob) in self.obstacles.iter().enumerate() {
-                let mut d = self.d_uo[i * cols + k];
+            if !self.alive[i] {
+                continue;
+            }
+            let m = if grid {
+                self.near.obstacles(i).len()
+            } else {
+                self.obstacles.len()
+            };
+            for idx in 0..m {
+                let (mut d, k) = if grid {
+                    self.near.obstacles(i)[idx]
+                } else {
+                    (self.d_uo[i * cols + idx], idx)
+                };
                 if swept {
                     d = d.min(swept_distance(
                         self.prev_pos[i],
                         self.uavs[i].pos,
                         self.prev_obs_pos[k],
-                        ob.pos,
+                        self.obstacles[k].pos,
                     ));
                     self.stats.min_obs = self.stats.min_obs.min(d);
                 }
@@ -113,8 +210,21 @@ impl MacaEnv {
                     });
                 }
             }
-            for j in (i + 1)..n {
-                let mut d = self.d_uu[i * n + j];
+            let others = if grid {
+                self.near.neighbours(i).len()
+            } else {
+                n
+            };
+            let first = if grid { 0 } else { i + 1 };
+            for idx in first..others {
+                let (mut d, j) = if grid {
+                    self.near.neighbours(i)[idx]
+                } else {
+                    (self.d_uu[i * n + idx], idx)
+                };
+                if j <= i || !self.alive[j] {
+                    continue;
+                }
                 if swept {
                     d = d.min(swept_distance(
                         self.prev_pos[i],
@@ -131,6 +241,15 @@ impl MacaEnv {
                         distance: d,
                     });
                 }
+            }
+        }
+        if grid && swept {
+            let (all_uav, all_obs) = (
+                self.stats.min_uav > self.near.exact,
+                self.stats.min_obs > self.near.exact,
+            );
+            if all_uav || all_obs {
+                self.every_pair_minima(all_uav, all_obs, true);
             }
         }
     }

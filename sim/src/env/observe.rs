@@ -3,7 +3,7 @@
 
 use nalgebra::Vector2;
 
-use super::MacaEnv;
+use super::{MacaEnv, Proximity};
 use crate::eas::{Entity, LocalView};
 use crate::scenario::Deviation;
 
@@ -29,33 +29,87 @@ struct Scales {
 }
 
 impl MacaEnv {
-    /// What UAV `i` senses now: entities within the sensing radius (plus shared detections).
+    /// What UAV `i` senses now: entities within the sensing radius (plus shared detections),
+    /// removed UAVs left out. A removed UAV (or an index out of range) senses nothing.
     pub fn local_view_into(&self, i: usize, view: &mut LocalView) {
-        let n = self.sc.n_uavs;
-        let m = self.obstacles.len();
-        let r = self.sc.sensing.radius;
-        let u = &self.uavs[i];
-        view.heading = u.heading;
-        view.speed = self.sc.uav_speed;
         view.neighbors.clear();
         view.obstacles.clear();
-        for j in 0..n {
-            if j != i && self.d_uu[i * n + j] <= r {
-                let v = &self.uavs[j];
-                view.neighbors.push(Entity {
-                    rel: v.pos - u.pos,
-                    vel: v.vel,
-                });
+        let Some(u) = self.uavs.get(i).filter(|_| self.alive[i]) else {
+            return;
+        };
+        let r = self.sc.sensing.radius;
+        view.heading = u.heading;
+        view.speed = self.sc.uav_speed;
+        self.for_each_neighbour(i, r, |_, j| {
+            let v = &self.uavs[j];
+            view.neighbors.push(Entity {
+                rel: v.pos - u.pos,
+                vel: v.vel,
+            });
+        });
+        self.for_each_obstacle_seen(i, r, |_, k| {
+            let ob = &self.obstacles[k];
+            view.obstacles.push(Entity {
+                rel: ob.pos - u.pos,
+                vel: ob.vel,
+            });
+        });
+    }
+
+    /// Calls `f(distance, j)` for every alive UAV `j != i` within `r` of UAV `i` (`r` at most
+    /// the grid's range), in index order.
+    fn for_each_neighbour(&self, i: usize, r: f64, mut f: impl FnMut(f64, usize)) {
+        match self.prox {
+            Proximity::Matrix => {
+                let n = self.sc.n_uavs;
+                for j in 0..n {
+                    let d = self.d_uu[i * n + j];
+                    if j != i && d <= r && self.alive[j] {
+                        f(d, j);
+                    }
+                }
+            }
+            Proximity::Grid => {
+                // The lists date from before this step's removals.
+                for &(d, j) in self.near.neighbours(i) {
+                    if d <= r && self.alive[j] {
+                        f(d, j);
+                    }
+                }
             }
         }
-        let cols = self.sc.n_obstacles;
-        for k in 0..m {
-            let ob = &self.obstacles[k];
-            if self.d_uo[i * cols + k] <= r || (self.sc.sensing.share_detections && ob.detected) {
-                view.obstacles.push(Entity {
-                    rel: ob.pos - u.pos,
-                    vel: ob.vel,
-                });
+    }
+
+    /// Calls `f(distance, k)` for every obstacle UAV `i` observes: within `r`, or detected by
+    /// the swarm when detections are shared; in index order.
+    fn for_each_obstacle_seen(&self, i: usize, r: f64, mut f: impl FnMut(f64, usize)) {
+        let share = self.sc.sensing.share_detections;
+        match self.prox {
+            Proximity::Matrix => {
+                let cols = self.sc.n_obstacles;
+                for k in 0..self.obstacles.len() {
+                    let d = self.d_uo[i * cols + k];
+                    if d <= r || (share && self.obstacles[k].detected) {
+                        f(d, k);
+                    }
+                }
+            }
+            Proximity::Grid if share => {
+                // A shared detection is observed at any range: every obstacle is looked at.
+                let p = self.uavs[i].pos;
+                for (k, ob) in self.obstacles.iter().enumerate() {
+                    let d = (ob.pos - p).norm();
+                    if d <= r || ob.detected {
+                        f(d, k);
+                    }
+                }
+            }
+            Proximity::Grid => {
+                for &(d, k) in self.near.obstacles(i) {
+                    if d <= r {
+                        f(d, k);
+                    }
+                }
             }
         }
     }
@@ -76,6 +130,10 @@ impl MacaEnv {
         };
         self.obs.fill(0.0);
         for i in 0..self.sc.n_uavs {
+            if !self.alive[i] {
+                // A removed UAV's row stays all zeros (its alive flag, offset 4, is 0).
+                continue;
+            }
             self.write_ego(i, &scales);
             self.write_neighbors(i, &scales);
             self.write_obstacles(i, &scales);
@@ -109,16 +167,12 @@ impl MacaEnv {
 
     /// UAV `i`'s neighbour slots: the other UAVs within the sensing radius, nearest first.
     fn write_neighbors(&mut self, i: usize, s: &Scales) {
-        let n = self.sc.n_uavs;
         let lay = self.layout;
-        self.scratch.clear();
-        for j in 0..n {
-            let d = self.d_uu[i * n + j];
-            if j != i && d <= s.r {
-                self.scratch.push((d, j));
-            }
-        }
-        sort_nearest_first(&mut self.scratch);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        scratch.clear();
+        self.for_each_neighbour(i, s.r, |d, j| scratch.push((d, j)));
+        sort_nearest_first(&mut scratch);
+        self.scratch = scratch;
         let u = self.uavs[i];
         let row = &mut self.obs[i * lay.dim..(i + 1) * lay.dim];
         for (slot, &(d, j)) in self.scratch.iter().take(lay.k_neighbors).enumerate() {
@@ -138,17 +192,12 @@ impl MacaEnv {
     /// UAV `i`'s obstacle slots: the obstacles within the sensing radius (or detected, when
     /// detections are shared), nearest first.
     fn write_obstacles(&mut self, i: usize, s: &Scales) {
-        let cols = self.sc.n_obstacles;
-        let share = self.sc.sensing.share_detections;
         let lay = self.layout;
-        self.scratch.clear();
-        for k in 0..self.obstacles.len() {
-            let d = self.d_uo[i * cols + k];
-            if d <= s.r || (share && self.obstacles[k].detected) {
-                self.scratch.push((d, k));
-            }
-        }
-        sort_nearest_first(&mut self.scratch);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        scratch.clear();
+        self.for_each_obstacle_seen(i, s.r, |d, k| scratch.push((d, k)));
+        sort_nearest_first(&mut scratch);
+        self.scratch = scratch;
         let u = self.uavs[i];
         let row = &mut self.obs[i * lay.dim..(i + 1) * lay.dim];
         for (slot, &(d, k)) in self.scratch.iter().take(lay.k_obstacles).enumerate() {

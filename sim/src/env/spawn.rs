@@ -20,6 +20,9 @@ impl MacaEnv {
         self.done = false;
         self.outcome = None;
         self.collisions.clear();
+        self.alive.fill(true);
+        self.n_alive = self.sc.n_uavs;
+        self.uav_rewards.fill(0.0);
         self.spawn_uavs();
         self.spawn_obstacles(&mut rng);
         self.stats = Stats {
@@ -30,7 +33,9 @@ impl MacaEnv {
             eas_interventions: 0,
             near_obstacle_steps: 0,
             uavs_collided: 0,
+            collided: false,
         };
+        self.size_grid_cells();
         self.compute_distances();
         self.track_minima();
         self.build_observations();
@@ -80,7 +85,12 @@ impl MacaEnv {
                 _ => draw_side(o, rng),
             };
             first.get_or_insert((side, jitter));
-            let (pos, vel) = obstacle_spawn(o, side, jitter, centroid);
+            // Drawn only for intercept courses, so the other aims keep their seeds.
+            let target = (o.aim == Aim::Intercept).then(|| {
+                let k = rng.random_range(0..sc.n_uavs);
+                (self.uavs[k].pos, self.uavs[k].vel)
+            });
+            let (pos, vel) = obstacle_spawn(o, side, jitter, centroid, target);
             self.obstacles.push(ObstacleState {
                 pos,
                 vel,
@@ -104,13 +114,56 @@ fn draw_side(o: &ObstacleSpawn, rng: &mut SeedRng) -> (u8, f64) {
     (side, jitter)
 }
 
+/// The earliest time `t > 0` and point at which something leaving `from` at `speed` (in a
+/// straight line) meets a target at `target + target_vel * t`, or `None` when it never can.
+///
+/// Solves `|target + target_vel t - from| = speed t`, i.e. `(|v|^2 - s^2) t^2 + 2 (D.v) t +
+/// |D|^2 = 0` with `D = target - from`; with equal speeds the equation is linear and has a
+/// root only when the target moves towards `from` (`D.v < 0`).
+pub(crate) fn intercept(
+    from: Vector2<f64>,
+    speed: f64,
+    target: Vector2<f64>,
+    target_vel: Vector2<f64>,
+) -> Option<(f64, Vector2<f64>)> {
+    let d = target - from;
+    let a = target_vel.norm_squared() - speed * speed;
+    let b = 2.0 * d.dot(&target_vel);
+    let c = d.norm_squared();
+    if c == 0.0 {
+        return None;
+    }
+    let scale = target_vel.norm_squared().max(speed * speed);
+    let t = if a.abs() <= 1e-12 * scale {
+        (b < 0.0).then(|| -c / b)?
+    } else {
+        let disc = b * b - 4.0 * a * c;
+        if disc < 0.0 {
+            return None;
+        }
+        let sq = disc.sqrt();
+        let (r1, r2) = ((-b - sq) / (2.0 * a), (-b + sq) / (2.0 * a));
+        let (lo, hi) = (r1.min(r2), r1.max(r2));
+        if lo > 0.0 {
+            lo
+        } else if hi > 0.0 {
+            hi
+        } else {
+            return None;
+        }
+    };
+    (t.is_finite() && t > 0.0).then(|| (t, target + target_vel * t))
+}
+
 /// Position and velocity of an obstacle spawned on `side` with `jitter` along it, aimed as
-/// the scenario says (`centroid`: the swarm's centroid at spawn time).
+/// the scenario says (`centroid`: the swarm's centroid at spawn time; `target`: the position
+/// and velocity of the UAV an intercept course is aimed at).
 fn obstacle_spawn(
     o: &ObstacleSpawn,
     side: u8,
     jitter: f64,
     centroid: Vector2<f64>,
+    target: Option<(Vector2<f64>, Vector2<f64>)>,
 ) -> (Vector2<f64>, Vector2<f64>) {
     let (pos, heading) = match side {
         0 => (
@@ -132,7 +185,82 @@ fn obstacle_spawn(
             let d = centroid - pos;
             d.y.atan2(d.x)
         }
+        Aim::Intercept => match target {
+            Some((at, vel)) => {
+                let aim = intercept(pos, o.speed, at, vel).map_or(at, |(_, p)| p);
+                let d = aim - pos;
+                if d.norm_squared() > 0.0 {
+                    d.y.atan2(d.x)
+                } else {
+                    heading
+                }
+            }
+            None => heading,
+        },
     };
     let vel = Vector2::new(heading.cos(), heading.sin()) * o.speed;
     (pos, vel)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn intercept_by_hand() {
+        // Equal speeds 5 m/s. Obstacle at (200, 100); UAV at (0, 0) flying +x. D = (-200,
+        // -100), D.v = -1000, |D|^2 = 50000: t = 50000 / 2000 = 25 s, the UAV at (125, 0),
+        // 125 m from the obstacle's start along -x and 100 m along -y: sqrt(75^2 + 100^2) =
+        // 125 = 5 * 25.
+        let (t, p) = intercept(
+            Vector2::new(200.0, 100.0),
+            5.0,
+            Vector2::zeros(),
+            Vector2::new(5.0, 0.0),
+        )
+        .unwrap();
+        assert!((t - 25.0).abs() < 1e-12, "{t}");
+        assert!((p - Vector2::new(125.0, 0.0)).norm() < 1e-9, "{p}");
+        // A UAV flying away at the same speed cannot be caught.
+        assert!(
+            intercept(
+                Vector2::new(-10.0, 0.0),
+                5.0,
+                Vector2::zeros(),
+                Vector2::new(5.0, 0.0)
+            )
+            .is_none()
+        );
+        // A faster obstacle (10 m/s) from behind: (100 t)^2... D = (100, 0), v = (5, 0):
+        // -75 t^2 + 1000 t + 10000 = 0 -> t = 20 (the other root is negative).
+        let (t, _) = intercept(
+            Vector2::new(-100.0, 0.0),
+            10.0,
+            Vector2::zeros(),
+            Vector2::new(5.0, 0.0),
+        )
+        .unwrap();
+        assert!((t - 20.0).abs() < 1e-9, "{t}");
+    }
+
+    #[test]
+    fn intercept_courses_meet_their_target_and_fall_back_to_its_position() {
+        use crate::scenario::{Aim, ObstacleSpawn};
+        let o = ObstacleSpawn {
+            aim: Aim::Intercept,
+            right: [200.0, 100.0],
+            jitter: 0.0,
+            ..ObstacleSpawn::default()
+        };
+        let target = (Vector2::zeros(), Vector2::new(5.0, 0.0));
+        let (pos, vel) = obstacle_spawn(&o, 0, 0.0, Vector2::zeros(), Some(target));
+        // Heading towards (125, 0): atan2(-100, -75).
+        let want = (-100.0f64).atan2(-75.0);
+        assert!((vel.y.atan2(vel.x) - want).abs() < 1e-12);
+        assert!((pos + vel * 25.0 - Vector2::new(125.0, 0.0)).norm() < 1e-9);
+        // Behind a UAV that flies away: aimed at its current position instead.
+        let behind = (Vector2::new(300.0, 100.0), Vector2::new(5.0, 0.0));
+        let (_, vel) = obstacle_spawn(&o, 0, 0.0, Vector2::zeros(), Some(behind));
+        assert!((vel - Vector2::new(5.0, 0.0)).norm() < 1e-12, "{vel}");
+    }
 }

@@ -2,8 +2,8 @@
 //! bad field is the one reported), then the spawn geometry.
 
 use super::{
-    EasConfig, EnergyModel, MAX_ENTITIES, ObstacleSpawn, RewardConfig, Safety, Scenario, Sensing,
-    Sides,
+    EasConfig, EnergyModel, Formation, MAX_ENTITIES, ObstacleSpawn, RewardConfig, Safety, Scenario,
+    Sensing, Sides,
 };
 use crate::error::ScenarioError;
 
@@ -52,6 +52,7 @@ impl Scenario {
         self.reward.check()?;
         self.energy.check()?;
         self.eas.check()?;
+        self.check_formation()?;
         self.check_spawn_separation()
     }
 
@@ -87,11 +88,30 @@ impl Scenario {
         Ok(())
     }
 
+    /// The formation's own parameters: a lattice spacing must be a finite number > 0.
+    fn check_formation(&self) -> Result<(), ScenarioError> {
+        match self.formation {
+            Formation::Circle => Ok(()),
+            Formation::Grid { spacing } => positive("formation.spacing", spacing),
+        }
+    }
+
     /// A swarm that spawns already in collision (UAVs closer than d_v2v, or an obstacle spawn
     /// point within d_obs of a UAV) cannot describe an avoidance episode.
     fn check_spawn_separation(&self) -> Result<(), ScenarioError> {
         let pts = self.spawn_points();
-        if self.n_uavs >= 2 {
+        if let Formation::Grid { spacing } = self.formation {
+            if self.n_uavs >= 2 && spacing <= self.safety.d_v2v {
+                return bad(
+                    "formation.spacing",
+                    format!(
+                        "lattice neighbours {spacing} m apart are within safety.d_v2v = {} m, \
+                         so the swarm spawns in collision; use a spacing above {} m",
+                        self.safety.d_v2v, self.safety.d_v2v
+                    ),
+                );
+            }
+        } else if self.n_uavs >= 2 {
             let spacing =
                 2.0 * self.spawn_radius * (std::f64::consts::PI / self.n_uavs as f64).sin();
             if spacing <= self.safety.d_v2v {
