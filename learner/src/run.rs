@@ -11,6 +11,7 @@ use std::time::Duration;
 
 use maca_policy::{Credit, NetConfig};
 use maca_sim::Scenario;
+use maca_sim::scenario::OnCollision;
 use maca_transport::process::lock_exclusive;
 use serde::{Deserialize, Serialize};
 
@@ -350,6 +351,7 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     let mut core = LearnerCore::new(cfg.clone(), n, dim)?;
     core.set_value_bounds(scenario.value_bounds());
     core.set_observation_layout(&scenario.layout());
+    core.set_agent_terms(&scenario);
     core.set_mirror(mirror)?;
     let (resume, first_seed) = match &resumed {
         Some(l) => restore(&mut core, l, &out, &mut notices)?,
@@ -406,10 +408,16 @@ fn resolve_config(
         (None, Some(s)) => s,
         (None, None) => file_scenario.map_or_else(|| Scenario::named("3u1o"), Ok)?,
     };
-    Ok((
-        with_scenario_sets(flags, resumed.is_some(), scenario)?,
-        build_config(flags, base)?,
-    ))
+    let scenario = with_scenario_sets(flags, resumed.is_some(), scenario)?;
+    let mut cfg = build_config(flags, base)?;
+    // `auto` is decided here, where the scene is known, and recorded as decided.
+    let removes = scenario.on_collision == OnCollision::RemoveUav;
+    let scope = cfg.critic_scope.resolve(removes);
+    if scope != cfg.critic_scope {
+        cfg.critic_scope = scope;
+        cfg.validate()?;
+    }
+    Ok((scenario, cfg))
 }
 
 /// `scenario` with the `--set scenario.KEY=VALUE` entries applied and checked; refused on a
