@@ -11,7 +11,6 @@ use std::time::Duration;
 
 use maca_policy::{Credit, NetConfig};
 use maca_sim::Scenario;
-use maca_sim::scenario::OnCollision;
 use maca_transport::process::lock_exclusive;
 use serde::{Deserialize, Serialize};
 
@@ -411,12 +410,7 @@ fn resolve_config(
     let scenario = with_scenario_sets(flags, resumed.is_some(), scenario)?;
     let mut cfg = build_config(flags, base)?;
     // `auto` is decided here, where the scene is known, and recorded as decided.
-    let removes = scenario.on_collision == OnCollision::RemoveUav;
-    let scope = cfg.critic_scope.resolve(removes);
-    if scope != cfg.critic_scope {
-        cfg.critic_scope = scope;
-        cfg.validate()?;
-    }
+    cfg.resolve_for(&scenario)?;
     Ok((scenario, cfg))
 }
 

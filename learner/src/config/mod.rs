@@ -4,6 +4,7 @@ pub use maca_policy::acting::{ActingConfig, ActorUpdate, ExploreConfig, ExploreK
 use maca_policy::{Credit, CriticArch};
 use serde::{Deserialize, Serialize};
 
+use crate::error::LearnerError;
 use crate::limiter::LimiterConfig;
 
 mod experimental;
@@ -287,6 +288,18 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// Decides what `auto` leaves to the scene (`critic_scope`: `local` where a collision
+    /// removes a UAV, `joint` otherwise) and checks the result.
+    pub fn resolve_for(&mut self, scenario: &maca_sim::Scenario) -> Result<(), LearnerError> {
+        let removes = scenario.on_collision == maca_sim::scenario::OnCollision::RemoveUav;
+        let scope = self.critic_scope.resolve(removes);
+        if scope != self.critic_scope {
+            self.critic_scope = scope;
+            self.validate()?;
+        }
+        Ok(())
+    }
+
     /// Standard deviation of the acting side's exploration noise after `env_steps` environment
     /// steps (a diagnostic of what `rollout-worker`'s acting does): uniform actions during the
     /// warm-up, the Gaussian policy's sigma in `pg`, and in `dpg` the noise sigma scaled by the
