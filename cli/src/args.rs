@@ -59,6 +59,22 @@ pub(crate) enum Command {
     ///
     /// Example: maca oracle --scenario 4u2o --episodes 200 --first-seed 1000000 --json
     Oracle(OracleArgs),
+    /// How crowded a scene is for one UAV: with every UAV flying its lane straight and
+    /// collisions ignored, the probability that a UAV's path meets some obstacle's path
+    /// within d_obs at the same time (lane conflict), that it meets two or more distinct
+    /// obstacles so (multi conflict: the "walls"), and the mean number of obstacles met;
+    /// beside the same numbers for a reference scene (default 4u2o) and their ratios.
+    ///
+    /// The swarm-N family is tuned to be within 20 % of 4u2o on both conflict rates at
+    /// swarm-8, swarm-16 and swarm-64; larger swarms meet walls more often (docs/scenario.md).
+    /// The report also checks feasibility: the closest an obstacle spawns to a UAV (it should
+    /// exceed the sensing radius) and the closest two UAVs spawn (it should exceed d_v2v).
+    /// Seeds first-seed .. first-seed + episodes, as `maca eval`.
+    ///
+    /// Example: maca density --scenario swarm-16 --episodes 2000
+    ///
+    /// Example: maca density --scenario swarm-64 --reference 3u1o --json
+    Density(DensityArgs),
     /// Train a swarm policy: in this process (--workers 0), or as a learner service with N
     /// local rollout-worker processes (--workers N, over shm or gRPC).
     ///
@@ -204,6 +220,26 @@ pub(crate) struct OracleArgs {
     #[arg(long, default_value_t = 4)]
     pub(crate) max_reorders: usize,
     /// Print the eval JSON (docs/model.md) on stdout instead of the table.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+/// Settings of `maca density`.
+#[derive(Debug, Args)]
+pub(crate) struct DensityArgs {
+    /// Scenario name (<N>u<M>o, swarm-N) or path to a TOML scenario file.
+    #[arg(long, default_value = "swarm-16", env = "MACA_SCENARIO")]
+    pub(crate) scenario: String,
+    /// The scene to compare with (name or TOML file).
+    #[arg(long, default_value = "4u2o")]
+    pub(crate) reference: String,
+    /// Episodes measured per scene (each UAV of each episode is one sample).
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    pub(crate) episodes: u64,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) first_seed: u64,
+    /// Print JSON on stdout (both reports and the ratios) instead of the table.
     #[arg(long)]
     pub(crate) json: bool,
 }
@@ -578,7 +614,23 @@ pub(crate) struct BenchEnvArgs {
     /// Seconds per timed window.
     #[arg(long, default_value_t = 0.3)]
     pub(crate) window_s: f64,
+    /// How each step finds what is near each UAV: the simulator's choice (auto: distance
+    /// matrices below 40 UAVs, a spatial grid from 40 on), or one of them forced, to compare
+    /// their cost (both give the same episodes).
+    #[arg(long, value_enum, default_value_t = ProximityArg::Auto)]
+    pub(crate) proximity: ProximityArg,
     /// Print JSON on stdout instead of the table.
     #[arg(long)]
     pub(crate) json: bool,
+}
+
+/// `--proximity` of `maca bench env`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum ProximityArg {
+    /// The simulator's default for the scenario's size.
+    Auto,
+    /// n x n and n x m distance matrices.
+    Matrix,
+    /// A uniform spatial grid (O(N) per step).
+    Grid,
 }

@@ -9,11 +9,11 @@
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use maca_sim::{EnvPool, MacaEnv, Scenario};
+use maca_sim::{EnvPool, MacaEnv, Proximity, Scenario};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
-use crate::args::BenchEnvArgs;
+use crate::args::{BenchEnvArgs, ProximityArg};
 
 pub(crate) use crate::spread::Spread;
 
@@ -29,6 +29,8 @@ struct EnvReport {
     scenario: String,
     n_uavs: usize,
     obs_dim: usize,
+    /// How proximity was computed (`matrix` or `grid`).
+    proximity: Proximity,
     threads: u32,
     profile: &'static str,
     swarm_steps_per_s: Spread,
@@ -78,6 +80,7 @@ fn action_table(n: usize) -> Vec<f32> {
 /// every episode end.
 fn single_env_rates(
     scenario: &Scenario,
+    prox: Proximity,
     table: &[f32],
     repeats: u32,
     window: Duration,
@@ -85,6 +88,7 @@ fn single_env_rates(
     let n = scenario.n_uavs;
     let joint = table.len() / n;
     let mut env = MacaEnv::new(scenario.clone())?;
+    env.set_proximity(prox);
     let mut seed = 0u64;
     env.reset(seed);
     let mut cursor = 0usize;
@@ -105,6 +109,7 @@ fn single_env_rates(
 /// Swarm-steps per second of an [`EnvPool`] of `envs` environments stepped together.
 fn pool_rates(
     scenario: &Scenario,
+    prox: Proximity,
     table: &[f32],
     envs: usize,
     repeats: u32,
@@ -112,6 +117,7 @@ fn pool_rates(
 ) -> Result<Vec<f64>> {
     let n = scenario.n_uavs;
     let mut pool = EnvPool::new(scenario.clone(), envs, 0)?;
+    pool.set_proximity(prox);
     let per_call = envs * n;
     let calls = (table.len() / per_call).max(1);
     let pool_table: Vec<f32> = if table.len() >= per_call {
@@ -143,8 +149,20 @@ pub(crate) fn env(args: &BenchEnvArgs) -> Result<()> {
     }
     let window = Duration::from_secs_f64(args.window_s);
     let table = action_table(n);
-    let single = single_env_rates(&scenario, &table, args.repeats, window)?;
-    let pooled = pool_rates(&scenario, &table, args.envs as usize, args.repeats, window)?;
+    let prox = match args.proximity {
+        ProximityArg::Auto => Proximity::for_scenario(&scenario),
+        ProximityArg::Matrix => Proximity::Matrix,
+        ProximityArg::Grid => Proximity::Grid,
+    };
+    let single = single_env_rates(&scenario, prox, &table, args.repeats, window)?;
+    let pooled = pool_rates(
+        &scenario,
+        prox,
+        &table,
+        args.envs as usize,
+        args.repeats,
+        window,
+    )?;
 
     let single = Spread::of(single);
     let pooled = Spread::of(pooled);
@@ -152,6 +170,7 @@ pub(crate) fn env(args: &BenchEnvArgs) -> Result<()> {
         scenario: scenario.name.clone(),
         n_uavs: n,
         obs_dim: scenario.layout().dim,
+        proximity: prox,
         threads: 1,
         profile: profile(),
         swarm_steps_per_s: single,
@@ -181,8 +200,8 @@ fn print_env(report: &EnvReport, envs: u32) {
         )
     };
     println!(
-        "{} ({} UAVs, obs dim {}), one thread, {} build",
-        report.scenario, report.n_uavs, report.obs_dim, report.profile
+        "{} ({} UAVs, obs dim {}, proximity {:?}), one thread, {} build",
+        report.scenario, report.n_uavs, report.obs_dim, report.proximity, report.profile
     );
     println!("  single env  swarm-steps {}", m(report.swarm_steps_per_s));
     println!("              agent-steps {}", m(report.agent_steps_per_s));

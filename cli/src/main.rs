@@ -5,6 +5,7 @@
 //! - `eval`: the Fig. 5 row of a policy over seeded episodes;
 //! - `baseline e2coop`: the same row for the E2Coop planner;
 //! - `oracle`: the same row for a full-information planner, the floor of a scene's failures;
+//! - `density`: how crowded a scene is for one UAV flying straight, beside a reference scene;
 //! - `plot trajectory`: a Fig. 4-style PNG of a trace, or its animation (`--gif`);
 //! - `export`: a trained actor as one safetensors file for PyTorch or numpy;
 //! - `reproduce`: the paper's comparison over scenarios, methods and seeds;
@@ -22,6 +23,7 @@ mod baseline;
 mod bench;
 mod certs;
 mod curves;
+mod density;
 mod distributed;
 mod eval;
 mod export;
@@ -81,6 +83,7 @@ fn main() -> ExitCode {
             what: BaselineCommand::E2coop(a),
         } => baseline::e2coop(&a),
         Command::Oracle(a) => oracle::run(&a),
+        Command::Density(a) => density::run(&a),
         Command::Train(a) => train::run(&a),
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Status(a) => status::run(&a),

@@ -47,9 +47,10 @@ pub enum Proximity {
 }
 
 /// Swarms of at least this many UAVs use the grid by default ([`Proximity::for_scenario`]).
-/// Measured with `maca bench env` (BENCHMARKS.md, "Swarm family"): the matrices are faster
-/// below it, the grid above.
-pub const GRID_MIN_UAVS: usize = 32;
+/// Measured with `maca bench env --proximity matrix|grid` (BENCHMARKS.md, "Swarm family"):
+/// the matrices are faster up to swarm-32 (5.3 against 3.9 M agent-steps/s), the grid from
+/// swarm-48 on (4.6 against 2.9).
+pub const GRID_MIN_UAVS: usize = 40;
 
 impl Proximity {
     /// The default for `scenario`: the grid from [`GRID_MIN_UAVS`] UAVs on, else the matrices.

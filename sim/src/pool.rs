@@ -107,6 +107,14 @@ impl EnvPool {
         &self.obs
     }
 
+    /// Switches every environment between the distance matrices and the grid (benchmarks:
+    /// both give the same results; [`MacaEnv::set_proximity`]).
+    pub fn set_proximity(&mut self, prox: crate::env::Proximity) {
+        for env in &mut self.envs {
+            env.set_proximity(prox);
+        }
+    }
+
     /// The seed the next episode to start will get.
     pub fn next_seed(&self) -> u64 {
         self.next_seed
