@@ -19,7 +19,7 @@ rm -rf "$out"
 echo "+ $cmd"
 eval "$cmd"
 # What the README says the run leaves behind.
-for f in eval.json curves.png trajectory-seed0.png trajectory-seed0.gif metrics.csv config.toml best; do
+for f in eval.json curves.png trajectory-seed0.png trajectory-seed0.gif metrics.csv config.toml best tb; do
   [ -e "$out/$f" ] || { echo "the README's first command did not write $out/$f"; exit 1; }
 done
 python3 - "$out/eval.json" <<'PY'

@@ -243,6 +243,12 @@ fn draw_run_pictures(out: &Path, scenario: &Scenario) {
     if animated {
         println!("    trajectory-seed0.gif (the same episode, one frame per step)");
     }
+    if out.join("tb").is_dir() {
+        println!(
+            "    tb/ (the same numbers for TensorBoard: tensorboard --logdir {})",
+            out.display()
+        );
+    }
     println!(
         "    best/ and checkpoint/ (maca eval --checkpoint {}/best; maca train --resume --out {})",
         out.display(),

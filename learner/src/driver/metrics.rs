@@ -31,17 +31,16 @@ pub(crate) struct MetricsRow<'a> {
 }
 
 impl MetricsRow<'_> {
-    /// Writes the row in [`METRICS_HEADER`]'s order.
-    fn write_to(&self, w: &mut impl Write) -> std::io::Result<()> {
+    /// The row as a line of `metrics.csv` (with its newline), in [`METRICS_HEADER`]'s order.
+    pub(super) fn line(&self) -> String {
         let (c, v, l, r) = (
             self.counters,
             self.validation,
             self.losses,
             &self.validation.report,
         );
-        writeln!(
-            w,
-            "{:.2},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{:.4},{:.1},{},{},{:.4},{:.4},{:.3},{:.4},{:.5},{:.4},{:.4},{:.4},{:.4},{},{:.4},{:.5},{:.4},{:.4},{:.4}",
+        format!(
+            "{:.2},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:.5},{:.5},{:.4},{:.1},{},{},{:.4},{:.4},{:.3},{:.4},{:.5},{:.4},{:.4},{:.4},{:.4},{},{:.4},{:.5},{:.4},{:.4},{:.4}\n",
             self.wall_s,
             self.env_steps,
             self.episodes,
@@ -102,11 +101,35 @@ impl MetricsCsv {
         Ok(Self { file })
     }
 
-    /// Appends one row and flushes it.
-    pub(super) fn write(&mut self, row: &MetricsRow<'_>) -> std::io::Result<()> {
-        let mut line = Vec::with_capacity(256);
-        row.write_to(&mut line)?;
-        self.file.write_all(&line)?;
+    /// Appends one row ([`MetricsRow::line`]) and flushes it.
+    pub(super) fn write(&mut self, line: &str) -> std::io::Result<()> {
+        self.file.write_all(line.as_bytes())?;
         self.file.flush()
+    }
+}
+
+/// The columns of one [`MetricsRow::line`] by name, as the numbers the file holds (so a reader
+/// of TensorBoard's copy sees what `metrics.csv` says; `NaN` stays NaN).
+pub(super) fn columns(line: &str) -> impl Iterator<Item = (&'static str, f64)> + '_ {
+    METRICS_HEADER
+        .split(',')
+        .zip(line.trim_end().split(','))
+        .map(|(name, v)| (name, v.parse().unwrap_or(f64::NAN)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn columns_pair_names_with_the_numbers_written() {
+        let line = "12.50,3000,7,40,2,NaN\n";
+        let got: Vec<(&str, f64)> = columns(line).collect();
+        assert_eq!(got.len(), 6);
+        assert_eq!(got[0], ("wall_s", 12.5));
+        assert_eq!(got[1], ("env_steps", 3000.0));
+        assert_eq!(got[4], ("policy_version", 2.0));
+        assert_eq!(got[5].0, "train_return");
+        assert!(got[5].1.is_nan());
     }
 }

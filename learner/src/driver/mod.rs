@@ -5,12 +5,14 @@
 //! trains, publishes actor weights through a callback, evaluates the greedy policy on 100
 //! validation seeds every `eval_every`, writes `metrics.csv`, keeps the best validated policy
 //! under `best/`, checkpoints every `checkpoint_every`, and publishes a [`DriverStatus`] for
-//! `GetStatus`. [`Driver::finish`] writes the final checkpoint and `eval.json`.
+//! `GetStatus`. [`Driver::finish`] writes the final checkpoint and `eval.json`. `tb/` holds the
+//! same numbers as TensorBoard event files (the `tb` module).
 
 mod files;
 mod metrics;
 mod progress;
 mod schedule;
+mod tb;
 mod types;
 mod validate;
 
@@ -78,6 +80,8 @@ pub struct Driver {
     resume_best: Option<(f64, f64)>,
     clock: Box<dyn Clock>,
     progress: Box<dyn ProgressSink>,
+    /// `tb/`'s event file, opened by [`Driver::run`].
+    tb: Option<tb::EventFile>,
 }
 
 impl std::fmt::Debug for Driver {
@@ -124,6 +128,7 @@ impl Driver {
             resume_best: resume.best,
             clock: Box::new(MonotonicClock::start()),
             progress: Box::new(LogProgress),
+            tb: None,
         }
     }
 
@@ -220,6 +225,7 @@ impl Driver {
             write_trouble: None,
             waited_sample: 0.0,
         };
+        self.open_tensorboard();
         // The workers start from the current weights.
         let snap = self.core.snapshot()?;
         self.publish_now(&snap);
@@ -386,8 +392,12 @@ impl Driver {
             explore_sigma: cfg.explore_std(self.env_steps),
             best: verdict.better,
         };
-        if let Err(e) = s.metrics.write(&row) {
+        let line = row.line();
+        if let Err(e) = s.metrics.write(&line) {
             note_trouble(&mut s.write_trouble, "metrics.csv not written", &e);
+        }
+        if let Some(tb) = &self.tb {
+            tb.scalars(self.env_steps, metrics::columns(&line));
         }
         self.progress.evaluated(&EvalProgress {
             elapsed: now,
@@ -511,11 +521,28 @@ impl Driver {
             },
         )?;
         write_json_atomically(&out.join("eval_eas.json"), &best_with_eas)?;
-        Ok(FinalReport {
+        let report = FinalReport {
             best_no_eas,
             best_with_eas,
             last,
-        })
+        };
+        if let Some(tb) = &self.tb {
+            tb.scalars(self.env_steps, tb::final_scalars(&report));
+        }
+        Ok(report)
+    }
+
+    /// Opens `tb/`'s event file (once per driver) and logs the run's `config.toml` as text.
+    fn open_tensorboard(&mut self) {
+        if self.tb.is_some() {
+            return;
+        }
+        let tb = tb::EventFile::create(&self.opts.out.join("tb"));
+        tracing::debug!("TensorBoard events: {}", tb.path().display());
+        if let Ok(config) = std::fs::read_to_string(self.opts.out.join("config.toml")) {
+            tb.text(self.env_steps, "config", &tb::code_block(&config));
+        }
+        self.tb = Some(tb);
     }
 }
 

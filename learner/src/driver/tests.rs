@@ -123,6 +123,35 @@ fn the_loop_follows_its_schedule_on_an_injected_clock() {
     let report = driver.finish(&summary).unwrap();
     assert_eq!(report.last.episodes, 5);
     assert!(dir.path().join("eval.json").is_file());
+    tensorboard_holds_the_metrics(dir.path(), &csv, &report);
+}
+
+/// `tb/` holds one event file: the version, no config (none was written here), one event per
+/// metrics row with every column at its env_steps, then the final test's numbers.
+fn tensorboard_holds_the_metrics(out: &Path, csv: &str, report: &FinalReport) {
+    let files: Vec<_> = fs::read_dir(out.join("tb")).unwrap().collect();
+    assert_eq!(files.len(), 1);
+    let events = tb::read_events(&files[0].as_ref().unwrap().path());
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(events.len(), 1 + rows.len() + 1);
+    assert_eq!(events[0].file_version.as_deref(), Some(tb::FILE_VERSION));
+    for (ev, row) in events[1..].iter().zip(&rows) {
+        let values = &ev.summary.as_ref().unwrap().value;
+        let want: Vec<(&str, f64)> = metrics::columns(row).collect();
+        assert_eq!(values.len(), METRICS_HEADER.split(',').count());
+        assert_eq!(ev.step as f64, want[1].1, "step = env_steps");
+        for (v, (name, x)) in values.iter().zip(want) {
+            assert_eq!(v.tag, name);
+            let got = v.simple_value.unwrap();
+            assert!(got == x as f32 || (got.is_nan() && x.is_nan()), "{name}");
+        }
+    }
+    let last = events.last().unwrap().summary.as_ref().unwrap();
+    assert_eq!(last.value[0].tag, "final/best_failure_rate");
+    assert_eq!(
+        last.value[0].simple_value,
+        Some(report.best_no_eas.failure_rate as f32)
+    );
 }
 
 /// `chunks` chunks of 4 envs flying straight, queued in a closed channel.
