@@ -114,10 +114,14 @@ pub(crate) enum Command {
     /// Write a trained actor as one standalone safetensors file, for PyTorch, numpy or any
     /// other safetensors reader: l1/l2/out weights and biases in nn.Linear's [out, in] order
     /// (obs -> hidden ReLU -> hidden ReLU -> 1, tanh), with the scenario and the layout in
-    /// its metadata. python/examples/torch_actor.py loads it in 20 lines.
+    /// its metadata. python/examples/torch_actor.py loads it in 20 lines. With --format onnx,
+    /// an ONNX model instead (opset 13: Gemm, Relu, Tanh; input obs [batch, obs_dim] float32,
+    /// output action [batch, 1]) for onnxruntime or any other ONNX runtime.
     ///
     /// Example: maca export --checkpoint runs/first/best --out actor.safetensors
-    Export(ExportArgs),
+    ///
+    /// Example: maca export --checkpoint runs/first/best --format onnx --out actor.onnx
+    Export(crate::export::ExportArgs),
     /// Draw figures.
     Plot {
         #[command(subcommand)]
@@ -128,20 +132,6 @@ pub(crate) enum Command {
         #[command(subcommand)]
         what: BenchCommand,
     },
-}
-
-#[derive(Debug, Args)]
-pub(crate) struct ExportArgs {
-    /// Checkpoint to export: a run directory (runs/NAME, its latest checkpoint), its best/ or
-    /// checkpoint/, or one step-*.
-    #[arg(long)]
-    pub(crate) checkpoint: PathBuf,
-    /// The file to write (replaced atomically when it exists).
-    #[arg(long)]
-    pub(crate) out: PathBuf,
-    /// Print what was written as JSON on stdout.
-    #[arg(long)]
-    pub(crate) json: bool,
 }
 
 /// A scripted policy.

@@ -1,18 +1,51 @@
-//! `maca export`: a trained actor as one standalone safetensors file.
+//! `maca export`: a trained actor as one standalone safetensors file, or an ONNX model.
 //!
 //! The file holds only the actor (`l1`, `l2`, `out`: weight `[out, in]` and bias, f32) and,
 //! in the safetensors header's metadata, what a reader needs to use it without this tool: the
 //! architecture, the observation layout and the full scenario it was trained on. PyTorch loads
 //! the tensors as the state dict of three `nn.Linear`s (python/examples/torch_actor.py).
+//! `--format onnx` writes the same weights as an ONNX graph (the `onnx` module) with the same
+//! metadata as the model's `metadata_props`.
 
-use std::collections::HashMap;
+mod onnx;
+
+use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
 use maca_sim::rollout::Policy;
+use prost::Message;
 use serde::Serialize;
 
-use crate::args::ExportArgs;
+/// `maca export`'s flags.
+#[derive(Debug, Args)]
+pub(crate) struct ExportArgs {
+    /// Checkpoint to export: a run directory (runs/NAME, its latest checkpoint), its best/ or
+    /// checkpoint/, or one step-*.
+    #[arg(long)]
+    pub(crate) checkpoint: PathBuf,
+    /// The file to write (replaced atomically when it exists).
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// What to write.
+    #[arg(long, value_enum, default_value_t = ExportFormat::Safetensors)]
+    pub(crate) format: ExportFormat,
+    /// Print what was written as JSON on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+/// The file `maca export` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum ExportFormat {
+    /// The actor's tensors and metadata (safetensors), for PyTorch or numpy.
+    Safetensors,
+    /// An ONNX model (IR 8, opset 13: Gemm, Relu, Tanh; obs [batch, obs_dim] -> action
+    /// [batch, 1]), the same metadata as model properties.
+    Onnx,
+}
 
 /// Format tag in the metadata; bump `FORMAT_VERSION` when the tensors' meaning changes.
 const FORMAT: &str = "maca-actor";
@@ -22,6 +55,7 @@ const FORMAT_VERSION: &str = "1";
 struct Exported<'a> {
     out: String,
     source: String,
+    format: &'static str,
     scenario: &'a str,
     method: &'a str,
     obs_dim: usize,
@@ -51,11 +85,18 @@ pub(crate) fn run(args: &ExportArgs) -> Result<()> {
         ("layout".to_owned(), serde_json::to_string(&layout)?),
         ("source".to_owned(), args.checkpoint.display().to_string()),
     ]);
-    let bytes = actor.to_safetensors(metadata)?;
+    let (bytes, format) = match args.format {
+        ExportFormat::Safetensors => (actor.to_safetensors(metadata)?, "safetensors"),
+        ExportFormat::Onnx => {
+            let sorted: BTreeMap<String, String> = metadata.into_iter().collect();
+            (onnx::actor_model(actor, &sorted).encode_to_vec(), "onnx")
+        }
+    };
     maca_learner::driver::write_atomically(&args.out, |f| f.write_all(&bytes))?;
     let report = Exported {
         out: args.out.display().to_string(),
         source: args.checkpoint.display().to_string(),
+        format,
         scenario: &scenario.name,
         method: policy.name(),
         obs_dim: actor.obs_dim(),
@@ -66,16 +107,26 @@ pub(crate) fn run(args: &ExportArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "wrote {} ({} bytes): the {} actor of {} ({} -> {} -> {} -> 1, tanh)",
+            "wrote {} ({} bytes, {}): the {} actor of {} ({} -> {} -> {} -> 1, tanh)",
             report.out,
             report.bytes,
+            report.format,
             report.method,
             report.scenario,
             report.obs_dim,
             report.hidden,
             report.hidden
         );
-        println!("  load it in PyTorch: python/examples/torch_actor.py");
+        match args.format {
+            ExportFormat::Safetensors => {
+                println!("  load it in PyTorch: python/examples/torch_actor.py");
+            }
+            ExportFormat::Onnx => println!(
+                "  run it with onnxruntime: InferenceSession(path).run(None, {{\"obs\": obs}}) \
+                 (obs float32 [batch, {}])",
+                report.obs_dim
+            ),
+        }
     }
     Ok(())
 }

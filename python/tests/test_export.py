@@ -82,3 +82,43 @@ def test_export_of_a_missing_checkpoint_fails_cleanly(run_maca, tmp_path):
     assert proc.returncode != 0
     assert "no such checkpoint" in proc.stderr
     assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def exported_onnx(run_maca, trained_run, tmp_path_factory):
+    out = tmp_path_factory.mktemp("export") / "actor.onnx"
+    report = json.loads(
+        run_maca("export", "--checkpoint", trained_run, "--format", "onnx", "--out", out, "--json").stdout
+    )
+    assert report["format"] == "onnx" and report["obs_dim"] == 38
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_onnx_actor_matches_maca_rollout(run_maca, trained_run, exported_onnx, tmp_path, seed):
+    ort = pytest.importorskip("onnxruntime")
+    sess = ort.InferenceSession(str(exported_onnx), providers=["CPUExecutionProvider"])
+    meta = sess.get_modelmeta()
+    assert meta.producer_name == "maca"
+    scenario = json.loads(meta.custom_metadata_map["scenario"])
+    assert scenario == maca.scenario("2u1o")
+    (inp,), (out,) = sess.get_inputs(), sess.get_outputs()
+    assert (inp.name, inp.type, inp.shape) == ("obs", "tensor(float)", ["batch", 38])
+    assert (out.name, out.shape) == ("action", ["batch", 1])
+
+    def act(obs):
+        (action,) = sess.run(None, {"obs": np.ascontiguousarray(obs, dtype=np.float32)})
+        assert action.shape == (obs.shape[0], 1)
+        return action[:, 0]
+
+    _check_actor(act, scenario, _episode_actions(run_maca, trained_run, tmp_path, seed))
+
+
+def test_onnx_model_declares_opset_13(exported_onnx):
+    ort = pytest.importorskip("onnxruntime")
+    # An ONNX ModelProto that starts with ir_version 8 (field 1, varint) and holds
+    # opset_import (field 8) { version (field 2) 13 } with the default (empty) domain.
+    raw = exported_onnx.read_bytes()
+    assert raw[:2] == bytes([0x08, 8])
+    assert bytes([0x42, 0x02, 0x10, 13]) in raw
+    ort.InferenceSession(str(exported_onnx), providers=["CPUExecutionProvider"])
