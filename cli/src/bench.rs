@@ -232,6 +232,21 @@ struct LearnerReport {
     /// the distribution is bimodal and the mean is what sets a training run's pace.
     update_ms_mean: f64,
     updates_per_s: f64,
+    /// `joint` or `local` (the per-UAV critic).
+    critic_scope: &'static str,
+    /// Rows one update trains on: transitions, or per-UAV rows with the local critic.
+    rows_per_update: f64,
+    /// Mean update time per row, microseconds: the cost per sample against N.
+    us_per_row: f64,
+}
+
+/// The UAVs alive before the step in `batch`'s transitions (the per-UAV critic's rows).
+fn alive_rows(batch: &maca_learner::replay::Batch, dim: usize) -> usize {
+    batch
+        .obs
+        .chunks_exact(dim)
+        .filter(|o| o[maca_sim::layout::ALIVE_INDEX] != 0.0)
+        .count()
 }
 
 /// The trainer's configuration for `maca bench learner`: the training defaults with a batch
@@ -288,21 +303,31 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
 
     let scenario = Scenario::resolve(&args.scenario)?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
-    let cfg = learner_config(args)?;
+    let mut cfg = learner_config(args)?;
+    cfg.resolve_for(&scenario)?;
     let mut trainer = Trainer::new(&cfg, n, dim, candle_core::Device::Cpu)?;
+    trainer.set_agent_terms(maca_learner::trainer::AgentTerms::of(&scenario));
     let mut rng = rand::rngs::SmallRng::seed_from_u64(2);
     let replay = random_flight_replay(&scenario, cfg.replay_capacity, &mut rng)?;
     let mut batch = Batch::default();
     let mut times = Vec::with_capacity(args.updates as usize);
+    let mut rows_sum = 0usize;
     for k in 0..(5 + args.updates) {
         replay.sample_into(cfg.batch, &mut rng, &mut batch);
         let start = Instant::now();
         trainer.update(&batch)?;
         if k >= 5 {
             times.push(start.elapsed().as_secs_f64() * 1e3);
+            rows_sum += alive_rows(&batch, dim);
         }
     }
     let update_ms_mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
+    // What one update trains on: the batch's transitions, or with the per-UAV critic the
+    // rows of the UAVs alive in them (about batch x N).
+    let rows_per_update = match cfg.critic_scope {
+        maca_learner::config::CriticScope::Local => rows_sum as f64 / times.len().max(1) as f64,
+        _ => cfg.batch as f64,
+    };
     let update_ms = Spread::of(times);
     let report = LearnerReport {
         scenario: scenario.name.clone(),
@@ -317,22 +342,28 @@ pub(crate) fn learner(args: &crate::args::BenchLearnerArgs) -> Result<()> {
         update_ms,
         update_ms_mean,
         updates_per_s: 1e3 / update_ms.median,
+        critic_scope: cfg.critic_scope.name(),
+        rows_per_update,
+        us_per_row: 1e3 * update_ms_mean / rows_per_update.max(1.0),
     };
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{} batch {} {} {} {}: update {:.3} ms median (min {:.3}, max {:.3}), mean {:.3} ms, {:.0} updates/s, {} update thread(s), {} tensor thread(s)",
+            "{} batch {} {} {} {} ({} critic): update {:.3} ms median (min {:.3}, max {:.3}), mean {:.3} ms, {:.0} updates/s, {:.0} rows per update, {:.2} us per row, {} update thread(s), {} tensor thread(s)",
             report.scenario,
             report.batch,
             report.algo,
             report.actor_update,
             report.backend,
+            report.critic_scope,
             update_ms.median,
             update_ms.min,
             update_ms.max,
             update_ms_mean,
             report.updates_per_s,
+            report.rows_per_update,
+            report.us_per_row,
             report.update_threads,
             report.tensor_threads
         );

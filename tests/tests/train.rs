@@ -535,3 +535,63 @@ fn in_process_training_serves_status_when_asked() {
     assert!(code.success(), "{}", log());
     assert!(out.join("eval.json").is_file(), "{}", log());
 }
+
+/// The swarm family end to end: `maca train --scenario swarm-8` picks the per-UAV critic
+/// (recorded as decided), and its policy runs zero-shot on a swarm of another size (same
+/// observation layout), where the report counts UAVs, not only episodes.
+#[test]
+fn a_swarm_policy_trains_per_uav_and_flies_another_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("swarm");
+    maca_ok(&[
+        "train",
+        "--scenario",
+        "swarm-8",
+        "--steps",
+        "6000",
+        "--envs",
+        "8",
+        "--eval-every",
+        "2s",
+        "--eval-episodes",
+        "10",
+        "--test-episodes",
+        "10",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(config.contains("critic_scope = \"local\""), "{config}");
+    let best = out.join("best");
+    let r = json_of(&maca_ok(&[
+        "eval",
+        "--checkpoint",
+        best.to_str().unwrap(),
+        "--scenario",
+        "swarm-16",
+        "--episodes",
+        "4",
+        "--json",
+    ]));
+    assert_eq!(r["scenario"], "swarm-16", "{r}");
+    let safe = r["per_uav_safety"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&safe), "{r}");
+    assert!(r["mean_return"].as_f64().unwrap().is_finite(), "{r}");
+    // What the per-UAV critic does not compute is refused by name, before a run folder
+    // exists.
+    let refused = dir.path().join("refused");
+    let e = maca_err(&[
+        "train",
+        "--scenario",
+        "swarm-8",
+        "--steps",
+        "100",
+        "--set",
+        "train.n_step=3",
+        "--out",
+        refused.to_str().unwrap(),
+    ]);
+    assert!(e.contains("n_step") && e.contains("critic_scope"), "{e}");
+    assert!(!refused.exists());
+}
