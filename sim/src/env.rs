@@ -23,7 +23,7 @@ use crate::error::{ScenarioError, SimError};
 use crate::layout::ObsLayout;
 use crate::metrics::EpisodeMetrics;
 use crate::rng::{derive_seed, purpose};
-use crate::scenario::{Deviation, OnCollision, Scenario};
+use crate::scenario::Scenario;
 
 // Defined with the metrics, which read it (so metrics.rs imports nothing from here); this
 // path stays.
@@ -33,6 +33,7 @@ mod collide;
 mod grid;
 mod observe;
 mod spawn;
+mod step;
 
 /// How a step finds which entities are near each UAV. Both give the same observations,
 /// collisions and metrics bit for bit; they differ in cost.
@@ -467,145 +468,6 @@ impl MacaEnv {
         self.track_minima();
         self.build_observations();
         Ok(&self.obs)
-    }
-
-    /// Advances one step with the joint action `actions` (one value in [-1, 1] per UAV).
-    ///
-    /// A wrong length, a NaN or an action outside [-1, 1] is an error and leaves the
-    /// environment untouched; so is stepping an episode that has ended.
-    pub fn step(&mut self, actions: &[f32]) -> Result<Step<'_>, SimError> {
-        if self.done {
-            return Err(SimError::EpisodeOver);
-        }
-        check_actions(actions, self.sc.n_uavs)?;
-        // The authors' `avoid_times` looks at the state the action was decided in, before
-        // anything moves (docs/model.md, Metrics); it only reads distances, never a generator.
-        let near_before = self.any_uav_closer_than(2.0 * self.sc.safety.d_obs);
-        let dt = self.sc.dt;
-        let speed = self.sc.uav_speed;
-        for (k, ob) in self.obstacles.iter_mut().enumerate() {
-            self.prev_obs_pos[k] = ob.pos;
-            ob.pos += ob.vel * dt;
-        }
-        let mut energy = 0.0;
-        let mut heading_reward = 0.0;
-        for (i, (u, &a)) in self.uavs.iter_mut().zip(actions).enumerate() {
-            self.prev_pos[i] = u.pos;
-            if !self.alive[i] {
-                // Removed: frozen where it collided; its action is ignored.
-                continue;
-            }
-            let prev_vel = u.vel;
-            u.heading = wrap_angle(u.heading + f64::from(a) * self.yaw_max);
-            let (s, c) = u.heading.sin_cos();
-            u.vel = Vector2::new(c, s) * speed;
-            u.pos += u.vel * dt;
-            energy += self.energy.power_at_speed_w(prev_vel, u.vel, speed, dt) * dt;
-            // The pre-planned heading is 0 (+x), so <v/|v|, v_plan/|v_plan|> = cos(psi).
-            heading_reward += c;
-            self.uav_rewards[i] = c;
-        }
-        self.t += 1;
-        self.stats.energy_j += energy;
-        self.compute_distances();
-        self.track_minima();
-        self.judge_collisions();
-        let mut reward = heading_reward;
-        let d_max = self.sc.reward.d_max;
-        let plan_dx = speed * dt * f64::from(self.t);
-        for (i, (u, &a)) in self.uavs.iter().zip(actions).enumerate() {
-            if !self.alive[i] {
-                self.uav_rewards[i] = 0.0;
-                continue;
-            }
-            let dev = match self.sc.reward.deviation {
-                Deviation::TimeIndexed => (u.pos - (u.start + Vector2::new(plan_dx, 0.0))).norm(),
-                Deviation::Lateral => (u.pos.y - u.start.y).abs(),
-            };
-            let cost = f64::from(a.abs()) + dev / d_max;
-            reward -= cost;
-            self.uav_rewards[i] -= cost;
-        }
-        let collided = !self.collisions.is_empty();
-        let remove = self.sc.on_collision == OnCollision::RemoveUav;
-        if collided {
-            self.stats.collided = true;
-            if remove {
-                self.remove_collided();
-            } else {
-                reward -= self.sc.reward.collision_penalty;
-                self.stats.uavs_collided += self.uavs_in_collisions();
-            }
-        } else if near_before {
-            self.stats.near_obstacle_steps += 1;
-        }
-        if remove {
-            reward = self.uav_rewards.iter().sum();
-        }
-        let (w, h) = (self.sc.arena_width, self.sc.arena_height);
-        let all_left = self
-            .obstacles
-            .iter()
-            .all(|o| o.pos.x < 0.0 || o.pos.x > w || o.pos.y < 0.0 || o.pos.y > h);
-        let (outcome, terminated) = if remove {
-            let terminal = all_left || self.n_alive == 0;
-            let ending = if self.stats.collided {
-                Outcome::Collision
-            } else if terminal {
-                Outcome::Cleared
-            } else {
-                Outcome::Timeout
-            };
-            let outcome = (terminal || self.t >= self.sc.max_steps).then_some(ending);
-            (outcome, terminal)
-        } else {
-            let outcome = if collided {
-                Some(Outcome::Collision)
-            } else if all_left {
-                Some(Outcome::Cleared)
-            } else if self.t >= self.sc.max_steps {
-                Some(Outcome::Timeout)
-            } else {
-                None
-            };
-            (
-                outcome,
-                matches!(outcome, Some(Outcome::Collision | Outcome::Cleared)),
-            )
-        };
-        self.outcome = outcome;
-        self.done = outcome.is_some();
-        self.stats.ret += reward;
-        self.build_observations();
-        Ok(Step {
-            obs: &self.obs,
-            dim: self.layout.dim,
-            reward,
-            terminated,
-            truncated: outcome.is_some() && !terminated,
-            outcome,
-            collisions: &self.collisions,
-        })
-    }
-
-    /// With `remove_uav`: removes every UAV in this step's collisions, pays each of them
-    /// `-C` instead of its Eq. 1 term (a removed UAV's reward is 0 from then on).
-    fn remove_collided(&mut self) {
-        let penalty = self.sc.reward.collision_penalty;
-        for c in &self.collisions {
-            let (a, b) = match *c {
-                Collision::UavObstacle { uav, .. } => (uav, None),
-                Collision::UavUav { a, b, .. } => (a, Some(b)),
-            };
-            for i in std::iter::once(a).chain(b) {
-                if self.alive[i] {
-                    self.alive[i] = false;
-                    self.n_alive -= 1;
-                    self.stats.uavs_collided += 1;
-                    self.uav_rewards[i] = -penalty;
-                }
-            }
-        }
     }
 
     /// Runs EAS for every UAV on the proposed joint action, in place; `changed[i]` tells

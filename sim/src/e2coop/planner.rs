@@ -382,6 +382,70 @@ impl E2Coop {
         self.kappa_last[i] = result.plan.kappa;
         self.last_results[i] = Some(result);
     }
+
+    /// Step 2 of the module documentation: each UAV's mode. The UAVs that must avoid are
+    /// queued in `order` with their distance to the nearest obstacle; every other UAV gets
+    /// its plan now, straight towards its slot on the pre-planned path (a removed UAV: straight
+    /// on as it stands, its action is ignored).
+    fn assign_modes(&mut self, env: &MacaEnv, step: f64, yaw_bound: f64) {
+        self.order.clear();
+        for i in 0..env.n_uavs() {
+            let u = env.uavs()[i];
+            self.planned[i] = false;
+            self.last_results[i] = None;
+            if !env.is_alive(i) {
+                // Removed: its action is ignored; plan it straight on, as it stands.
+                self.modes[i] = Mode::Follow;
+                self.plans[i] = ArcPlan::straight(u.pos, u.heading, step);
+                self.planned[i] = true;
+            } else if self.must_avoid(env, i) {
+                let nearest = env
+                    .obstacles()
+                    .iter()
+                    .map(|o| (o.pos - u.pos).norm())
+                    .fold(f64::INFINITY, f64::min);
+                self.order.push((nearest, i));
+                self.modes[i] = Mode::Avoid;
+                self.has_avoided[i] = true;
+            } else {
+                self.modes[i] = if self.has_avoided[i] {
+                    Mode::Return
+                } else {
+                    Mode::Follow
+                };
+                let slot = env.planned_position(i) + Vector2::new(step, 0.0);
+                let to = slot - u.pos;
+                let desired = to.y.atan2(to.x);
+                let turn = wrap_angle(desired - u.heading).clamp(-yaw_bound, yaw_bound);
+                self.plans[i] = ArcPlan::straight(u.pos, u.heading + turn, step);
+                self.planned[i] = true;
+            }
+        }
+    }
+
+    /// Steps 3 and 4 of the module documentation, once some UAV avoids: the field, then the
+    /// arcs of the avoiding UAVs in `order`, nearest to an obstacle first (ties by index),
+    /// each at least as long as the fastest known obstacle flies in a step.
+    fn plan_avoiders(&mut self, env: &MacaEnv, t: u32) {
+        let sc = env.scenario();
+        self.build_field(env, t);
+        let level_cap = self.guard_level(env);
+        let fastest = env
+            .obstacles()
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| self.detected_at[*k].is_some())
+            .map(|(_, o)| o.vel.norm() * sc.dt)
+            .fold(0.0, f64::max);
+        let length = fastest.max(self.config.min_arc_length);
+        self.order
+            .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for idx in 0..self.order.len() {
+            let i = self.order[idx].1;
+            self.plan_avoiding(env, i, t, length, level_cap);
+            self.planned[i] = true;
+        }
+    }
 }
 
 impl Policy for E2Coop {
@@ -433,58 +497,9 @@ impl Policy for E2Coop {
             let c = Self::virtual_centre(env, lead, self.trail.len() as u32);
             self.trail.push(c);
         }
-        // Modes, and the plans of the UAVs that do not avoid: straight towards the slot.
-        self.order.clear();
-        for i in 0..n {
-            let u = env.uavs()[i];
-            self.planned[i] = false;
-            self.last_results[i] = None;
-            if !env.is_alive(i) {
-                // Removed: its action is ignored; plan it straight on, as it stands.
-                self.modes[i] = Mode::Follow;
-                self.plans[i] = ArcPlan::straight(u.pos, u.heading, step);
-                self.planned[i] = true;
-            } else if self.must_avoid(env, i) {
-                let nearest = env
-                    .obstacles()
-                    .iter()
-                    .map(|o| (o.pos - u.pos).norm())
-                    .fold(f64::INFINITY, f64::min);
-                self.order.push((nearest, i));
-                self.modes[i] = Mode::Avoid;
-                self.has_avoided[i] = true;
-            } else {
-                self.modes[i] = if self.has_avoided[i] {
-                    Mode::Return
-                } else {
-                    Mode::Follow
-                };
-                let slot = env.planned_position(i) + Vector2::new(step, 0.0);
-                let to = slot - u.pos;
-                let desired = to.y.atan2(to.x);
-                let turn = wrap_angle(desired - u.heading).clamp(-yaw_bound, yaw_bound);
-                self.plans[i] = ArcPlan::straight(u.pos, u.heading + turn, step);
-                self.planned[i] = true;
-            }
-        }
+        self.assign_modes(env, step, yaw_bound);
         if !self.order.is_empty() {
-            self.build_field(env, t);
-            let level_cap = self.guard_level(env);
-            let fastest = env
-                .obstacles()
-                .iter()
-                .enumerate()
-                .filter(|(k, _)| self.detected_at[*k].is_some())
-                .map(|(_, o)| o.vel.norm() * sc.dt)
-                .fold(0.0, f64::max);
-            let length = fastest.max(self.config.min_arc_length);
-            self.order
-                .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            for idx in 0..self.order.len() {
-                let i = self.order[idx].1;
-                self.plan_avoiding(env, i, t, length, level_cap);
-                self.planned[i] = true;
-            }
+            self.plan_avoiders(env, t);
         }
         for i in 0..n.min(actions.len()) {
             let u = &env.uavs()[i];

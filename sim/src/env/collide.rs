@@ -173,75 +173,14 @@ impl MacaEnv {
     /// its obstacles by index, then the UAVs of higher index.
     pub(super) fn judge_collisions(&mut self) {
         self.collisions.clear();
-        let n = self.sc.n_uavs;
-        let cols = self.sc.n_obstacles;
         let swept = self.sc.safety.check == CollisionCheck::Swept;
-        let (d_obs, d_v2v) = (self.sc.safety.d_obs, self.sc.safety.d_v2v);
         let grid = self.prox == Proximity::Grid;
-        for i in 0..n {
+        for i in 0..self.sc.n_uavs {
             if !self.alive[i] {
                 continue;
             }
-            let m = if grid {
-                self.near.obstacles(i).len()
-            } else {
-                self.obstacles.len()
-            };
-            for idx in 0..m {
-                let (mut d, k) = if grid {
-                    self.near.obstacles(i)[idx]
-                } else {
-                    (self.d_uo[i * cols + idx], idx)
-                };
-                if swept {
-                    d = d.min(swept_distance(
-                        self.prev_pos[i],
-                        self.uavs[i].pos,
-                        self.prev_obs_pos[k],
-                        self.obstacles[k].pos,
-                    ));
-                    self.stats.min_obs = self.stats.min_obs.min(d);
-                }
-                if d <= d_obs {
-                    self.collisions.push(Collision::UavObstacle {
-                        uav: i,
-                        obstacle: k,
-                        distance: d,
-                    });
-                }
-            }
-            let others = if grid {
-                self.near.neighbours(i).len()
-            } else {
-                n
-            };
-            let first = if grid { 0 } else { i + 1 };
-            for idx in first..others {
-                let (mut d, j) = if grid {
-                    self.near.neighbours(i)[idx]
-                } else {
-                    (self.d_uu[i * n + idx], idx)
-                };
-                if j <= i || !self.alive[j] {
-                    continue;
-                }
-                if swept {
-                    d = d.min(swept_distance(
-                        self.prev_pos[i],
-                        self.uavs[i].pos,
-                        self.prev_pos[j],
-                        self.uavs[j].pos,
-                    ));
-                    self.stats.min_uav = self.stats.min_uav.min(d);
-                }
-                if d <= d_v2v {
-                    self.collisions.push(Collision::UavUav {
-                        a: i,
-                        b: j,
-                        distance: d,
-                    });
-                }
-            }
+            self.judge_obstacle_collisions(i, swept, grid);
+            self.judge_uav_collisions(i, swept, grid);
         }
         if grid && swept {
             let (all_uav, all_obs) = (
@@ -250,6 +189,82 @@ impl MacaEnv {
             );
             if all_uav || all_obs {
                 self.every_pair_minima(all_uav, all_obs, true);
+            }
+        }
+    }
+
+    /// UAV `i`'s collisions with obstacles (by obstacle index), for [`Self::judge_collisions`]
+    /// (`swept`: swept checks, which also lower the closest approach to an obstacle; `grid`:
+    /// the candidates come from the grid instead of the matrix).
+    fn judge_obstacle_collisions(&mut self, i: usize, swept: bool, grid: bool) {
+        let cols = self.sc.n_obstacles;
+        let d_obs = self.sc.safety.d_obs;
+        let m = if grid {
+            self.near.obstacles(i).len()
+        } else {
+            self.obstacles.len()
+        };
+        for idx in 0..m {
+            let (mut d, k) = if grid {
+                self.near.obstacles(i)[idx]
+            } else {
+                (self.d_uo[i * cols + idx], idx)
+            };
+            if swept {
+                d = d.min(swept_distance(
+                    self.prev_pos[i],
+                    self.uavs[i].pos,
+                    self.prev_obs_pos[k],
+                    self.obstacles[k].pos,
+                ));
+                self.stats.min_obs = self.stats.min_obs.min(d);
+            }
+            if d <= d_obs {
+                self.collisions.push(Collision::UavObstacle {
+                    uav: i,
+                    obstacle: k,
+                    distance: d,
+                });
+            }
+        }
+    }
+
+    /// UAV `i`'s collisions with the alive UAVs of higher index (by index), for
+    /// [`Self::judge_collisions`]; `swept` and `grid` as in
+    /// [`Self::judge_obstacle_collisions`].
+    fn judge_uav_collisions(&mut self, i: usize, swept: bool, grid: bool) {
+        let n = self.sc.n_uavs;
+        let d_v2v = self.sc.safety.d_v2v;
+        let others = if grid {
+            self.near.neighbours(i).len()
+        } else {
+            n
+        };
+        let first = if grid { 0 } else { i + 1 };
+        for idx in first..others {
+            let (mut d, j) = if grid {
+                self.near.neighbours(i)[idx]
+            } else {
+                (self.d_uu[i * n + idx], idx)
+            };
+            if j <= i || !self.alive[j] {
+                continue;
+            }
+            if swept {
+                d = d.min(swept_distance(
+                    self.prev_pos[i],
+                    self.uavs[i].pos,
+                    self.prev_pos[j],
+                    self.uavs[j].pos,
+                ));
+                self.stats.min_uav = self.stats.min_uav.min(d);
+            }
+            if d <= d_v2v {
+                self.collisions.push(Collision::UavUav {
+                    a: i,
+                    b: j,
+                    distance: d,
+                });
             }
         }
     }
