@@ -58,7 +58,7 @@ pub(crate) enum Command {
     /// redesigned, not trained on.
     ///
     /// Example: maca oracle --scenario 4u2o --episodes 200 --first-seed 1000000 --json
-    Oracle(OracleArgs),
+    Oracle(crate::oracle::OracleArgs),
     /// How crowded a scene is for one UAV: with every UAV flying its lane straight and
     /// collisions ignored, the probability that a UAV's path meets some obstacle's path
     /// within d_obs at the same time (lane conflict), that it meets two or more distinct
@@ -74,7 +74,7 @@ pub(crate) enum Command {
     /// Example: maca density --scenario swarm-16 --episodes 2000
     ///
     /// Example: maca density --scenario swarm-64 --reference 3u1o --json
-    Density(DensityArgs),
+    Density(crate::density::DensityArgs),
     /// Train a swarm policy: in this process (--workers 0), or as a learner service with N
     /// local rollout-worker processes (--workers N, over shm or gRPC).
     ///
@@ -101,7 +101,7 @@ pub(crate) enum Command {
     /// connected workers and their lag.
     ///
     /// Example: maca status --learner http://127.0.0.1:50051 --follow
-    Status(StatusArgs),
+    Status(crate::status::StatusArgs),
     /// Write what a secured learner needs: a CA, the learner's certificate and key, a client
     /// certificate and key (mutual TLS), and a random run token. Files: ca.pem, learner.pem,
     /// learner.key, client.pem, client.key, token (keys and token readable by the owner only).
@@ -110,7 +110,7 @@ pub(crate) enum Command {
     /// secrets/learner.pem --tls-key secrets/learner.key --token-file secrets/token, and
     /// rollout-worker --learner https://learner.example.org:50051 --tls-ca secrets/ca.pem
     /// --token-file secrets/token
-    Certs(CertsArgs),
+    Certs(crate::certs::CertsArgs),
     /// Write a trained actor as one standalone safetensors file, for PyTorch, numpy or any
     /// other safetensors reader: l1/l2/out weights and biases in nn.Linear's [out, in] order
     /// (obs -> hidden ReLU -> hidden ReLU -> 1, tanh), with the scenario and the layout in
@@ -186,50 +186,6 @@ pub(crate) struct BaselineE2coopArgs {
     #[arg(long, value_enum, default_value_t = Toggle::Off)]
     pub(crate) eas: Toggle,
     /// Print the eval JSON on stdout instead of the table.
-    #[arg(long)]
-    pub(crate) json: bool,
-}
-
-/// Settings of `maca oracle`.
-#[derive(Debug, Args)]
-pub(crate) struct OracleArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
-    #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
-    pub(crate) scenario: String,
-    /// Episodes, with seeds first-seed .. first-seed + episodes.
-    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
-    pub(crate) episodes: u32,
-    /// Seed of the first episode.
-    #[arg(long, default_value_t = 0)]
-    pub(crate) first_seed: u64,
-    /// The most nodes each UAV's beam search keeps per step (wider: slower, finds more).
-    #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
-    pub(crate) beam: u32,
-    /// How many times a UAV without a collision-free plan is moved to the front of the
-    /// priority order before the best plan found is flown.
-    #[arg(long, default_value_t = 4)]
-    pub(crate) max_reorders: usize,
-    /// Print the eval JSON (docs/model.md) on stdout instead of the table.
-    #[arg(long)]
-    pub(crate) json: bool,
-}
-
-/// Settings of `maca density`.
-#[derive(Debug, Args)]
-pub(crate) struct DensityArgs {
-    /// Scenario name (<N>u<M>o, swarm-N) or path to a TOML scenario file.
-    #[arg(long, default_value = "swarm-16", env = "MACA_SCENARIO")]
-    pub(crate) scenario: String,
-    /// The scene to compare with (name or TOML file).
-    #[arg(long, default_value = "4u2o")]
-    pub(crate) reference: String,
-    /// Episodes measured per scene (each UAV of each episode is one sample).
-    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
-    pub(crate) episodes: u64,
-    /// Seed of the first episode.
-    #[arg(long, default_value_t = 0)]
-    pub(crate) first_seed: u64,
-    /// Print JSON on stdout (both reports and the ratios) instead of the table.
     #[arg(long)]
     pub(crate) json: bool,
 }
@@ -337,42 +293,6 @@ pub(crate) struct ReproduceArgs {
     /// Print the report as JSON on stdout.
     #[arg(long)]
     pub(crate) json: bool,
-}
-
-#[derive(Debug, Args)]
-pub(crate) struct StatusArgs {
-    /// The learner's gRPC URL.
-    #[arg(long, default_value = "http://127.0.0.1:50051", env = "MACA_LEARNER")]
-    pub(crate) learner: String,
-    /// Keep printing the status (WatchStatus) until the learner stops.
-    #[arg(long)]
-    pub(crate) follow: bool,
-    /// Interval of --follow.
-    #[arg(long, default_value = "1s", value_parser = humantime::parse_duration)]
-    pub(crate) interval: std::time::Duration,
-    /// One JSON object per status on stdout.
-    #[arg(long)]
-    pub(crate) json: bool,
-    #[command(flatten)]
-    pub(crate) security: maca_transport::auth::ClientFlags,
-}
-
-#[derive(Debug, Args)]
-pub(crate) struct CertsArgs {
-    /// Folder to write into (created if missing).
-    #[arg(long)]
-    pub(crate) out: PathBuf,
-    /// Extra names (DNS or IP) the learner's certificate is valid for, besides localhost,
-    /// 127.0.0.1, ::1 and `learner` (the compose service name). Repeatable.
-    #[arg(long)]
-    pub(crate) name: Vec<String>,
-    /// Replace files that exist (otherwise they are kept and the command fails).
-    #[arg(long, conflicts_with = "if_missing")]
-    pub(crate) force: bool,
-    /// Do nothing (and succeed) when the folder already holds a complete set, as a container
-    /// that runs at every start needs.
-    #[arg(long)]
-    pub(crate) if_missing: bool,
 }
 
 #[derive(Debug, Args)]

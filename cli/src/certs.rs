@@ -6,15 +6,33 @@
 
 use std::io::Write;
 use std::os::unix::fs::OpenOptionsExt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use clap::Args;
 use rcgen::{
     BasicConstraints, CertificateParams, CertifiedIssuer, DnType, ExtendedKeyUsagePurpose, IsCa,
     KeyPair, KeyUsagePurpose,
 };
 
-use crate::args::CertsArgs;
+/// `maca certs`'s flags.
+#[derive(Debug, Args)]
+pub(crate) struct CertsArgs {
+    /// Folder to write into (created if missing).
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// Extra names (DNS or IP) the learner's certificate is valid for, besides localhost,
+    /// 127.0.0.1, ::1 and `learner` (the compose service name). Repeatable.
+    #[arg(long)]
+    pub(crate) name: Vec<String>,
+    /// Replace files that exist (otherwise they are kept and the command fails).
+    #[arg(long, conflicts_with = "if_missing")]
+    pub(crate) force: bool,
+    /// Do nothing (and succeed) when the folder already holds a complete set, as a container
+    /// that runs at every start needs.
+    #[arg(long)]
+    pub(crate) if_missing: bool,
+}
 
 /// Names every learner certificate carries.
 const DEFAULT_NAMES: [&str; 4] = ["localhost", "127.0.0.1", "::1", "learner"];

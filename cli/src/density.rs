@@ -2,11 +2,30 @@
 //! ([`maca_sim::density::measure`]), beside a reference scene.
 
 use anyhow::{Context, Result};
+use clap::Args;
 use maca_sim::Scenario;
 use maca_sim::density::{DensityReport, measure};
 use serde::Serialize;
 
-use crate::args::DensityArgs;
+/// Settings of `maca density`.
+#[derive(Debug, Args)]
+pub(crate) struct DensityArgs {
+    /// Scenario name (<N>u<M>o, swarm-N) or path to a TOML scenario file.
+    #[arg(long, default_value = "swarm-16", env = "MACA_SCENARIO")]
+    pub(crate) scenario: String,
+    /// The scene to compare with (name or TOML file).
+    #[arg(long, default_value = "4u2o")]
+    pub(crate) reference: String,
+    /// Episodes measured per scene (each UAV of each episode is one sample).
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    pub(crate) episodes: u64,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) first_seed: u64,
+    /// Print JSON on stdout (both reports and the ratios) instead of the table.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
 
 /// The scene's numbers over the reference's.
 #[derive(Debug, Serialize)]

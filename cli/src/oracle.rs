@@ -5,12 +5,35 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use maca_sim::Scenario;
 use maca_sim::oracle::{Oracle, OracleConfig};
 use maca_sim::rollout::evaluate_with;
 
-use crate::args::OracleArgs;
+/// Settings of `maca oracle`.
+#[derive(Debug, Args)]
+pub(crate) struct OracleArgs {
+    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
+    pub(crate) scenario: String,
+    /// Episodes, with seeds first-seed .. first-seed + episodes.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub(crate) episodes: u32,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) first_seed: u64,
+    /// The most nodes each UAV's beam search keeps per step (wider: slower, finds more).
+    #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub(crate) beam: u32,
+    /// How many times a UAV without a collision-free plan is moved to the front of the
+    /// priority order before the best plan found is flown.
+    #[arg(long, default_value_t = 4)]
+    pub(crate) max_reorders: usize,
+    /// Print the eval JSON (docs/model.md) on stdout instead of the table.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
 
 pub(crate) fn run(args: &OracleArgs) -> Result<()> {
     let scenario = Scenario::resolve(&args.scenario)

@@ -3,10 +3,28 @@
 use std::time::Duration;
 
 use anyhow::{Result, bail};
+use clap::Args;
 use maca_proto::v1::{StatusRequest, TrainingStatus, WatchStatusRequest};
 use serde_json::{Value, json};
 
-use crate::args::StatusArgs;
+/// `maca status`'s flags.
+#[derive(Debug, Args)]
+pub(crate) struct StatusArgs {
+    /// The learner's gRPC URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051", env = "MACA_LEARNER")]
+    pub(crate) learner: String,
+    /// Keep printing the status (WatchStatus) until the learner stops.
+    #[arg(long)]
+    pub(crate) follow: bool,
+    /// Interval of --follow.
+    #[arg(long, default_value = "1s", value_parser = humantime::parse_duration)]
+    pub(crate) interval: std::time::Duration,
+    /// One JSON object per status on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
+    #[command(flatten)]
+    pub(crate) security: maca_transport::auth::ClientFlags,
+}
 
 /// The status as JSON (field names of the proto message).
 pub(crate) fn to_json(s: &TrainingStatus) -> Value {
