@@ -12,7 +12,8 @@ pub(crate) use maca_transport::grpc::Transport;
 /// Train, evaluate and benchmark cooperative collision avoidance for UAV swarms (MACA).
 ///
 /// Scenarios are named <N>u<M>o (N UAVs, M obstacles: the paper's 2u1o, 3u1o, 4u2o, or any
-/// other such as 8u4o), or given as a TOML file in which every field is optional (see
+/// other such as 8u4o), swarm-N (the family for any N >= 2 where a collision removes that UAV,
+/// docs/scaling.md), or given as a TOML file in which every field is optional (see
 /// `docs/scenario.md`). Every episode is reproducible from (scenario, seed).
 #[derive(Debug, Parser)]
 #[command(name = "maca", version, propagate_version = true)]
@@ -170,7 +171,7 @@ pub(crate) enum E2coopPreset {
 
 #[derive(Debug, Args)]
 pub(crate) struct BaselineE2coopArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file.
     #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
     pub(crate) scenario: String,
     /// Episodes, with seeds first-seed .. first-seed + episodes (the paper uses 100).
@@ -192,7 +193,7 @@ pub(crate) struct BaselineE2coopArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct RolloutArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file [default: 3u1o, or the
+    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file [default: 3u1o, or the
     /// checkpoint's]. A checkpoint can fly any scenario with the same observation layout.
     #[arg(long, env = "MACA_SCENARIO")]
     pub(crate) scenario: Option<String>,
@@ -300,7 +301,7 @@ pub(crate) struct EvalArgs {
     /// Checkpoint to evaluate: a run directory (runs/NAME), its checkpoint/ or one step-*.
     #[arg(long, conflicts_with = "policy")]
     pub(crate) checkpoint: Option<PathBuf>,
-    /// Scenario name (<N>u<M>o) or TOML file [default: 3u1o, or the checkpoint's]. A
+    /// Scenario name (<N>u<M>o or swarm-N) or TOML file [default: 3u1o, or the checkpoint's]. A
     /// checkpoint can be evaluated on any scenario with the same observation layout.
     #[arg(long)]
     pub(crate) scenario: Option<String>,
@@ -422,7 +423,7 @@ pub(crate) enum BenchCommand {
 
 #[derive(Debug, Args)]
 pub(crate) struct BenchTransportArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file.
     #[arg(long, default_value = "3u1o")]
     pub(crate) scenario: String,
     /// Environments per chunk.
@@ -450,7 +451,7 @@ pub(crate) struct BenchTransportArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct BenchE2eArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file.
     #[arg(long, default_value = "3u1o")]
     pub(crate) scenario: String,
     /// Credit assignment.
@@ -478,7 +479,7 @@ pub(crate) struct BenchE2eArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct BenchLearnerArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file.
     #[arg(long, default_value = "3u1o")]
     pub(crate) scenario: String,
     /// The training settings timed: the flags and --set of `maca train` (--batch defaults to
@@ -495,7 +496,7 @@ pub(crate) struct BenchLearnerArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct BenchDecisionArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file.
     #[arg(long, default_value = "3u1o")]
     pub(crate) scenario: String,
     /// Checkpoint directory (a run directory or its checkpoint); default: a freshly
@@ -512,7 +513,7 @@ pub(crate) struct BenchDecisionArgs {
 
 #[derive(Debug, Args)]
 pub(crate) struct BenchEnvArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file.
     #[arg(long, default_value = "3u1o")]
     pub(crate) scenario: String,
     /// Environments in the batched pool.

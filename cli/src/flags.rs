@@ -32,7 +32,7 @@ pub use maca_learner::config::parsers::{
 /// Flags of a training run (`maca train`, `learner`).
 #[derive(Debug, Clone, Args)]
 pub struct TrainFlags {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file [default: 3u1o; with
+    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file [default: 3u1o; with
     /// --resume, the checkpoint's].
     #[arg(long, env = "MACA_SCENARIO")]
     pub scenario: Option<String>,

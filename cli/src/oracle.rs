@@ -14,7 +14,7 @@ use maca_sim::rollout::evaluate_with;
 /// Settings of `maca oracle`.
 #[derive(Debug, Args)]
 pub(crate) struct OracleArgs {
-    /// Scenario name (<N>u<M>o) or path to a TOML scenario file.
+    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file.
     #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
     pub(crate) scenario: String,
     /// Episodes, with seeds first-seed .. first-seed + episodes.

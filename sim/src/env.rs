@@ -30,6 +30,7 @@ use crate::scenario::Scenario;
 pub use crate::metrics::Outcome;
 
 mod collide;
+pub(crate) use collide::swept_distance;
 mod grid;
 mod observe;
 mod spawn;
@@ -221,7 +222,7 @@ pub fn check_actions(actions: &[f32], want: usize) -> Result<(), SimError> {
 }
 
 /// Wraps an angle to (-pi, pi].
-fn wrap_angle(a: f64) -> f64 {
+pub(crate) fn wrap_angle(a: f64) -> f64 {
     use std::f64::consts::{PI, TAU};
     // Headings stay in (-pi, pi] and one turn is at most pi, so one correction is the common
     // case; the remainder only runs for hand-made states.

@@ -8,7 +8,12 @@ use crate::scenario::CollisionCheck;
 
 /// Minimum distance between two points moving linearly from `a0`/`b0` to `a1`/`b1` over the
 /// same interval.
-fn swept_distance(a0: Vector2<f64>, a1: Vector2<f64>, b0: Vector2<f64>, b1: Vector2<f64>) -> f64 {
+pub(crate) fn swept_distance(
+    a0: Vector2<f64>,
+    a1: Vector2<f64>,
+    b0: Vector2<f64>,
+    b1: Vector2<f64>,
+) -> f64 {
     let r0 = b0 - a0;
     let dr = (b1 - a1) - r0;
     let len2 = dr.norm_squared();

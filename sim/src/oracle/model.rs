@@ -8,43 +8,8 @@
 
 use nalgebra::Vector2;
 
-use crate::env::MacaEnv;
+use crate::env::{MacaEnv, swept_distance, wrap_angle};
 use crate::scenario::{CollisionCheck, Deviation};
-
-/// Wraps an angle to (-pi, pi], as the simulator does.
-pub(super) fn wrap_angle(a: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    let mut a = if (-3.0 * PI..=3.0 * PI).contains(&a) {
-        a
-    } else {
-        a % TAU
-    };
-    if a <= -PI {
-        a += TAU;
-    } else if a > PI {
-        a -= TAU;
-    }
-    a
-}
-
-/// Minimum distance between two points moving linearly from `a0`/`b0` to `a1`/`b1` over the
-/// same interval.
-pub(super) fn swept_distance(
-    a0: Vector2<f64>,
-    a1: Vector2<f64>,
-    b0: Vector2<f64>,
-    b1: Vector2<f64>,
-) -> f64 {
-    let r0 = b0 - a0;
-    let dr = (b1 - a1) - r0;
-    let len2 = dr.norm_squared();
-    let s = if len2 > 0.0 {
-        (-r0.dot(&dr) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (r0 + dr * s).norm()
-}
 
 /// Whether UAV `i` is still flying: a removed UAV's observation row is all zeros, while a live
 /// one always holds its planned direction (a 1) in its ego block.
