@@ -81,14 +81,18 @@ pub fn draw_arena(chart: &mut Chart<'_, '_>, sc: &Scenario) -> Result<(), Render
     Ok(())
 }
 
-/// UAV `i` over `steps`: its planned lane so far dashed, its flown path solid (in the legend)
-/// with a dot every 10 steps, a square at the start.
+/// Swarms up to this size get a legend line per UAV.
+pub const LEGEND_MAX_UAVS: usize = 12;
+
+/// UAV `i` over `steps`: its planned lane so far dashed, its flown path solid (in the legend,
+/// up to [`LEGEND_MAX_UAVS`] UAVs) with a dot every 10 steps, a square at the start.
 pub fn draw_uav_path(
     chart: &mut Chart<'_, '_>,
     steps: &[TraceStep],
     i: usize,
 ) -> Result<(), RenderError> {
     let color = uav_color(i);
+    let n_uavs = steps.first().map_or(0, |s| s.uavs.len());
     let path: Vec<(f64, f64)> = steps
         .iter()
         .filter_map(|s| s.uavs.get(i).map(|u| (u.x, u.y)))
@@ -110,10 +114,13 @@ pub fn draw_uav_path(
         color.mix(0.5).stroke_width(1),
     ))?;
     let width = px(chart, 2.0).clamp(1, 4) as u32;
-    chart
-        .draw_series(LineSeries::new(path, color.stroke_width(width)))?
-        .label(format!("UAV {i}"))
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    let series = chart.draw_series(LineSeries::new(path, color.stroke_width(width)))?;
+    // One legend line per UAV up to a dozen; a larger swarm's legend would cover the picture.
+    if n_uavs <= LEGEND_MAX_UAVS {
+        series.label(format!("UAV {i}")).legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+        });
+    }
     let dot = px(chart, 2.0);
     let marks = steps
         .iter()
