@@ -171,15 +171,8 @@ pub(crate) enum E2coopPreset {
 
 #[derive(Debug, Args)]
 pub(crate) struct BaselineE2coopArgs {
-    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file.
-    #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
-    pub(crate) scenario: String,
-    /// Episodes, with seeds first-seed .. first-seed + episodes (the paper uses 100).
-    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
-    pub(crate) episodes: u32,
-    /// Seed of the first episode.
-    #[arg(long, default_value_t = 0)]
-    pub(crate) first_seed: u64,
+    #[command(flatten)]
+    pub(crate) run: crate::episodes::SeededEpisodes,
     /// Planner settings.
     #[arg(long, value_enum, default_value_t = E2coopPreset::Full)]
     pub(crate) preset: E2coopPreset,

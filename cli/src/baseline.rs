@@ -7,16 +7,13 @@
 //! by the same code.
 
 use anyhow::{Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
-use maca_sim::Scenario;
 use maca_sim::e2coop::{self, E2Coop, E2CoopConfig, Preset};
-use maca_sim::rollout::{Policy, evaluate_with};
 
 use crate::args::{BaselineE2coopArgs, E2coopPreset};
+use crate::episodes::{evaluate_with_progress, resolve};
 
 pub(crate) fn e2coop(args: &BaselineE2coopArgs) -> Result<()> {
-    let scenario = Scenario::resolve(&args.scenario)
-        .with_context(|| format!("--scenario {}", args.scenario))?;
+    let scenario = resolve(&args.run)?;
     let scenario = e2coop::with_comm_power(&scenario);
     let preset = match args.preset {
         E2coopPreset::Full => Preset::Full,
@@ -27,29 +24,13 @@ pub(crate) fn e2coop(args: &BaselineE2coopArgs) -> Result<()> {
         .validate()
         .with_context(|| format!("--preset {preset}"))?;
     let mut planner = E2Coop::new(config);
-    let progress = ProgressBar::new(u64::from(args.episodes)).with_style(
-        ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} episodes, eta {eta} {msg}",
-        )?
-        .progress_chars("=> "),
-    );
-    progress.set_prefix(format!("{} {}", planner.name(), scenario.name));
-    let (report, all) = evaluate_with(
-        &scenario,
-        &mut planner,
-        args.episodes as usize,
-        args.first_seed,
-        args.eas.is_on(),
-        &mut |p| {
-            let failed = p.episodes.iter().filter(|m| m.failed()).count();
-            progress.set_message(format!(
-                "{failed} failed, {:.1} ms/step",
+    let (report, all) =
+        evaluate_with_progress(&scenario, &mut planner, &args.run, args.eas.is_on(), |p| {
+            format!(
+                "{:.1} ms/step",
                 1e3 * p.decide_secs / p.decide_steps.max(1) as f64
-            ));
-            progress.inc(1);
-        },
-    )?;
-    progress.finish_and_clear();
+            )
+        })?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

@@ -25,6 +25,7 @@ mod certs;
 mod curves;
 mod density;
 mod distributed;
+mod episodes;
 mod eval;
 mod export;
 mod method;

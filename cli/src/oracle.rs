@@ -6,23 +6,13 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
-use maca_sim::Scenario;
 use maca_sim::oracle::{Oracle, OracleConfig};
-use maca_sim::rollout::evaluate_with;
 
 /// Settings of `maca oracle`.
 #[derive(Debug, Args)]
 pub(crate) struct OracleArgs {
-    /// Scenario name (<N>u<M>o or swarm-N) or path to a TOML scenario file.
-    #[arg(long, default_value = "3u1o", env = "MACA_SCENARIO")]
-    pub(crate) scenario: String,
-    /// Episodes, with seeds first-seed .. first-seed + episodes.
-    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
-    pub(crate) episodes: u32,
-    /// Seed of the first episode.
-    #[arg(long, default_value_t = 0)]
-    pub(crate) first_seed: u64,
+    #[command(flatten)]
+    pub(crate) run: crate::episodes::SeededEpisodes,
     /// The most nodes each UAV's beam search keeps per step (wider: slower, finds more).
     #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
     pub(crate) beam: u32,
@@ -36,39 +26,22 @@ pub(crate) struct OracleArgs {
 }
 
 pub(crate) fn run(args: &OracleArgs) -> Result<()> {
-    let scenario = Scenario::resolve(&args.scenario)
-        .with_context(|| format!("--scenario {}", args.scenario))?;
+    let scenario = crate::episodes::resolve(&args.run)?;
     let config = OracleConfig {
         beam_width: args.beam as usize,
         max_reorders: args.max_reorders,
         ..OracleConfig::default()
     };
     let mut oracle = Oracle::new(config).context("oracle settings (--beam, --max-reorders)")?;
-    let progress = ProgressBar::new(u64::from(args.episodes)).with_style(
-        ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} episodes, eta {eta} {msg}",
-        )?
-        .progress_chars("=> "),
-    );
-    progress.set_prefix(format!("oracle {}", scenario.name));
     let started = Instant::now();
-    let (report, all) = evaluate_with(
-        &scenario,
-        &mut oracle,
-        args.episodes as usize,
-        args.first_seed,
-        false,
-        &mut |p| {
-            let failed = p.episodes.iter().filter(|m| m.failed()).count();
-            progress.set_message(format!(
-                "{failed} failed, {:.0} ms/episode",
+    let (report, all) =
+        crate::episodes::evaluate_with_progress(&scenario, &mut oracle, &args.run, false, |p| {
+            format!(
+                "{:.0} ms/episode",
                 1e3 * started.elapsed().as_secs_f64() / p.episodes.len().max(1) as f64
-            ));
-            progress.inc(1);
-        },
-    )?;
+            )
+        })?;
     let wall = started.elapsed().as_secs_f64();
-    progress.finish_and_clear();
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
         return Ok(());
