@@ -245,7 +245,7 @@ fn alive_rows(batch: &maca_learner::replay::Batch, dim: usize) -> usize {
     batch
         .obs
         .chunks_exact(dim)
-        .filter(|o| o[maca_sim::layout::ALIVE_INDEX] != 0.0)
+        .filter(|o| maca_sim::layout::is_alive(o))
         .count()
 }
 

@@ -27,6 +27,12 @@ pub fn reward_share(ego: &[f32; EGO_DIM], action: f32) -> f32 {
     ego[2] - action.abs() - ego[6].hypot(ego[7])
 }
 
+/// Whether the observation row `row` is an alive UAV's (its [`ALIVE_INDEX`] value is not 0; a
+/// removed UAV's row is all zeros, and a row too short to hold the ego block is not alive).
+pub fn is_alive(row: &[f32]) -> bool {
+    row.get(ALIVE_INDEX).is_some_and(|&v| v != 0.0)
+}
+
 /// UAV i's own reward for one step in a scene that removes UAVs (`on_collision =
 /// "remove_uav"`), recomputed from its observation rows before (`obs`) and after (`next`) the
 /// step and the action it took: `None` when it had been removed before the step (alive flag
@@ -34,10 +40,10 @@ pub fn reward_share(ego: &[f32; EGO_DIM], action: f32) -> f32 {
 /// removed it, else its [`reward_share`]. In such a scene the step's reward is the sum of these
 /// over the UAVs (tested against `MacaEnv::step`); the per-UAV critic trains on them.
 pub fn agent_reward(obs: &[f32], next: &[f32], action: f32, collision_penalty: f64) -> Option<f32> {
-    if obs.len() < EGO_DIM || next.len() < EGO_DIM || obs[ALIVE_INDEX] == 0.0 {
+    if obs.len() < EGO_DIM || next.len() < EGO_DIM || !is_alive(obs) {
         return None;
     }
-    if next[ALIVE_INDEX] == 0.0 {
+    if !is_alive(next) {
         return Some(-collision_penalty as f32);
     }
     let mut ego = [0.0; EGO_DIM];

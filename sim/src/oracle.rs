@@ -34,7 +34,7 @@ use crate::rollout::Policy;
 mod model;
 mod search;
 
-use model::{Index, Track, World, alive_flags};
+use model::{Index, Track, World};
 use search::{Found, Margins, Others, Role, SearchParams};
 
 /// The oracle's settings; [`Default`] is what `maca oracle` uses.
@@ -410,11 +410,10 @@ impl Oracle {
         if s >= plan.actions.len() {
             return false;
         }
-        let alive = alive_flags(env);
         env.uavs()
             .iter()
             .zip(&plan.paths)
-            .zip(alive)
+            .zip(env.alive().iter().copied())
             .all(|((u, path), alive)| match (alive, path.get(s)) {
                 (true, Some(p)) => (u.pos.x - p[0]).abs() < 1e-6 && (u.pos.y - p[1]).abs() < 1e-6,
                 // A UAV removed since the plan was made: plan again, the others may use

@@ -36,7 +36,8 @@ impl TrainConfig {
             bad(
                 field,
                 format!(
-                    "critic_scope = \"local\" (the per-UAV critic) {what}; or set                      critic_scope = \"joint\""
+                    "critic_scope = \"local\" (the per-UAV critic) {what}; or set \
+                     critic_scope = \"joint\""
                 ),
             )
         };

@@ -17,7 +17,7 @@
 //! trained at one swarm size runs at any other of the same observation layout.
 
 use maca_policy::PlainActor;
-use maca_sim::layout::ALIVE_INDEX;
+use maca_sim::layout::{ALIVE_INDEX, is_alive};
 
 use super::{Caps, Common, FusedTrainer, Losses, TrainerBackend};
 use crate::config::{Backend, TrainConfig};
@@ -69,7 +69,7 @@ fn pick_group(
     let pos = |j: usize| (f64::from(obs[j * d]) * w, f64::from(obs[j * d + 1]) * h);
     let (xi, yi) = pos(i);
     near.clear();
-    for j in (0..n).filter(|&j| j != i && obs[j * d + ALIVE_INDEX] != 0.0) {
+    for j in (0..n).filter(|&j| j != i && is_alive(&obs[j * d..(j + 1) * d])) {
         let (x, y) = pos(j);
         let dist = (x - xi).hypot(y - yi);
         if dist <= terms.sensing_radius {
@@ -172,7 +172,7 @@ impl LocalTrainer {
                 else {
                     continue;
                 };
-                let removed = o2i[ALIVE_INDEX] == 0.0;
+                let removed = !is_alive(o2i);
                 let ended = batch.terminated[row] > 0.5;
                 let g = &mut self.group;
                 pick_group(o, (i, n, d, self.k), &self.terms, &mut self.near, g);
@@ -197,10 +197,9 @@ impl LocalTrainer {
 
 impl TrainerBackend for LocalTrainer {
     fn caps() -> Caps {
-        Caps {
-            lap: false,
-            ..FusedTrainer::caps()
-        }
+        // What the fused update computes; what the per-UAV rows rule out (pg, n_step > 1,
+        // lap, candle) is refused by `TrainConfig::validate`, naming the scope.
+        FusedTrainer::caps()
     }
 
     fn kind(&self) -> Backend {
@@ -279,7 +278,7 @@ impl TrainerBackend for LocalTrainer {
             .map(|(q, o)| {
                 q.iter()
                     .enumerate()
-                    .filter(|&(i, _)| o[i * d + ALIVE_INDEX] != 0.0)
+                    .filter(|&(i, _)| is_alive(&o[i * d..(i + 1) * d]))
                     .map(|(_, q)| q)
                     .sum()
             })

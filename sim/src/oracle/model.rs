@@ -11,17 +11,6 @@ use nalgebra::Vector2;
 use crate::env::{MacaEnv, swept_distance, wrap_angle};
 use crate::scenario::{CollisionCheck, Deviation};
 
-/// Whether UAV `i` is still flying: a removed UAV's observation row is all zeros, while a live
-/// one always holds its planned direction (a 1) in its ego block.
-pub(super) fn alive_flags(env: &MacaEnv) -> Vec<bool> {
-    let dim = env.layout().dim.max(1);
-    env.observations()
-        .chunks(dim)
-        .take(env.n_uavs())
-        .map(|row| row.iter().any(|&v| v != 0.0))
-        .collect()
-}
-
 /// One UAV's flight over the planning horizon.
 #[derive(Debug, Clone, PartialEq)]
 pub(super) struct Track {
@@ -102,7 +91,7 @@ impl World {
             start: env.uavs().iter().map(|u| u.start).collect(),
             init_pos: env.uavs().iter().map(|u| u.pos).collect(),
             init_heading: env.uavs().iter().map(|u| u.heading).collect(),
-            alive: alive_flags(env),
+            alive: env.alive().to_vec(),
         }
     }
 

@@ -159,6 +159,16 @@ fn the_local_scope_refuses_what_it_does_not_compute() {
         ),
         (
             TrainConfig {
+                experimental: crate::config::Experimental {
+                    lap_alpha: 0.4,
+                    ..Default::default()
+                },
+                ..local_cfg()
+            },
+            "experimental.lap_alpha",
+        ),
+        (
+            TrainConfig {
                 backend: Backend::Candle,
                 actor_search: 0,
                 ..local_cfg()
