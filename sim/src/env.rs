@@ -188,6 +188,12 @@ pub struct MacaEnv {
     d_uo: Vec<f64>,
     /// The grid's candidate lists (unused with the matrices).
     near: grid::Near,
+    /// The scenario as configured when it has a size range (`swarm_sizes`): `sc` is then
+    /// the current episode's (its geometry for the drawn size); `None` otherwise.
+    run: Option<Box<Scenario>>,
+    /// UAVs in the current episode: `n_uavs`, or the size drawn from a size range (the slots
+    /// past it start removed).
+    active: usize,
     /// Whether each UAV is still flying (always all true with `end_episode`).
     alive: Vec<bool>,
     /// UAVs still flying.
@@ -275,6 +281,8 @@ impl MacaEnv {
             d_uu: vec![0.0; nn],
             d_uo: vec![0.0; nm],
             near,
+            run: scenario.swarm_sizes.map(|_| Box::new(scenario.clone())),
+            active: n,
             alive: vec![true; n],
             n_alive: n,
             uav_rewards: vec![0.0; n],
@@ -298,9 +306,22 @@ impl MacaEnv {
         Ok(env)
     }
 
-    /// The scenario.
+    /// The scenario as configured (with a size range, the range's, not the current
+    /// episode's geometry: [`MacaEnv::episode_scenario`]).
     pub fn scenario(&self) -> &Scenario {
+        self.run.as_deref().unwrap_or(&self.sc)
+    }
+
+    /// The scenario the current episode flies: [`MacaEnv::scenario`], except with a size range,
+    /// where it has the geometry of the drawn size ([`Scenario::apply_swarm_geometry`]).
+    pub fn episode_scenario(&self) -> &Scenario {
         &self.sc
+    }
+
+    /// UAVs in the current episode: `n_uavs`, or with a size range the size this episode drew
+    /// (its UAVs are slots `0..active`; the others start removed).
+    pub fn active_uavs(&self) -> usize {
+        self.active
     }
 
     /// The observation layout.
@@ -462,6 +483,7 @@ impl MacaEnv {
         self.outcome = None;
         self.collisions.clear();
         self.alive.fill(true);
+        self.active = self.sc.n_uavs;
         self.n_alive = self.sc.n_uavs;
         self.uav_rewards.fill(0.0);
         self.size_grid_cells();
@@ -511,16 +533,19 @@ impl MacaEnv {
             episode_return: self.stats.ret,
             min_dist_obstacle: self.stats.min_obs,
             min_dist_uav: (self.sc.n_uavs >= 2).then_some(self.stats.min_uav),
-            energy_kj: self.stats.energy_j / self.sc.n_uavs as f64 / 1000.0,
+            energy_kj: self.stats.energy_j / self.active.max(1) as f64 / 1000.0,
             eas_interventions: self.stats.eas_interventions,
             near_obstacle_steps: self.stats.near_obstacle_steps,
             uavs_collided: self.stats.uavs_collided,
+            n_uavs: self.active as u32,
         }
     }
 }
 
 #[cfg(test)]
 mod safety_tests;
+#[cfg(test)]
+mod size_range_tests;
 #[cfg(test)]
 mod swarm_tests;
 #[cfg(test)]

@@ -48,6 +48,10 @@ pub struct EpisodeMetrics {
     /// UAV-obstacle collision, 2 for two UAVs, more when several collide on the same step.
     #[serde(default)]
     pub uavs_collided: u32,
+    /// UAVs that flew the episode (a size range's draw; 0 in metrics written before it was
+    /// recorded: then a report takes the scenario's `n_uavs`).
+    #[serde(default)]
+    pub n_uavs: u32,
 }
 
 impl EpisodeMetrics {
@@ -160,7 +164,14 @@ impl EvalReport {
             .map(|e| u64::from(e.near_obstacle_steps))
             .sum();
         let collided: u64 = episodes.iter().map(|e| u64::from(e.uavs_collided)).sum();
-        let uavs = (n_uavs as u64 * episodes.len() as u64).max(1);
+        let uavs = episodes
+            .iter()
+            .map(|e| match e.n_uavs {
+                0 => n_uavs as u64,
+                k => u64::from(k),
+            })
+            .sum::<u64>()
+            .max(1);
         let per_step = if decide_steps > 0 {
             decide_secs / decide_steps as f64
         } else {
@@ -220,6 +231,7 @@ mod tests {
             eas_interventions: 2,
             near_obstacle_steps: 4,
             uavs_collided: u32::from(outcome == Outcome::Collision),
+            n_uavs: 0,
         };
         let eps = [
             ep(0, Outcome::Collision),
@@ -250,6 +262,7 @@ mod tests {
             eas_interventions: 0,
             near_obstacle_steps: near,
             uavs_collided: uavs,
+            n_uavs: 0,
         };
         let eps = [
             ep(0, Outcome::Collision, 3, 1),
@@ -281,6 +294,7 @@ mod tests {
             eas_interventions: 0,
             near_obstacle_steps: 0,
             uavs_collided: 0,
+            n_uavs: 0,
         };
         let r = EvalReport::from_episodes("3u1o", "straight", false, 3, &[ep], 0.0, 0);
         let mut v = serde_json::to_value(&r).unwrap();

@@ -56,6 +56,8 @@ pub(crate) mod purpose {
     pub(crate) const RANDOM_POLICY: u64 = 3;
     /// The E2Coop planner's particle swarms.
     pub(crate) const E2COOP: u64 = 4;
+    /// The swarm size of an episode of a size range.
+    pub(crate) const SWARM_SIZE: u64 = 5;
 }
 
 #[cfg(test)]

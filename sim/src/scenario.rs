@@ -17,6 +17,7 @@ mod swarm;
 mod validate;
 
 pub use formation::{Formation, grid_shape};
+use swarm::parse_size;
 pub use swarm::{SWARM_COLLISION_PENALTY, SWARM_MIN_UAVS, SWARM_SPACING, swarm_obstacle_count};
 
 /// Which sides of the arena obstacles may enter from.
@@ -306,6 +307,12 @@ pub struct Scenario {
     /// What a collision does: end the episode (default, the paper's) or remove the UAVs in it.
     #[serde(default, skip_serializing_if = "OnCollision::is_end_episode")]
     pub on_collision: OnCollision,
+    /// `[lo, hi]`: every episode draws its swarm size uniformly from `lo..=hi` and builds the
+    /// `swarm-n` scene's geometry for it (`swarm-lo..hi`, [`Scenario::swarm_range`]); the
+    /// scene keeps `n_uavs = hi` slots and the slots past `n` start removed. Left out (`None`,
+    /// the default): every episode has `n_uavs` UAVs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub swarm_sizes: Option<[usize; 2]>,
     /// Episode truncation, in steps.
     pub max_steps: u32,
     /// Obstacle spawning.
@@ -337,6 +344,7 @@ impl Default for Scenario {
             spawn_radius: 50.0,
             formation: Formation::Circle,
             on_collision: OnCollision::EndEpisode,
+            swarm_sizes: None,
             max_steps: 100,
             obstacles: ObstacleSpawn::default(),
             safety: Safety::default(),
@@ -365,12 +373,13 @@ impl Scenario {
         };
         let lower = name.trim().to_ascii_lowercase();
         if let Some(n) = lower.strip_prefix("swarm-") {
-            if n.is_empty() || !n.bytes().all(|b| b.is_ascii_digit()) {
-                return Err(unknown());
+            if let Some((lo, hi)) = n.split_once("..") {
+                return Self::swarm_range(
+                    parse_size(lo).ok_or_else(unknown)?,
+                    parse_size(hi).ok_or_else(unknown)?,
+                );
             }
-            // Too many digits for a usize is still a swarm size, just far too large.
-            let n_uavs = n.parse().unwrap_or(usize::MAX);
-            return Self::swarm(n_uavs);
+            return Self::swarm(parse_size(n).ok_or_else(unknown)?);
         }
         let rest = lower.strip_suffix('o').ok_or_else(unknown)?;
         let (n, m) = rest.split_once('u').ok_or_else(unknown)?;

@@ -536,17 +536,18 @@ fn in_process_training_serves_status_when_asked() {
     assert!(out.join("eval.json").is_file(), "{}", log());
 }
 
-/// The swarm family end to end: `maca train --scenario swarm-8` picks the per-UAV critic
-/// (recorded as decided), and its policy runs zero-shot on a swarm of another size (same
-/// observation layout), where the report counts UAVs, not only episodes.
+/// The swarm family end to end: `maca train --scenario swarm-4..8` (a size drawn per episode)
+/// picks the per-UAV critic (recorded as decided), and its policy runs zero-shot on a swarm
+/// of another size (same observation layout), where the report counts UAVs, not only
+/// episodes.
 #[test]
-fn a_swarm_policy_trains_per_uav_and_flies_another_size() {
+fn a_swarm_policy_trains_per_uav_over_a_size_range_and_flies_another_size() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("swarm");
     maca_ok(&[
         "train",
         "--scenario",
-        "swarm-8",
+        "swarm-4..8",
         "--steps",
         "6000",
         "--envs",
@@ -561,8 +562,10 @@ fn a_swarm_policy_trains_per_uav_and_flies_another_size() {
         "--out",
         out.to_str().unwrap(),
     ]);
+    // One run over a size range: every episode draws 4 to 8 UAVs into 8 slots.
     let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
     assert!(config.contains("critic_scope = \"local\""), "{config}");
+    assert!(config.contains("swarm_sizes = [4, 8]"), "{config}");
     let best = out.join("best");
     let r = json_of(&maca_ok(&[
         "eval",
@@ -593,5 +596,19 @@ fn a_swarm_policy_trains_per_uav_and_flies_another_size() {
         refused.to_str().unwrap(),
     ]);
     assert!(e.contains("n_step") && e.contains("critic_scope"), "{e}");
+    assert!(!refused.exists());
+    // The neighbourhood critic needs one arena, which a size range does not have.
+    let e = maca_err(&[
+        "train",
+        "--scenario",
+        "swarm-4..8",
+        "--steps",
+        "100",
+        "--set",
+        "train.critic_neighbors=2",
+        "--out",
+        refused.to_str().unwrap(),
+    ]);
+    assert!(e.contains("critic_neighbors") && e.contains("swarm-8"), "{e}");
     assert!(!refused.exists());
 }

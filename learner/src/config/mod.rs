@@ -292,6 +292,19 @@ impl TrainConfig {
     /// removes a UAV, `joint` otherwise) and checks the result.
     pub fn resolve_for(&mut self, scenario: &maca_sim::Scenario) -> Result<(), LearnerError> {
         let removes = scenario.on_collision == maca_sim::scenario::OnCollision::RemoveUav;
+        // The neighbourhood critic finds a UAV's neighbours from the ego block's `x / W`,
+        // `y / H`, and the arena of a size range's episode depends on the size it drew.
+        if let (Some([lo, hi]), k @ 1..) = (scenario.swarm_sizes, self.critic_neighbors) {
+            return Err(LearnerError::Config {
+                field: "critic_neighbors".to_owned(),
+                reason: format!(
+                    "critic_neighbors = {k} needs one arena, and the scene {} draws a size in \
+                     {lo}..={hi} per episode (each with its own arena); set critic_neighbors = \
+                     0 or train on one size (swarm-{hi})",
+                    scenario.name
+                ),
+            });
+        }
         let scope = self.critic_scope.resolve(removes);
         if scope != self.critic_scope {
             self.critic_scope = scope;

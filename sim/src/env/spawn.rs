@@ -20,8 +20,12 @@ impl MacaEnv {
         self.done = false;
         self.outcome = None;
         self.collisions.clear();
-        self.alive.fill(true);
-        self.n_alive = self.sc.n_uavs;
+        self.draw_size(seed);
+        let active = self.active;
+        for (i, a) in self.alive.iter_mut().enumerate() {
+            *a = i < active;
+        }
+        self.n_alive = active;
         self.uav_rewards.fill(0.0);
         self.spawn_uavs();
         self.spawn_obstacles(&mut rng);
@@ -42,11 +46,29 @@ impl MacaEnv {
         &self.obs
     }
 
-    /// The swarm at its spawn points, heading +x at the scenario's speed.
+    /// With a size range: this episode's size, drawn uniformly from its own stream of the
+    /// seed (so the spawn stream, and with it the episode, is that of `swarm-<size>`), and
+    /// that size's geometry in `sc`. Without one: all `n_uavs`.
+    fn draw_size(&mut self, seed: u64) {
+        let Some(run) = self.run.as_deref() else {
+            self.active = self.sc.n_uavs;
+            return;
+        };
+        let [lo, hi] = run.swarm_sizes.unwrap_or([run.n_uavs, run.n_uavs]);
+        let mut rng = SeedRng::seed_from_u64(derive_seed(&[seed, purpose::SWARM_SIZE]));
+        let n = rng.random_range(lo..=hi).min(run.n_uavs);
+        self.sc.clone_from(run);
+        self.sc.apply_swarm_geometry(n);
+        self.active = n;
+    }
+
+    /// The swarm at its spawn points, heading +x at the scenario's speed; with a size range
+    /// the slots past this episode's size are parked, still, at the lattice's centre (they
+    /// start removed, so nothing senses or meets them).
     fn spawn_uavs(&mut self) {
         self.uavs.clear();
         let v0 = Vector2::new(self.sc.uav_speed, 0.0);
-        for p in self.sc.spawn_points() {
+        for p in self.sc.spawn_points_of(self.active) {
             let pos = Vector2::new(p[0], p[1]);
             self.uavs.push(UavState {
                 pos,
@@ -55,17 +77,25 @@ impl MacaEnv {
                 start: pos,
             });
         }
+        let park = Vector2::new(self.sc.spawn_center[0], self.sc.spawn_center[1]);
+        self.uavs.resize(
+            self.sc.n_uavs,
+            UavState {
+                pos: park,
+                heading: 0.0,
+                vel: Vector2::zeros(),
+                start: park,
+            },
+        );
     }
 
     /// This episode's obstacles (their count drawn when it is random), each on a side with a
     /// jitter along it, flying straight across or at the swarm's centroid.
     fn spawn_obstacles(&mut self, rng: &mut SeedRng) {
         let sc = &self.sc;
-        let centroid = self
-            .uavs
-            .iter()
-            .fold(Vector2::zeros(), |acc, u| acc + u.pos)
-            / sc.n_uavs as f64;
+        let flying = &self.uavs[..self.active];
+        let centroid =
+            flying.iter().fold(Vector2::zeros(), |acc, u| acc + u.pos) / flying.len().max(1) as f64;
         let count = match sc.obstacles.count {
             ObstacleCount::Fixed => sc.n_obstacles,
             ObstacleCount::Random => rng.random_range(1..=sc.n_obstacles),
@@ -87,8 +117,8 @@ impl MacaEnv {
             first.get_or_insert((side, jitter));
             // Drawn only for intercept courses, so the other aims keep their seeds.
             let target = (o.aim == Aim::Intercept).then(|| {
-                let k = rng.random_range(0..sc.n_uavs);
-                (self.uavs[k].pos, self.uavs[k].vel)
+                let k = rng.random_range(0..flying.len());
+                (flying[k].pos, flying[k].vel)
             });
             let (pos, vel) = obstacle_spawn(o, side, jitter, centroid, target);
             self.obstacles.push(ObstacleState {

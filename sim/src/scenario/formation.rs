@@ -38,7 +38,12 @@ impl Scenario {
     /// Spawn points of the swarm: a circle of radius r around the centre, at angles
     /// -90 deg + 360 deg * k / N (float coordinates), or the lattice of [`Formation::Grid`].
     pub fn spawn_points(&self) -> Vec<[f64; 2]> {
-        let n = self.n_uavs;
+        self.spawn_points_of(self.n_uavs)
+    }
+
+    /// The first `n` spawn points of this formation laid out for `n` UAVs (a size range's
+    /// episode of `n` UAVs; [`Scenario::spawn_points`] is `n = n_uavs`).
+    pub fn spawn_points_of(&self, n: usize) -> Vec<[f64; 2]> {
         if let Formation::Grid { spacing } = self.formation {
             let (cols, rows) = grid_shape(n);
             let x0 = self.spawn_center[0] - 0.5 * (cols - 1) as f64 * spacing;
@@ -72,6 +77,10 @@ impl Scenario {
     /// (`ObsLayout::mirror_in_place`). `None` when the reflection changes the scenario: 3U1O's
     /// triangle points down (its mirror points up), or a spawn circle off the midline.
     pub fn mirror_permutation(&self) -> Option<Vec<usize>> {
+        // Each episode of a size range flies another lattice in the same slots.
+        if self.swarm_sizes.is_some() {
+            return None;
+        }
         let h = self.arena_height;
         let mid = 0.5 * h;
         let near = |a: f64, b: f64| (a - b).abs() <= 1e-6 * h.max(1.0);

@@ -55,22 +55,33 @@ pub fn swarm_obstacle_count(n_uavs: usize) -> usize {
     ((OBSTACLES_PER_SQRT_N * (n_uavs as f64).sqrt()).round() as usize).max(1)
 }
 
-impl Scenario {
-    /// The family's scene for `n_uavs` UAVs, named `swarm-<n_uavs>`: a lattice `SWARM_SPACING`
-    /// apart, obstacles from every side on intercept courses, collisions remove UAVs, and one
-    /// observation layout (K_n = K_o = 4, dimension 56) for every N. An N outside
-    /// `2..=MAX_ENTITIES` is an error naming `n_uavs`.
-    pub fn swarm(n_uavs: usize) -> Result<Self, ScenarioError> {
-        if !(SWARM_MIN_UAVS..=MAX_ENTITIES).contains(&n_uavs) {
-            return Err(ScenarioError::Invalid {
-                field: "n_uavs".to_owned(),
-                reason: format!(
-                    "the swarm-N family takes N in {SWARM_MIN_UAVS}..={MAX_ENTITIES} UAVs, got \
-                     {n_uavs}"
-                ),
-            });
-        }
-        let base = Self::default();
+/// A swarm size as a preset name writes it: ASCII digits only (`None` otherwise). Too many
+/// digits for a `usize` is still a size, just far too large (refused by the range check).
+pub(crate) fn parse_size(digits: &str) -> Option<usize> {
+    if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    Some(digits.parse().unwrap_or(usize::MAX))
+}
+
+/// What of a `swarm-N` scene grows with N: everything [`Scenario::swarm`] computes from the
+/// lattice's extent. A scene with a size range applies the geometry of each episode's size.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Geometry {
+    n_obstacles: usize,
+    arena_width: f64,
+    arena_height: f64,
+    spawn_center: [f64; 2],
+    max_steps: u32,
+    right: [f64; 2],
+    top: [f64; 2],
+    bottom: [f64; 2],
+    jitter: f64,
+}
+
+impl Geometry {
+    /// The geometry of `n_uavs` UAVs (obstacle speed `speed`, time step `dt`).
+    fn of(n_uavs: usize, speed: f64, dt: f64) -> Self {
         let s = SWARM_SPACING;
         let (cols, rows) = grid_shape(n_uavs);
         let wx = (cols - 1) as f64 * s;
@@ -80,32 +91,69 @@ impl Scenario {
         let arena_height = BOTTOM + wy + GAP_SIDE + MARGIN;
         let mid_y = BOTTOM + 0.5 * wy;
         let mid_x = LEFT + 0.5 * wx;
-        let speed = base.obstacles.speed;
-        // Long enough for an obstacle to cross the arena along its diagonal-ish path and
-        // leave; an episode normally ends when the last obstacle has left.
-        let max_steps = ((arena_width + arena_height) / (speed * base.dt)).ceil() as u32;
-        let scenario = Self {
-            name: format!("swarm-{n_uavs}"),
-            n_uavs,
+        Self {
             n_obstacles: swarm_obstacle_count(n_uavs),
             arena_width,
             arena_height,
             spawn_center: [LEFT + 0.5 * wx, mid_y],
-            formation: Formation::Grid { spacing: s },
+            // Long enough for an obstacle to cross the arena along its diagonal-ish path and
+            // leave; an episode normally ends when the last obstacle has left.
+            max_steps: ((arena_width + arena_height) / (speed * dt)).ceil() as u32,
+            // Right: mid-height. Top and bottom: above and below the lattice's centre.
+            right: [right_x, mid_y],
+            top: [mid_x, BOTTOM + wy + GAP_SIDE],
+            bottom: [mid_x, BOTTOM - GAP_SIDE],
+            // One half-width for every side (the lattice is at least as wide as it is tall):
+            // it spans the rows for the right side and the columns for the top and bottom,
+            // each with a margin.
+            jitter: 0.5 * wx.max(wy) + JITTER_EXTRA,
+        }
+    }
+
+    /// Writes this geometry into `sc`.
+    fn apply(&self, sc: &mut Scenario) {
+        sc.n_obstacles = self.n_obstacles;
+        sc.arena_width = self.arena_width;
+        sc.arena_height = self.arena_height;
+        sc.spawn_center = self.spawn_center;
+        sc.max_steps = self.max_steps;
+        sc.obstacles.right = self.right;
+        sc.obstacles.top = self.top;
+        sc.obstacles.bottom = self.bottom;
+        sc.obstacles.jitter = self.jitter;
+    }
+}
+
+fn size_error(n_uavs: usize) -> ScenarioError {
+    ScenarioError::Invalid {
+        field: "n_uavs".to_owned(),
+        reason: format!(
+            "the swarm-N family takes N in {SWARM_MIN_UAVS}..={MAX_ENTITIES} UAVs, got {n_uavs}"
+        ),
+    }
+}
+
+impl Scenario {
+    /// The family's scene for `n_uavs` UAVs, named `swarm-<n_uavs>`: a lattice `SWARM_SPACING`
+    /// apart, obstacles from every side on intercept courses, collisions remove UAVs, and one
+    /// observation layout (K_n = K_o = 4, dimension 56) for every N. An N outside
+    /// `2..=MAX_ENTITIES` is an error naming `n_uavs`.
+    pub fn swarm(n_uavs: usize) -> Result<Self, ScenarioError> {
+        if !(SWARM_MIN_UAVS..=MAX_ENTITIES).contains(&n_uavs) {
+            return Err(size_error(n_uavs));
+        }
+        let base = Self::default();
+        let mut scenario = Self {
+            name: format!("swarm-{n_uavs}"),
+            n_uavs,
+            formation: Formation::Grid {
+                spacing: SWARM_SPACING,
+            },
             on_collision: OnCollision::RemoveUav,
-            max_steps,
             obstacles: ObstacleSpawn {
                 sides: Sides::Any,
                 aim: Aim::Intercept,
                 count: ObstacleCount::Fixed,
-                // Right: mid-height. Top and bottom: above and below the lattice's centre.
-                right: [right_x, mid_y],
-                top: [mid_x, BOTTOM + wy + GAP_SIDE],
-                bottom: [mid_x, BOTTOM - GAP_SIDE],
-                // One half-width for every side (the lattice is at least as wide as it is
-                // tall): it spans the rows for the right side and the columns for the top and
-                // bottom, each with a margin.
-                jitter: 0.5 * wx.max(wy) + JITTER_EXTRA,
                 ..base.obstacles.clone()
             },
             sensing: Sensing {
@@ -119,7 +167,41 @@ impl Scenario {
             },
             ..base
         };
+        Geometry::of(n_uavs, scenario.obstacles.speed, scenario.dt).apply(&mut scenario);
         scenario.validate()?;
         Ok(scenario)
+    }
+
+    /// The family's scene with a size per episode, named `swarm-<lo>..<hi>` (both ends
+    /// included): each episode draws N uniformly from `lo..=hi` (from its seed) and is the
+    /// `swarm-N` episode of that seed, laid into `hi` slots whose last `hi - N` start removed
+    /// (all-zero observation rows, no reward). One replay then holds every size, and the
+    /// per-UAV critic learns from the UAVs that fly. An error names the bad bound.
+    pub fn swarm_range(lo: usize, hi: usize) -> Result<Self, ScenarioError> {
+        if !(SWARM_MIN_UAVS..=MAX_ENTITIES).contains(&lo) {
+            return Err(size_error(lo));
+        }
+        if hi <= lo {
+            return Err(ScenarioError::Invalid {
+                field: "swarm_sizes".to_owned(),
+                reason: format!(
+                    "swarm-{lo}..{hi}: the upper size must exceed the lower one (for one size \
+                     write swarm-{lo})"
+                ),
+            });
+        }
+        let mut scenario = Self::swarm(hi)?;
+        scenario.name = format!("swarm-{lo}..{hi}");
+        scenario.swarm_sizes = Some([lo, hi]);
+        scenario.validate()?;
+        Ok(scenario)
+    }
+
+    /// Writes the geometry of a `swarm-n` scene (arena, obstacle count, spawn lines and their
+    /// jitter, episode length) into this scenario: what an episode of `n` UAVs of a
+    /// [`Scenario::swarm_range`] scene flies in. Everything else (sensing, reward, EAS, the
+    /// `n_uavs` slots) is kept.
+    pub fn apply_swarm_geometry(&mut self, n: usize) {
+        Geometry::of(n, self.obstacles.speed, self.dt).apply(self);
     }
 }

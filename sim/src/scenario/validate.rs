@@ -2,8 +2,8 @@
 //! bad field is the one reported), then the spawn geometry.
 
 use super::{
-    EasConfig, EnergyModel, Formation, MAX_ENTITIES, ObstacleSpawn, RewardConfig, Safety, Scenario,
-    Sensing, Sides,
+    EasConfig, EnergyModel, Formation, MAX_ENTITIES, ObstacleSpawn, OnCollision, RewardConfig,
+    Safety, Scenario, Sensing, Sides,
 };
 use crate::error::ScenarioError;
 
@@ -53,7 +53,37 @@ impl Scenario {
         self.energy.check()?;
         self.eas.check()?;
         self.check_formation()?;
+        self.check_sizes()?;
         self.check_spawn_separation()
+    }
+
+    /// A size range (`swarm_sizes`) is the `swarm-lo..hi` family's: `2 <= lo < hi = n_uavs`,
+    /// a lattice formation and collisions that remove UAVs (a removed slot is how a smaller
+    /// swarm fits the `hi` slots).
+    fn check_sizes(&self) -> Result<(), ScenarioError> {
+        let Some([lo, hi]) = self.swarm_sizes else {
+            return Ok(());
+        };
+        if !(2..hi).contains(&lo) || hi != self.n_uavs {
+            return bad(
+                "swarm_sizes",
+                format!(
+                    "must be [lo, hi] with 2 <= lo < hi = n_uavs ({}), got [{lo}, {hi}]",
+                    self.n_uavs
+                ),
+            );
+        }
+        if !matches!(self.formation, Formation::Grid { .. })
+            || self.on_collision != OnCollision::RemoveUav
+        {
+            return bad(
+                "swarm_sizes",
+                "a size range needs formation.kind = \"grid\" and on_collision = \
+                 \"remove_uav\" (the swarm-N family's; use a swarm-lo..hi preset)"
+                    .to_owned(),
+            );
+        }
+        Ok(())
     }
 
     /// The top-level fields: counts, arena, time step, motion, spawn circle, episode length.
