@@ -1,20 +1,29 @@
 //! The emergency avoidance scheme (EAS, paper Eq. 7-8, docs/model.md, Emergency avoidance) as a pure, seeded function
-//! over one UAV's local view.
+//! over one UAV's local view, in three readings (`[eas] reading`).
 //!
-//! EAS predicts where the UAV will be after one step under its proposed action and where the
-//! neighbours and obstacles it senses will be (constant velocity: other UAVs' actions are not
-//! known in decentralised execution). A feasible action is kept. An infeasible one is replaced
-//! by the feasible candidate nearest to it among `samples` draws from N(a, sigma_exe^2),
-//! clipped to [-1, 1] and de-duplicated; when none is feasible the candidate (with -1 and +1
-//! added) with the largest safety margin min(d_obs_pred - d_obs, d_v2v_pred - d_v2v) is taken.
-//! The draws come from `seed`, so the same inputs always give the same decision.
+//! `paper` (the default, this file): EAS predicts where the UAV will be after one step under
+//! its proposed action and where the neighbours and obstacles it senses will be (constant
+//! velocity: other UAVs' actions are not known in decentralised execution). A feasible action
+//! is kept. An infeasible one is replaced by the feasible candidate nearest to it among
+//! `samples` draws from N(a, sigma_exe^2), clipped to [-1, 1] and de-duplicated; when none is
+//! feasible the candidate (with -1 and +1 added) with the largest safety margin
+//! min(d_obs_pred - d_obs, d_v2v_pred - d_v2v) is taken. The draws come from `seed`, so the
+//! same inputs always give the same decision.
+//!
+//! `authors` ([`authors`]): the authors' prototype as its description reads (a 30 m
+//! emergency threshold, +-90 deg over a 19-heading grid, the nearest obstacle only).
+//! `horizon` ([`horizon`]): ours, an H-step look-ahead over everything sensed.
 
+use crate::error::SimError;
 use crate::rng::FastRng;
 use nalgebra::Vector2;
 use rand::SeedableRng;
 
 use crate::rng::standard_normal;
-use crate::scenario::Scenario;
+use crate::scenario::{EasReading, HorizonTurn, Scenario};
+
+pub mod authors;
+pub mod horizon;
 
 /// Another UAV or an obstacle as the ego UAV senses it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,6 +65,12 @@ pub struct EasParams {
     pub sigma: f64,
     /// Candidates closer than this are duplicates.
     pub dedup_tol: f64,
+    /// Which reading runs.
+    pub reading: EasReading,
+    /// Look-ahead of the `horizon` reading, in steps (at least 1).
+    pub horizon: usize,
+    /// How the `horizon` reading flies a candidate over its look-ahead.
+    pub horizon_turn: HorizonTurn,
 }
 
 impl EasParams {
@@ -69,7 +84,46 @@ impl EasParams {
             samples: scenario.eas.samples,
             sigma: scenario.eas.sigma,
             dedup_tol: scenario.eas.dedup_tol,
+            reading: scenario.eas.reading,
+            horizon: scenario.eas.horizon.max(1) as usize,
+            horizon_turn: scenario.eas.horizon_turn,
         }
+    }
+
+    /// The largest |action| this reading may execute: 1, except for the `authors` reading,
+    /// whose emergency turns reach +-90 deg (2 with the 45 deg yaw limit).
+    pub fn action_limit(&self) -> f32 {
+        match self.reading {
+            EasReading::Authors => (authors::emergency_range(self) as f32).max(1.0),
+            EasReading::Paper | EasReading::Horizon => 1.0,
+        }
+    }
+}
+
+/// Checks a joint action that EAS may have produced: the rule of
+/// `crate::env::check_actions` (the length, finite values in [-1, 1]; the same errors) with
+/// the range `[-limit, limit]` when `limit` is above 1 (the `authors` reading's emergency
+/// turns).
+pub fn check_executed_actions(actions: &[f32], want: usize, limit: f32) -> Result<(), SimError> {
+    if actions.len() != want {
+        return Err(SimError::ActionLength {
+            got: actions.len(),
+            want,
+        });
+    }
+    let limit = limit.max(1.0);
+    match actions
+        .iter()
+        .enumerate()
+        .find(|(_, a)| !(a.is_finite() && a.abs() <= limit))
+    {
+        Some((agent, &value)) if limit <= 1.0 => Err(SimError::InvalidAction { agent, value }),
+        Some((agent, &value)) => Err(SimError::ActionOverLimit {
+            agent,
+            value,
+            limit,
+        }),
+        None => Ok(()),
     }
 }
 
@@ -82,6 +136,21 @@ pub struct EasDecision {
     pub changed: bool,
     /// Whether the executed action is predicted feasible (false only in the fallback).
     pub feasible: bool,
+}
+
+/// Adds the paper's `samples` seeded draws from N(a, sigma^2), clipped to [-1, 1], to
+/// `candidates`, each unless it is within `dedup_tol` of one already there.
+pub(crate) fn push_draws(candidates: &mut Vec<f32>, a: f32, params: &EasParams, seed: u64) {
+    let mut rng = FastRng::seed_from_u64(seed);
+    for _ in 0..params.samples {
+        let c = (f64::from(a) + params.sigma * standard_normal(&mut rng)).clamp(-1.0, 1.0) as f32;
+        if !candidates
+            .iter()
+            .any(|&o| f64::from((o - c).abs()) <= params.dedup_tol)
+        {
+            candidates.push(c);
+        }
+    }
 }
 
 /// Predicted distances after one step under action `a`: (nearest obstacle, nearest neighbour),
@@ -104,8 +173,18 @@ pub fn is_feasible(view: &LocalView, params: &EasParams, a: f32) -> bool {
     d_obs > params.d_obs && d_v2v > params.d_v2v
 }
 
-/// Runs EAS on the proposed action `a` (in [-1, 1]) of one UAV.
+/// Runs EAS, in the reading `params.reading`, on the proposed action `a` (in [-1, 1]) of
+/// one UAV.
 pub fn eas(view: &LocalView, a: f32, params: &EasParams, seed: u64) -> EasDecision {
+    match params.reading {
+        EasReading::Paper => paper(view, a, params, seed),
+        EasReading::Authors => authors::decide(view, a, params),
+        EasReading::Horizon => horizon::decide(view, a, params, seed),
+    }
+}
+
+/// The `paper` reading (Eq. 7-8): the module documentation's rule.
+fn paper(view: &LocalView, a: f32, params: &EasParams, seed: u64) -> EasDecision {
     if is_feasible(view, params, a) {
         return EasDecision {
             action: a,
@@ -113,17 +192,8 @@ pub fn eas(view: &LocalView, a: f32, params: &EasParams, seed: u64) -> EasDecisi
             feasible: true,
         };
     }
-    let mut rng = FastRng::seed_from_u64(seed);
     let mut candidates: Vec<f32> = Vec::with_capacity(params.samples + 2);
-    for _ in 0..params.samples {
-        let c = (f64::from(a) + params.sigma * standard_normal(&mut rng)).clamp(-1.0, 1.0) as f32;
-        if !candidates
-            .iter()
-            .any(|&o| f64::from((o - c).abs()) <= params.dedup_tol)
-        {
-            candidates.push(c);
-        }
-    }
+    push_draws(&mut candidates, a, params, seed);
     let nearest_feasible = candidates
         .iter()
         .copied()
@@ -163,6 +233,13 @@ pub fn eas(view: &LocalView, a: f32, params: &EasParams, seed: u64) -> EasDecisi
         feasible: false,
     }
 }
+
+#[cfg(test)]
+mod pin_tests;
+#[cfg(test)]
+mod reading_tests;
+#[cfg(test)]
+mod setting_tests;
 
 #[cfg(test)]
 mod tests {

@@ -59,6 +59,19 @@ pub enum SimError {
         /// The value given.
         value: f32,
     },
+    /// An action is NaN, infinite or outside `[-limit, limit]`, in a scenario whose EAS
+    /// reading executes turns beyond the policy's range (`authors`: +-90 deg emergency turns).
+    #[error(
+        "action of UAV {agent} is {value}, which is not in [-{limit}, {limit}] (the EAS reading's emergency turns): clip or fix the policy"
+    )]
+    ActionOverLimit {
+        /// Index of the UAV.
+        agent: usize,
+        /// The value given.
+        value: f32,
+        /// The largest |action| the scenario's EAS reading executes.
+        limit: f32,
+    },
     /// `step` after the episode ended.
     #[error("the episode has ended (terminated or truncated): call reset(seed) first")]
     EpisodeOver,

@@ -105,6 +105,10 @@ pub struct EvalReport {
     pub method: String,
     /// Whether EAS filtered the actions.
     pub eas: bool,
+    /// Which EAS reading filtered them (`paper`, `authors` or `horizon`; docs/model.md,
+    /// Emergency avoidance); left out without EAS and in a report written before the readings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eas_reading: Option<crate::scenario::EasReading>,
     /// Episodes run (seeds `first_seed .. first_seed + episodes`).
     pub episodes: usize,
     /// First seed.
@@ -181,6 +185,7 @@ impl EvalReport {
             scenario: scenario.to_owned(),
             method: method.to_owned(),
             eas,
+            eas_reading: None,
             episodes: episodes.len(),
             first_seed: episodes.iter().map(|e| e.seed).min().unwrap_or(0),
             failure_rate: failures as f64 / count,

@@ -41,6 +41,8 @@ pub struct EnvPool {
     truncated: Vec<bool>,
     finished: Vec<EpisodeMetrics>,
     next_seed: u64,
+    /// The largest |action| the scenario's EAS reading executes (1 but for `authors`).
+    action_limit: f32,
 }
 
 impl EnvPool {
@@ -53,6 +55,7 @@ impl EnvPool {
                 reason: "a pool needs at least one environment".to_owned(),
             });
         }
+        let action_limit = crate::eas::EasParams::from_scenario(&scenario).action_limit();
         let proto = MacaEnv::new(scenario)?;
         let n = proto.n_uavs();
         let dim = proto.layout().dim;
@@ -67,6 +70,7 @@ impl EnvPool {
             truncated: vec![false; n_envs],
             finished: Vec::new(),
             next_seed: first_seed,
+            action_limit,
         };
         let block = n * dim;
         for (k, env) in pool.envs.iter_mut().enumerate() {
@@ -135,7 +139,7 @@ impl EnvPool {
     /// All actions are checked before any environment moves, so an error leaves the pool as
     /// it was.
     pub fn step(&mut self, actions: &[f32]) -> Result<PoolStep<'_>, SimError> {
-        crate::env::check_actions(actions, self.envs.len() * self.n)?;
+        crate::eas::check_executed_actions(actions, self.envs.len() * self.n, self.action_limit)?;
         self.finished.clear();
         let block = self.n * self.dim;
         for (k, env) in self.envs.iter_mut().enumerate() {

@@ -197,7 +197,7 @@ pub fn evaluate_with(
             decide_steps: steps,
         });
     }
-    let report = EvalReport::from_episodes(
+    let mut report = EvalReport::from_episodes(
         &scenario.name,
         policy.name(),
         use_eas,
@@ -206,6 +206,7 @@ pub fn evaluate_with(
         secs,
         steps,
     );
+    report.eas_reading = use_eas.then_some(scenario.eas.reading);
     Ok((report, all))
 }
 

@@ -12,10 +12,12 @@ use serde::{Deserialize, Serialize};
 use crate::error::ScenarioError;
 use crate::layout::ObsLayout;
 
+mod eas_reading;
 mod formation;
 mod swarm;
 mod validate;
 
+pub use eas_reading::{DEFAULT_EAS_HORIZON, EasReading, HorizonTurn, MAX_EAS_HORIZON};
 pub use formation::{Formation, grid_shape};
 use swarm::parse_size;
 pub use swarm::{SWARM_COLLISION_PENALTY, SWARM_MIN_UAVS, SWARM_SPACING, swarm_obstacle_count};
@@ -258,6 +260,18 @@ pub struct EasConfig {
     pub sigma: f64,
     /// Candidates closer than this are duplicates.
     pub dedup_tol: f64,
+    /// Which reading of EAS runs: `paper` (default), `authors` or `horizon`.
+    #[serde(skip_serializing_if = "EasReading::is_paper")]
+    pub reading: EasReading,
+    /// Look-ahead of the `horizon` reading, in steps (1..=20, default 3).
+    #[serde(
+        default = "eas_reading::default_horizon",
+        skip_serializing_if = "eas_reading::is_default_horizon"
+    )]
+    pub horizon: u32,
+    /// How the `horizon` reading flies a candidate over its look-ahead.
+    #[serde(skip_serializing_if = "HorizonTurn::is_first")]
+    pub horizon_turn: HorizonTurn,
 }
 
 impl Default for EasConfig {
@@ -266,6 +280,9 @@ impl Default for EasConfig {
             samples: 20,
             sigma: 1.0,
             dedup_tol: 1e-6,
+            reading: EasReading::Paper,
+            horizon: DEFAULT_EAS_HORIZON,
+            horizon_turn: HorizonTurn::First,
         }
     }
 }

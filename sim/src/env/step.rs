@@ -7,7 +7,7 @@
 
 use nalgebra::Vector2;
 
-use super::{Collision, MacaEnv, Outcome, Step, check_actions, wrap_angle};
+use super::{Collision, MacaEnv, Outcome, Step, wrap_angle};
 use crate::error::SimError;
 use crate::scenario::{Deviation, OnCollision};
 
@@ -15,12 +15,14 @@ impl MacaEnv {
     /// Advances one step with the joint action `actions` (one value in [-1, 1] per UAV).
     ///
     /// A wrong length, a NaN or an action outside [-1, 1] is an error and leaves the
-    /// environment untouched; so is stepping an episode that has ended.
+    /// environment untouched; so is stepping an episode that has ended. (With the `authors`
+    /// EAS reading the range is that of its emergency turns, +-2 with the 45 deg yaw limit.)
     pub fn step(&mut self, actions: &[f32]) -> Result<Step<'_>, SimError> {
         if self.done {
             return Err(SimError::EpisodeOver);
         }
-        check_actions(actions, self.sc.n_uavs)?;
+        let limit = self.eas_params.action_limit();
+        crate::eas::check_executed_actions(actions, self.sc.n_uavs, limit)?;
         // The authors' `avoid_times` looks at the state the action was decided in, before
         // anything moves (docs/model.md, Metrics); it only reads distances, never a generator.
         let near_before = self.any_uav_closer_than(2.0 * self.sc.safety.d_obs);

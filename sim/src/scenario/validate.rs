@@ -260,6 +260,7 @@ impl EasConfig {
             );
         }
         positive("eas.sigma", self.sigma)?;
-        non_negative("eas.dedup_tol", self.dedup_tol)
+        non_negative("eas.dedup_tol", self.dedup_tol)?;
+        self.check_reading()
     }
 }
