@@ -98,6 +98,20 @@ pub(crate) enum Command {
     ///
     /// Example (the full run, about 4 h here): maca reproduce --out runs/repro
     Reproduce(ReproduceArgs),
+    /// Train every point of a grid of settings once per seed (the cells of `maca reproduce`:
+    /// resumable, --jobs at once) and summarise each point over its seeds: the interquartile
+    /// mean of the test failure rate and return of the best and the last policy, with
+    /// bootstrap 95 % intervals (OUT/summary.md, summary.json, summary.png).
+    ///
+    /// Each --grid KEY=V1,V2,... is a setting of `--set` with a list of values; the cells are
+    /// every combination of the grids' values, times --seeds. Unknown keys and values of the
+    /// wrong type are refused by name before anything runs. Rerunning the same command skips
+    /// the finished cells (a killed sweep resumes where it stopped).
+    ///
+    /// Example (2 x 2 points x 3 seeds = 12 cells of 20 s): maca sweep --grid
+    /// 'train.lr_actor=1e-4,3e-4' --grid 'train.batch=32,64' --seeds 0,1,2 --scenario 3u1o
+    /// --time-limit 20s --jobs 2 --out sweeps/lr-batch
+    Sweep(crate::sweep::SweepArgs),
     /// Show a running learner's training status (over gRPC): progress, losses, rate limiter,
     /// connected workers and their lag.
     ///
@@ -281,6 +295,14 @@ pub(crate) struct ReproduceArgs {
     /// beside it). Changing --jobs on a resume is allowed.
     #[arg(long, default_value_t = 1, env = "MACA_JOBS", value_parser = clap::value_parser!(u32).range(1..=64))]
     pub(crate) jobs: u32,
+    /// A training setting for every learned cell, repeatable: SECTION.KEY=VALUE as in `maca
+    /// train --set` (train.lr_critic=1e-3, train.explore.sigma=0.2, scenario.KEY=VALUE),
+    /// applied after the method's credit and actor update and recorded in each cell's
+    /// config.toml. An unknown key or a value of the wrong type is refused by name before
+    /// anything runs; so are train.credit, train.actor_update and train.seed (--methods,
+    /// --actor-update and --seeds decide them).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub(crate) set: Vec<String>,
     /// Folder of the reproduction (created; a rerun with the same flags resumes it).
     #[arg(long, default_value = "runs/repro")]
     pub(crate) out: PathBuf,

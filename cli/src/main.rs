@@ -9,6 +9,7 @@
 //! - `plot trajectory`: a Fig. 4-style PNG of a trace, or its animation (`--gif`);
 //! - `export`: a trained actor as one safetensors file for PyTorch or numpy;
 //! - `reproduce`: the paper's comparison over scenarios, methods and seeds;
+//! - `sweep`: a grid of settings times seeds, summarised per grid point;
 //! - `train`: in-process, or the learner service with local worker processes;
 //! - `status`: a running learner's training status over gRPC;
 //! - `certs`: a CA, certificates and a token for a learner with TLS and a token;
@@ -37,6 +38,7 @@ mod rollout;
 mod spread;
 mod status;
 mod style;
+mod sweep;
 mod table;
 mod train;
 mod transport_bench;
@@ -64,6 +66,7 @@ fn main() -> ExitCode {
         cli.command,
         Command::Train(_)
             | Command::Reproduce(_)
+            | Command::Sweep(_)
             | Command::Status(_)
             | Command::Bench {
                 what: BenchCommand::Transport(_) | BenchCommand::E2e(_)
@@ -87,6 +90,7 @@ fn main() -> ExitCode {
         Command::Density(a) => density::run(&a),
         Command::Train(a) => train::run(&a),
         Command::Reproduce(a) => reproduce::run(&a),
+        Command::Sweep(a) => sweep::run(&a),
         Command::Status(a) => status::run(&a),
         Command::Certs(a) => certs::run(&a),
         Command::Export(a) => export::run(&a),

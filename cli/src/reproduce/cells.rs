@@ -44,64 +44,105 @@ fn read_eval(path: &Path) -> Option<EvalReport> {
     serde_json::from_str(&fs::read_to_string(path).ok()?).ok()
 }
 
-/// Trains one learned cell in this process.
-pub(super) fn train_cell(
-    dir: &Path,
-    scenario: &str,
-    method: Method,
-    (algo, update): (Credit, ActorUpdate),
-    seed: u64,
-    (budget, episodes): (Duration, u32),
-    stop: &Arc<AtomicBool>,
-) -> Result<Cell> {
-    if dir.exists() {
-        // An interrupted cell (no cell.json): start it again.
-        fs::remove_dir_all(dir)
-            .with_context(|| format!("removing the unfinished cell {}", dir.display()))?;
+/// A training cell: what `maca reproduce` and `maca sweep` run, one `maca train` in this
+/// process with a wall-time budget and `maca train`'s defaults but for what is named here.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct TrainCell<'a> {
+    /// The run's folder (removed first when it holds an unfinished run).
+    pub(crate) dir: &'a Path,
+    /// Scenario name or file.
+    pub(crate) scenario: &'a str,
+    /// The method it trains (its name labels errors and the cell record).
+    pub(crate) method: Method,
+    /// Credit and actor update (named flags: every `--set` comes after them).
+    pub(crate) training: (Credit, ActorUpdate),
+    /// Training seed.
+    pub(crate) seed: u64,
+    /// Training wall time.
+    pub(crate) budget: Duration,
+    /// Also stop after this many environment steps (`None`: the wall time alone).
+    pub(crate) steps: Option<u64>,
+    /// Test episodes of the final evaluations (seeds 0..episodes-1).
+    pub(crate) episodes: u32,
+    /// `--set` entries applied after the named flags, in order (recorded in `config.toml`).
+    pub(crate) set: &'a [String],
+}
+
+impl TrainCell<'_> {
+    /// The flags of `maca train` the cell runs with.
+    fn flags(&self) -> crate::args::TrainFlags {
+        let base = crate::train::quiet_flags(self.scenario, self.training.0, self.seed, self.dir);
+        crate::args::TrainFlags {
+            train: maca_learner::config::TrainOverrides {
+                actor_update: Some(self.training.1),
+                set: self.set.to_vec(),
+                ..base.train.clone()
+            },
+            time_limit: Some(self.budget),
+            steps: self.steps,
+            // At least 5 validation points in a short (--quick) budget.
+            eval_every: (self.budget / 5).clamp(Duration::from_secs(1), Duration::from_secs(15)),
+            test_episodes: self.episodes,
+            ..base
+        }
     }
-    if let Some(parent) = dir.parent() {
-        fs::create_dir_all(parent)?;
+
+    /// Checks, before anything runs, that the cell's settings build: every `--set` key known
+    /// and of the right type, the scenario's too (the same checks as `maca train`'s).
+    pub(crate) fn check(&self) -> Result<()> {
+        let req = self.flags().request();
+        maca_learner::run::build_config(&req, None)?;
+        if req.train.sets_section("scenario")? {
+            let mut sc = Scenario::resolve(self.scenario)?;
+            req.train.apply_scenario(&mut sc)?;
+            sc.validate()
+                .map_err(|e| anyhow!("--set scenario.*: {e}"))?;
+        }
+        Ok(())
     }
-    let base = crate::train::quiet_flags(scenario, algo, seed, dir);
-    let flags = crate::args::TrainFlags {
-        train: maca_learner::config::TrainOverrides {
-            actor_update: Some(update),
-            ..base.train.clone()
-        },
-        time_limit: Some(budget),
-        // At least 5 validation points in a short (--quick) budget.
-        eval_every: (budget / 5).clamp(Duration::from_secs(1), Duration::from_secs(15)),
-        test_episodes: episodes,
-        ..base
-    };
-    let args = TrainArgs {
-        flags: flags.clone(),
-        workers: 0,
-        transport: Transport::Shm,
-        listen: None,
-        seeds: Vec::new(),
-    };
-    let start = Instant::now();
-    let r = crate::train::run_one(&args, &flags, stop, false)
-        .with_context(|| format!("training {scenario} {} seed {seed}", method.name()))?;
-    if r.reason == maca_learner::driver::StopReason::Interrupted {
-        bail!("interrupted");
+
+    /// Trains the cell in this process.
+    pub(crate) fn run(&self, stop: &Arc<AtomicBool>) -> Result<Cell> {
+        let dir = self.dir;
+        if dir.exists() {
+            // An interrupted cell (no cell.json): start it again.
+            fs::remove_dir_all(dir)
+                .with_context(|| format!("removing the unfinished cell {}", dir.display()))?;
+        }
+        if let Some(parent) = dir.parent() {
+            fs::create_dir_all(parent)?;
+        }
+        let flags = self.flags();
+        let args = TrainArgs {
+            flags: flags.clone(),
+            workers: 0,
+            transport: Transport::Shm,
+            listen: None,
+            seeds: Vec::new(),
+        };
+        let (scenario, method, seed) = (self.scenario, self.method.name(), self.seed);
+        let start = Instant::now();
+        let r = crate::train::run_one(&args, &flags, stop, false)
+            .with_context(|| format!("training {scenario} {method} seed {seed}"))?;
+        if r.reason == maca_learner::driver::StopReason::Interrupted {
+            bail!("interrupted");
+        }
+        let no_eas = read_eval(&dir.join("eval.json"))
+            .ok_or_else(|| anyhow!("{} has no eval.json", dir.display()))?;
+        Ok(Cell {
+            scenario: scenario.to_owned(),
+            method: self.method,
+            seed: Some(seed),
+            wall_s: start.elapsed().as_secs_f64(),
+            env_steps: r.env_steps,
+            updates: r.updates,
+            train_return_last10: train_return_last10(dir),
+            no_eas,
+            with_eas: read_eval(&dir.join("eval_eas.json")),
+            last: read_eval(&dir.join("eval_last.json")),
+            jobs: 1,
+        })
     }
-    let no_eas = read_eval(&dir.join("eval.json"))
-        .ok_or_else(|| anyhow!("{} has no eval.json", dir.display()))?;
-    Ok(Cell {
-        scenario: scenario.to_owned(),
-        method,
-        seed: Some(seed),
-        wall_s: start.elapsed().as_secs_f64(),
-        env_steps: r.env_steps,
-        updates: r.updates,
-        train_return_last10: train_return_last10(dir),
-        no_eas,
-        with_eas: read_eval(&dir.join("eval_eas.json")),
-        last: read_eval(&dir.join("eval_last.json")),
-        jobs: 1,
-    })
 }
 
 /// Evaluates E2Coop (full preset, 2 W of radio) without and with EAS.

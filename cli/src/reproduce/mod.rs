@@ -21,15 +21,16 @@
 //! cells that have one (an interrupted cell starts again). `OUT/reproduce.json` records the
 //! settings, and an `--out` holding another reproduction's settings is refused.
 
-mod cells;
+pub(crate) mod cells;
 mod paper;
+pub(crate) mod pool;
 mod report;
-mod stats;
+pub(crate) mod stats;
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -50,33 +51,37 @@ struct Settings {
     budget_s: f64,
     actor_update: String,
     episodes: u32,
+    /// `--set` entries applied to every training cell (absent in reproductions before the
+    /// flag, which then read as none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    set: Vec<String>,
 }
 
 /// One finished cell (`cell.json`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
-struct Cell {
-    scenario: String,
-    method: Method,
+pub(crate) struct Cell {
+    pub(crate) scenario: String,
+    pub(crate) method: Method,
     /// Training seed (E2Coop: none).
-    seed: Option<u64>,
+    pub(crate) seed: Option<u64>,
     /// Wall time of the cell.
-    wall_s: f64,
+    pub(crate) wall_s: f64,
     /// Environment steps trained (0 for E2Coop).
-    env_steps: u64,
+    pub(crate) env_steps: u64,
     /// Updates (0 for E2Coop).
-    updates: u64,
+    pub(crate) updates: u64,
     /// Mean training-episode return over the last 10 % of the run's env steps.
-    train_return_last10: Option<f64>,
+    pub(crate) train_return_last10: Option<f64>,
     /// The kept best policy (or E2Coop) without EAS.
-    no_eas: EvalReport,
+    pub(crate) no_eas: EvalReport,
     /// The same with EAS.
-    with_eas: Option<EvalReport>,
+    pub(crate) with_eas: Option<EvalReport>,
     /// The last policy without EAS.
-    last: Option<EvalReport>,
+    pub(crate) last: Option<EvalReport>,
     /// How many cells the reproduction ran at once (`--jobs`) when this one ran: its share of
     /// the machine during its wall-time budget (1 in reports written before the flag).
     #[serde(default = "one")]
-    jobs: u32,
+    pub(crate) jobs: u32,
 }
 
 /// The `jobs` of a cell written before `--jobs` existed.
@@ -131,6 +136,7 @@ fn settings(args: &ReproduceArgs) -> Result<(Settings, Vec<Scenario>)> {
             budget_s: budget.as_secs_f64(),
             actor_update: actor_update.to_owned(),
             episodes: args.episodes,
+            set: args.set.clone(),
         },
         scenarios,
     ))
@@ -236,27 +242,62 @@ impl Reproduction<'_> {
         todo
     }
 
+    /// The training cell of `todo` into `dir` (`None` for E2Coop).
+    fn train_cell<'a>(&'a self, todo: Todo, dir: &'a Path) -> Option<cells::TrainCell<'a>> {
+        let s = &self.s;
+        Some(cells::TrainCell {
+            dir,
+            scenario: &s.scenarios[todo.scenario],
+            method: todo.method,
+            training: todo.method.training(self.args.actor_update)?,
+            seed: todo.seed.unwrap_or(0),
+            budget: Duration::from_secs_f64(s.budget_s),
+            steps: None,
+            episodes: s.episodes,
+            set: &s.set,
+        })
+    }
+
     /// Runs one cell into `dir`: trains a learned method, or evaluates E2Coop.
     fn run_cell(&self, todo: Todo, dir: &Path) -> Result<Cell> {
-        let s = &self.s;
-        let budget = Duration::from_secs_f64(s.budget_s);
-        let mut cell = match todo.method.training(self.args.actor_update) {
-            Some(training) => cells::train_cell(
-                dir,
-                &s.scenarios[todo.scenario],
-                todo.method,
-                training,
-                todo.seed.unwrap_or(0),
-                (budget, s.episodes),
-                &self.stop,
-            )?,
+        let mut cell = match self.train_cell(todo, dir) {
+            Some(train) => train.run(&self.stop)?,
             None => {
                 fs::create_dir_all(dir)?;
-                cells::e2coop_cell(&self.scenarios[todo.scenario], s.episodes, &self.stop)?
+                let sc = &self.scenarios[todo.scenario];
+                cells::e2coop_cell(sc, self.s.episodes, &self.stop)?
             }
         };
         cell.jobs = self.args.jobs;
         Ok(cell)
+    }
+
+    /// Refuses, before anything runs, a `--set` that the method decides (credit, actor
+    /// update, seed) or that does not build for some scenario and method (an unknown key, a
+    /// value of the wrong type), naming it.
+    fn check_sets(&self) -> Result<()> {
+        for raw in &self.s.set {
+            let setting = maca_learner::config::Setting::parse(raw)?;
+            let key = format!("{}.{}", setting.section, setting.path.join("."));
+            if ["train.credit", "train.actor_update", "train.seed"].contains(&key.as_str()) {
+                bail!(
+                    "--set {raw}: {key} is what --methods, --actor-update and --seeds decide \
+                     for each cell; it cannot be set for all of them"
+                );
+            }
+        }
+        let dir = self.args.out.join("check");
+        for todo in self.plan() {
+            if let Some(train) = self.train_cell(todo, &dir) {
+                train.check().with_context(|| {
+                    format!(
+                        "--set, for {}",
+                        todo.label(&self.s.scenarios[todo.scenario])
+                    )
+                })?;
+            }
+        }
+        Ok(())
     }
 
     /// Runs one cell and writes its `cell.json` when it finishes. `None`: the stop flag
@@ -292,42 +333,13 @@ impl Reproduction<'_> {
         bar: &indicatif::ProgressBar,
         slots: &mut [Option<Cell>],
     ) -> Result<()> {
-        let next = AtomicUsize::new(0);
-        let results = Mutex::new(Vec::new());
-        let jobs = (self.args.jobs as usize).clamp(1, pending.len().max(1));
-        std::thread::scope(|scope| {
-            for _ in 0..jobs {
-                scope.spawn(|| {
-                    while !self.stop.load(Ordering::Relaxed) {
-                        let Some(&k) = pending.get(next.fetch_add(1, Ordering::SeqCst)) else {
-                            return;
-                        };
-                        let r = self.run_logged(plan[k], bar);
-                        if r.is_err() {
-                            // The cells running beside it stop as at Ctrl-C.
-                            self.stop.store(true, Ordering::SeqCst);
-                        }
-                        results
-                            .lock()
-                            .unwrap_or_else(std::sync::PoisonError::into_inner)
-                            .push((k, r));
-                    }
-                });
-            }
+        let (done, error) = pool::run_parallel(self.args.jobs, pending, &self.stop, |k| {
+            self.run_logged(plan[k], bar)
         });
-        let mut first_error = None;
-        let results = results
-            .into_inner()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        for (k, r) in results {
-            match r {
-                Ok(cell) => slots[k] = cell,
-                Err(e) => {
-                    first_error.get_or_insert(e);
-                }
-            }
+        for (k, cell) in done {
+            slots[k] = Some(cell);
         }
-        first_error.map_or(Ok(()), Err)
+        error.map_or(Ok(()), Err)
     }
 }
 
@@ -342,7 +354,7 @@ fn progress_bar(cells: usize) -> Result<indicatif::ProgressBar> {
 }
 
 /// The cell a previous run finished (its `cell.json`), if there is one.
-fn finished_cell(done: &Path) -> Result<Option<Cell>> {
+pub(crate) fn finished_cell(done: &Path) -> Result<Option<Cell>> {
     let Ok(text) = fs::read_to_string(done) else {
         return Ok(None);
     };
@@ -352,7 +364,7 @@ fn finished_cell(done: &Path) -> Result<Option<Cell>> {
 }
 
 /// The line logged when a cell is done: its wall time, best and last policy.
-fn print_done(cell: &Cell) {
+pub(crate) fn print_done(cell: &Cell) {
     let last = cell.last.as_ref().map_or(String::new(), |r| {
         format!(
             ", last {:.0} % / {:+.1}",
@@ -405,7 +417,6 @@ pub(crate) fn plot_table(args: &crate::args::PlotTableArgs) -> Result<()> {
 
 pub(crate) fn run(args: &ReproduceArgs) -> Result<()> {
     let (s, scenarios) = settings(args)?;
-    claim_out(&args.out, &s)?;
     let stop = maca_transport::process::stop_on_signals()?;
     let r = Reproduction {
         args,
@@ -413,6 +424,8 @@ pub(crate) fn run(args: &ReproduceArgs) -> Result<()> {
         scenarios,
         stop,
     };
+    r.check_sets()?;
+    claim_out(&args.out, &r.s)?;
     let plan = r.plan();
     let bar = progress_bar(plan.len())?;
     let mut slots: Vec<Option<Cell>> = vec![None; plan.len()];

@@ -23,10 +23,13 @@ pub(super) fn iqm(xs: &[f64]) -> Option<f64> {
 
 /// A statistic with its bootstrap 95 % confidence interval.
 #[derive(Debug, Clone, Copy, Serialize)]
-pub(super) struct Ci {
-    value: f64,
-    lo: f64,
-    hi: f64,
+pub(crate) struct Ci {
+    /// The statistic.
+    pub(crate) value: f64,
+    /// The 2.5 percentile of its bootstrap replicates.
+    pub(crate) lo: f64,
+    /// The 97.5 percentile.
+    pub(crate) hi: f64,
 }
 
 impl Ci {
@@ -93,6 +96,34 @@ pub(super) fn bootstrap_mean(xs: &[f64], seed: u64) -> Ci {
     Ci::from_replicates(mean(xs), m)
 }
 
+/// The interquartile mean of any number of values: the mean after dropping the lowest and
+/// the highest `n / 4` (rliable's IQM, a 25 % trimmed mean; the plain mean below 4 values).
+fn trimmed_iqm(xs: &[f64]) -> f64 {
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let q = v.len() / 4;
+    mean(&v[q..v.len() - q])
+}
+
+/// The interquartile mean of `xs` (any number of values, [`trimmed_iqm`]) with a
+/// percentile-bootstrap 95 % interval over the values (seeded).
+pub(crate) fn bootstrap_iqm(xs: &[f64], seed: u64) -> Ci {
+    if xs.is_empty() {
+        return Ci::NONE;
+    }
+    let mut rng = SeedRng::seed_from_u64(seed);
+    let mut sample = vec![0.0; xs.len()];
+    let m = (0..BOOTSTRAP)
+        .map(|_| {
+            for x in &mut sample {
+                *x = xs[rng.random_range(0..xs.len())];
+            }
+            trimmed_iqm(&sample)
+        })
+        .collect();
+    Ci::from_replicates(trimmed_iqm(xs), m)
+}
+
 /// `100 (mean(a) - mean(b)) / |mean(b)|` with a bootstrap 95 % interval (seeds resampled
 /// independently in each group).
 pub(super) fn bootstrap_gain_pct(a: &[f64], b: &[f64], seed: u64) -> Ci {
@@ -148,6 +179,22 @@ mod tests {
         // Reproducible.
         let d = bootstrap_mean(&[0.0, 10.0, 20.0], 0);
         assert_eq!((c.lo, c.hi), (d.lo, d.hi));
+    }
+
+    #[test]
+    fn the_bootstrapped_iqm_trims_a_quarter_at_each_end() {
+        // 4 values: drop 1 at each end -> mean of 2 and 3; an outlier does not move it.
+        assert_eq!(bootstrap_iqm(&[1.0, 2.0, 3.0, 100.0], 0).value, 2.5);
+        // Below 4 values it is the mean.
+        assert_eq!(bootstrap_iqm(&[0.0, 10.0, 20.0], 0).value, 10.0);
+        let c = bootstrap_iqm(&[0.0, 10.0, 20.0], 1);
+        assert!(
+            c.lo >= 0.0 && c.lo < 10.0 && c.hi > 10.0 && c.hi <= 20.0,
+            "{c:?}"
+        );
+        let c = bootstrap_iqm(&[5.0, 5.0, 5.0], 0);
+        assert_eq!((c.value, c.lo, c.hi), (5.0, 5.0, 5.0));
+        assert!(bootstrap_iqm(&[], 0).value.is_nan());
     }
 
     #[test]
