@@ -8,11 +8,18 @@
 //!   allowed, beyond the normal yaw limit: a grid of [`GRID`] = 19 headings from -90 to +90
 //!   deg in 10 deg steps, as actions `heading change / yaw_max` (+-2 with the 45 deg limit).
 //!   The proposed action is not a candidate: in an emergency the UAV flies a grid heading.
-//! - **Choice.** A candidate keeps clear when the UAV, after one step on it, is more than
-//!   `d_obs` from the nearest obstacle held at its current position (the obstacle's motion is
-//!   not predicted). Among those that keep clear the one nearest to the proposed action wins;
-//!   a tie goes to the larger clearance, then to the lower heading. When none keeps clear the
-//!   one with the largest clearance is flown (`feasible = false`).
+//! - **Choice.** A candidate keeps clear when the UAV, after one step on it, is outside the
+//!   emergency threshold of the nearest obstacle held at its current position (a clearance
+//!   over 30 m: the turn ends the emergency; the obstacle's motion is not predicted). Among those
+//!   that keep clear the one nearest to the proposed action wins; when none does, the one with
+//!   the largest clearance (`feasible = false`). A tie among the clear ones goes to the larger
+//!   clearance, in the fallback to the one nearer to the proposed action, and then to the
+//!   lower heading.
+//!
+//! "Keeps clear" is the ambiguous part: read as "more than d_obs away" instead, a head-on
+//! obstacle inside 30 m almost never looks dangerous one step ahead (it is held still), so
+//! EAS rarely acts and flying straight fails about as often as without it (BENCHMARKS.md
+//! "EAS readings"); the +-90 deg range only makes sense for a rule that leaves the 30 m zone.
 
 use nalgebra::Vector2;
 
@@ -71,14 +78,15 @@ pub fn decide(view: &LocalView, a: f32, params: &EasParams) -> EasDecision {
         .collect();
     let clear = scored
         .iter()
-        .filter(|s| s.2 > params.d_obs)
+        .filter(|s| s.2 > THRESHOLD_M)
         .min_by(|x, y| x.1.total_cmp(&y.1).then(y.2.total_cmp(&x.2)));
     let (action, feasible) = match clear {
         Some(s) => (s.0, true),
         None => {
+            // min_by keeps the first of equals: the lower heading.
             let safest = scored
                 .iter()
-                .max_by(|x, y| x.2.total_cmp(&y.2).then(y.1.total_cmp(&x.1)));
+                .min_by(|x, y| y.2.total_cmp(&x.2).then(x.1.total_cmp(&y.1)));
             (safest.map_or(a, |s| s.0), false)
         }
     };

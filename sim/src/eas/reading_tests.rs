@@ -79,32 +79,48 @@ fn head_on_obstacle_with_a_held_turn() {
     assert!(close(horizon::margin(&v, &p, 0.0), -5.0, 1e-9));
 }
 
-/// The authors' reading inside its threshold: obstacles 24 m and 21 m ahead.
+/// The authors' reading inside its threshold: clear means more than 30 m away after one step
+/// from the obstacle held where it is.
 #[test]
 fn authors_head_on_inside_the_threshold() {
     let p = params(EasReading::Authors);
-    // 24 m: after one step on heading theta, d^2 = (24 - 5 cos)^2 + (5 sin)^2 = 601 - 240 cos,
-    // clear (> 400) iff cos theta < 0.8375, |theta| > 33.1 deg: the nearest grid heading to
-    // a = 0.1 (4.5 deg) is +40 deg, action 40/45 = 0.8889, clearance sqrt(417.15) = 20.42.
-    let v = view(vec![entity(24.0, 0.0, -5.0, 0.0)], vec![]);
+    // 30 m ahead: d^2 = (30 - 5 cos)^2 + (5 sin)^2 = 925 - 300 cos theta > 900 iff cos < 1/12,
+    // |theta| > 85.2 deg: only +-90 deg (clearance sqrt(925) = 30.41); a = 0.1 takes +90,
+    // action 2, beyond the policy's +-1.
+    let v = view(vec![entity(30.0, 0.0, -5.0, 0.0)], vec![]);
     let d = eas(&v, 0.1, &p, 1);
-    assert!(close(f64::from(d.action), 40.0 / 45.0, 1e-6), "{d:?}");
-    assert!(d.changed && d.feasible);
+    assert_eq!(
+        (d.action, d.changed, d.feasible),
+        (2.0, true, true),
+        "{d:?}"
+    );
     assert!(close(
-        authors::clearance(&v, &p, &v.obstacles[0], d.action),
-        20.424,
+        authors::clearance(&v, &p, &v.obstacles[0], 2.0),
+        30.414,
         1e-3
     ));
-    // 21 m: d^2 = 466 - 210 cos, clear iff |theta| > 71.7 deg: the turn is 80 deg, action
-    // 1.778, beyond the policy's +-1 (the emergency range is +-2).
-    let v = view(vec![entity(21.0, 0.0, -5.0, 0.0)], vec![]);
-    let d = eas(&v, 0.1, &p, 1);
-    assert!(close(f64::from(d.action), 80.0 / 45.0, 1e-6), "{d:?}");
     assert_eq!(p.action_limit(), 2.0);
-    // 28 m: d^2 = 809 - 280 cos > 400 for every heading, so straight (on the grid) is clear
-    // and kept, although the obstacle closes to 18 m in truth: the obstacle's motion is not
-    // predicted.
-    let v = view(vec![entity(28.0, 0.0, -5.0, 0.0)], vec![]);
+    // 20 m ahead, 22 m to the left (29.73 m): d^2 = 909 - 200 cos - 220 sin > 900 iff
+    // 200 cos + 220 sin < 9: -50 deg gives 128.56 - 168.53 < 9 (clearance sqrt(948.97) =
+    // 30.805), -40 deg gives 153.21 - 141.41 = 11.8: the turn is 50 deg right, action -1.111.
+    let v = view(vec![entity(20.0, 22.0, -5.0, 0.0)], vec![]);
+    let d = eas(&v, 0.0, &p, 1);
+    assert!(
+        close(f64::from(d.action), -50.0 / 45.0, 1e-6) && d.feasible,
+        "{d:?}"
+    );
+    assert!(close(
+        authors::clearance(&v, &p, &v.obstacles[0], d.action),
+        30.805,
+        1e-3
+    ));
+    // 24 m ahead: d^2 = 601 - 240 cos is at most 601 (24.5 m) < 900: nothing is clear, the
+    // largest clearance is at +-90 deg and a = 0.1 is nearer to +90.
+    let v = view(vec![entity(24.0, 0.0, -5.0, 0.0)], vec![]);
+    let d = eas(&v, 0.1, &p, 1);
+    assert_eq!((d.action, d.feasible), (2.0, false), "{d:?}");
+    // 31 m: outside the threshold, no emergency.
+    let v = view(vec![entity(31.0, 0.0, -5.0, 0.0)], vec![]);
     assert_eq!(eas(&v, 0.0, &p, 1), keep(0.0));
 }
 
@@ -126,12 +142,22 @@ fn obstacle_from_the_side() {
     assert!(!horizon::is_feasible(&v, &p, 1.0));
     let d = eas(&v, 0.0, &p, 3);
     assert!(d.changed && d.feasible && d.action < 0.0, "{d:?}");
-    // The authors' reading, the same obstacle 21 m to the left (0, 21): d^2 = 466 - 210 sin,
-    // clear iff sin theta < 0.3143 (theta < 18.3 deg); a = 0.5 (22.5 deg) becomes the
-    // nearest clear grid heading, 10 deg (action 0.2222); 20 deg (sin 0.342) is not clear.
-    let v = view(vec![entity(0.0, 21.0, 0.0, -5.0)], vec![]);
-    let d = eas(&v, 0.5, &params(EasReading::Authors), 3);
-    assert!(close(f64::from(d.action), 10.0 / 45.0, 1e-6), "{d:?}");
+    // The authors' reading, an obstacle 28 m to the left (0, 28): d^2 = 25 cos^2 + (28 -
+    // 5 sin)^2 = 809 - 280 sin theta > 900 iff sin theta < -0.325 (theta < -18.97 deg); a =
+    // 0.5 (22.5 deg) becomes the nearest clear grid heading, -20 deg (action -0.4444,
+    // clearance sqrt(809 + 280 * 0.34202) = 30.079).
+    let v = view(vec![entity(0.0, 28.0, 0.0, -5.0)], vec![]);
+    let p = params(EasReading::Authors);
+    let d = eas(&v, 0.5, &p, 3);
+    assert!(
+        close(f64::from(d.action), -20.0 / 45.0, 1e-6) && d.feasible,
+        "{d:?}"
+    );
+    assert!(close(
+        authors::clearance(&v, &p, &v.obstacles[0], d.action),
+        30.079,
+        1e-3
+    ));
 }
 
 /// Two UAVs converging head-on: the neighbour 20 m ahead flies -x at 5 m/s.
@@ -169,10 +195,10 @@ fn fallbacks_take_the_safest_candidate() {
     for c in [-1.0f32, -0.5, 0.0, 0.5, 1.0] {
         assert!(horizon::margin(&v, &p, d.action) >= horizon::margin(&v, &p, c));
     }
-    // authors: d^2 = 125 - 100 cos theta, largest at +-90 deg (sqrt 125 = 11.18 m): one of
-    // the grid's ends.
+    // authors: d^2 = 125 - 100 cos theta, largest at +-90 deg (sqrt 125 = 11.18 m), both as
+    // near to a = 0: the lower heading, -90 deg.
     let d = eas(&v, 0.0, &params(EasReading::Authors), 11);
-    assert!(!d.feasible && d.action.abs() == 2.0, "{d:?}");
+    assert_eq!((d.action, d.feasible), (-2.0, false), "{d:?}");
 }
 
 /// The paper's reading is untouched by the new settings: the horizon settings do not reach it.
