@@ -32,6 +32,8 @@ fn reproduce_quick_writes_the_report_and_resumes() {
         "8",
         "--jobs",
         "2",
+        "--set",
+        "train.lr_critic=1e-3",
         "--out",
         o,
     ];
@@ -65,6 +67,14 @@ fn reproduce_quick_writes_the_report_and_resumes() {
     assert!(out.join("curves-2u1o.png").is_file());
     assert!(out.join("fig5.png").is_file());
     assert!(out.join("2u1o/maca/seed-0/metrics.csv").is_file());
+    // --set reaches every training cell's config.toml, after the method's own settings.
+    for (cell, update) in [("maca", "pg"), ("dpg", "dpg")] {
+        let cfg =
+            std::fs::read_to_string(out.join(format!("2u1o/{cell}/seed-0/config.toml"))).unwrap();
+        let cfg: toml::Table = toml::from_str(&cfg).unwrap();
+        assert_eq!(cfg["train"]["lr_critic"].as_float(), Some(1e-3), "{cfg}");
+        assert_eq!(cfg["train"]["actor_update"].as_str(), Some(update), "{cfg}");
+    }
     // `maca plot table` draws the same tables again from report.json; a folder without one is
     // a clear error naming the flag.
     let png = dir.path().join("table.png");
@@ -115,6 +125,29 @@ fn reproduce_quick_writes_the_report_and_resumes() {
     assert!(err.contains("--scenarios") && err.contains("9x9"), "{err}");
     let err = maca_err(&["reproduce", "--budget", "0s", "--out", o]);
     assert!(err.contains("--budget"), "{err}");
+    // A --set that is unknown, ill-typed or the methods' own is refused by name.
+    for (set, needle) in [
+        ("train.lr_critc=1e-3", "unknown key 'lr_critc'"),
+        ("train.batch=big", "train.batch"),
+        ("train.credit=coma", "--methods"),
+    ] {
+        let fresh = dir.path().join("refused");
+        let err = maca_err(&[
+            "reproduce",
+            "--methods",
+            "maca",
+            "--set",
+            set,
+            "--out",
+            fresh.to_str().unwrap(),
+        ]);
+        assert!(err.contains(needle), "{set}: {err}");
+        assert!(
+            !fresh.exists(),
+            "{set}: the refused reproduction left {}",
+            fresh.display()
+        );
+    }
     let o2 = maca_tests::maca(&["reproduce", "--methods", "maca,mappo"]);
     assert_eq!(o2.status.code(), Some(2));
 }
