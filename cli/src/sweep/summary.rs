@@ -196,7 +196,7 @@ fn draw(rows: &[PointRow], scenario: &str, out: &Path) -> Result<()> {
     top.draw_text(
         &format!(
             "Sweep on {scenario}: IQM over seeds with a bootstrap 95 % interval; best policy \
-             (blue, left), last policy (orange, right)"
+             (blue, left), last policy (red, right)"
         ),
         &(FONT, 16).into_font().color(&BLACK),
         (15, 12),
