@@ -23,9 +23,10 @@ fn cell_times(out: &std::path::Path) -> Vec<(String, std::time::SystemTime)> {
     v
 }
 
-/// 2 x 2 points x 3 seeds: a summary row per point with 3 seeds each, every cell's
-/// config.toml holding its point, the JSON and the picture; the same command again retrains
-/// nothing; other settings in the folder and unknown keys are refused.
+/// 2 x 2 points x 3 seeds, killed after its first cell and run again: a summary row per point
+/// with 3 seeds each, every cell's config.toml holding its point, the JSON and the picture; the
+/// same command again retrains nothing; other settings in the folder and unknown keys are
+/// refused.
 #[test]
 fn a_2x2x3_sweep_summarises_each_point_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
@@ -55,7 +56,18 @@ fn a_2x2x3_sweep_summarises_each_point_and_resumes() {
         "--out",
         o,
     ];
+    // Killed (SIGKILL) once its first cell is done: the same command resumes, keeping that cell
+    // and starting the ones that were running again.
+    let mut first = maca_tests::Proc::start("maca", &args, dir.path().join("killed.log"));
+    let done = maca_tests::wait_for(std::time::Duration::from_secs(120), || {
+        let p = out.join("00_lr_actor=1e-4_batch=32/seed-0/cell.json");
+        p.is_file().then_some(p)
+    })
+    .expect("the first cell finishes");
+    first.kill();
+    let kept = std::fs::metadata(&done).unwrap().modified().unwrap();
     let md = maca_ok(&args);
+    assert_eq!(std::fs::metadata(&done).unwrap().modified().unwrap(), kept);
     let rows: Vec<&str> = md
         .lines()
         .filter(|l| l.starts_with("| lr_actor="))
