@@ -177,6 +177,18 @@ pub struct Sensing {
     /// Once any UAV has seen an obstacle every UAV observes it at any range (the authors'
     /// implicit communication, off in the paper preset).
     pub share_detections: bool,
+    /// Whether the ego block holds the UAV's position in the arena (`x / W`, `y / H`; the
+    /// default, the paper's). `false` writes the arena's centre (0.5, 0.5) instead, so a
+    /// policy can only act on what it senses around it: the same observation for the same
+    /// local situation at every arena size (the `swarm-N` arenas grow with N). Left out of a
+    /// serialised scenario while `true`.
+    #[serde(skip_serializing_if = "is_true")]
+    pub ego_position: bool,
+}
+
+/// `skip_serializing_if` of a field whose default is `true`.
+fn is_true(v: &bool) -> bool {
+    *v
 }
 
 impl Default for Sensing {
@@ -186,6 +198,7 @@ impl Default for Sensing {
             k_neighbors: 3,
             k_obstacles: 2,
             share_detections: false,
+            ego_position: true,
         }
     }
 }

@@ -1,4 +1,5 @@
-//! The `maca` CLI run as a real process: traces, eval JSON, plots, benchmarks, bad input.
+//! The `maca` CLI run as a real process: traces, eval JSON, plots, benchmarks, bad input, and
+//! a swarm policy trained over a size range and flown at another size.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -449,4 +450,88 @@ fn a_toml_scenario_runs() {
     let r: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(r["scenario"], "wide");
     assert_eq!(r["episodes"], 5);
+}
+
+/// The swarm family end to end: `maca train --scenario swarm-4..8` (a size drawn per episode)
+/// picks the per-UAV critic (recorded as decided), and its policy runs zero-shot on a swarm
+/// of another size (same observation layout), where the report counts UAVs, not only
+/// episodes.
+#[test]
+fn a_swarm_policy_trains_per_uav_over_a_size_range_and_flies_another_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("swarm");
+    maca_ok(&[
+        "train",
+        "--scenario",
+        "swarm-4..8",
+        "--steps",
+        "6000",
+        "--envs",
+        "8",
+        "--eval-every",
+        "2s",
+        "--eval-episodes",
+        "10",
+        "--test-episodes",
+        "10",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    // One run over a size range: every episode draws 4 to 8 UAVs into 8 slots.
+    let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(config.contains("critic_scope = \"local\""), "{config}");
+    assert!(config.contains("swarm_sizes = [4, 8]"), "{config}");
+    let best = out.join("best");
+    let r = serde_json::from_str::<Value>(
+        maca_ok(&[
+            "eval",
+            "--checkpoint",
+            best.to_str().unwrap(),
+            "--scenario",
+            "swarm-16",
+            "--episodes",
+            "4",
+            "--json",
+        ])
+        .trim(),
+    )
+    .unwrap();
+    assert_eq!(r["scenario"], "swarm-16", "{r}");
+    let safe = r["per_uav_safety"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&safe), "{r}");
+    assert!(r["mean_return"].as_f64().unwrap().is_finite(), "{r}");
+    // What the per-UAV critic does not compute is refused by name, before a run folder
+    // exists.
+    let refused = dir.path().join("refused");
+    let e = maca_err(&[
+        "train",
+        "--scenario",
+        "swarm-8",
+        "--steps",
+        "100",
+        "--set",
+        "train.n_step=3",
+        "--out",
+        refused.to_str().unwrap(),
+    ]);
+    assert!(e.contains("n_step") && e.contains("critic_scope"), "{e}");
+    assert!(!refused.exists());
+    // The neighbourhood critic needs one arena, which a size range does not have.
+    let e = maca_err(&[
+        "train",
+        "--scenario",
+        "swarm-4..8",
+        "--steps",
+        "100",
+        "--set",
+        "train.critic_neighbors=2",
+        "--out",
+        refused.to_str().unwrap(),
+    ]);
+    assert!(
+        e.contains("critic_neighbors") && e.contains("swarm-8"),
+        "{e}"
+    );
+    assert!(!refused.exists());
 }

@@ -289,7 +289,9 @@ impl Default for TrainConfig {
 
 impl TrainConfig {
     /// Decides what `auto` leaves to the scene (`critic_scope`: `local` where a collision
-    /// removes a UAV, `joint` otherwise) and checks the result.
+    /// removes a UAV, `joint` otherwise) and checks the result; refuses the neighbourhood
+    /// critic where the ego block holds no positions of one arena (a size range, or
+    /// `sensing.ego_position = false`).
     pub fn resolve_for(&mut self, scenario: &maca_sim::Scenario) -> Result<(), LearnerError> {
         let removes = scenario.on_collision == maca_sim::scenario::OnCollision::RemoveUav;
         // The neighbourhood critic finds a UAV's neighbours from the ego block's `x / W`,
@@ -302,6 +304,17 @@ impl TrainConfig {
                      {lo}..={hi} per episode (each with its own arena); set critic_neighbors = \
                      0 or train on one size (swarm-{hi})",
                     scenario.name
+                ),
+            });
+        }
+        if !scenario.sensing.ego_position && self.critic_neighbors > 0 {
+            return Err(LearnerError::Config {
+                field: "critic_neighbors".to_owned(),
+                reason: format!(
+                    "critic_neighbors = {} finds each UAV's neighbours from the ego block's \
+                     position, which sensing.ego_position = false leaves out; set \
+                     critic_neighbors = 0 or sensing.ego_position = true",
+                    self.critic_neighbors
                 ),
             });
         }

@@ -167,24 +167,42 @@ impl Setting {
         let new = self.json_value()?;
         let mut at = &mut tree;
         let mut walked = self.section.clone();
-        for key in &self.path {
+        // A last key the serialised value leaves out (a field written only when it differs
+        // from its default, e.g. `scenario.sensing.ego_position`) is added, and the typed
+        // read decides: every settings struct denies unknown fields, so a typo still fails,
+        // with the keys the table does hold.
+        let mut added: Option<(String, Vec<String>)> = None;
+        for (depth, key) in self.path.iter().enumerate() {
             let table = at.as_object_mut().ok_or_else(|| {
                 usage(format!(
                     "{walked} is a value, not a table: it has no key '{key}'"
                 ))
             })?;
             let known: Vec<String> = table.keys().cloned().collect();
-            at = table.get_mut(key).ok_or_else(|| {
-                usage(format!(
-                    "unknown key '{key}' in {walked}; its keys are: {}",
-                    known.join(", ")
-                ))
-            })?;
+            if !table.contains_key(key) {
+                if depth + 1 < self.path.len() {
+                    return Err(usage(format!(
+                        "unknown key '{key}' in {walked}; its keys are: {}",
+                        known.join(", ")
+                    )));
+                }
+                added = Some((walked.clone(), known));
+                table.insert(key.clone(), serde_json::Value::Null);
+            }
+            at = table
+                .get_mut(key)
+                .ok_or_else(|| usage(format!("no key '{key}' in {walked}")))?;
             walked = format!("{walked}.{key}");
         }
         *at = new;
-        *target = serde_json::from_value(tree)
-            .map_err(|e| usage(format!("{e} (the key is {walked})")))?;
+        *target = serde_json::from_value(tree).map_err(|e| match &added {
+            Some((table, known)) => usage(format!(
+                "unknown key '{}' in {table}; its keys are: {} ({e})",
+                self.path.last().map_or("", String::as_str),
+                known.join(", ")
+            )),
+            None => usage(format!("{e} (the key is {walked})")),
+        })?;
         Ok(())
     }
 

@@ -132,3 +132,35 @@ fn pg_centre_needs_two_samples_per_state() {
     assert!(c.pg_centre);
     assert!(toml::from_str::<TrainConfig>("pg_center = true").is_err());
 }
+
+/// `--set` reaches a key the serialised value leaves out while it has its default (here
+/// `scenario.sensing.ego_position`, written only when false), and a misspelt one is still
+/// refused with the table's keys; the neighbourhood critic is refused without positions.
+#[test]
+fn set_reaches_fields_left_out_at_their_default_and_refuses_typos() {
+    let mut sc = maca_sim::Scenario::named("swarm-8").unwrap();
+    Setting::parse("scenario.sensing.ego_position=false")
+        .unwrap()
+        .apply_to(&mut sc)
+        .unwrap();
+    assert!(!sc.sensing.ego_position);
+    let e = Setting::parse("scenario.sensing.ego_positon=false")
+        .unwrap()
+        .apply_to(&mut sc)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown key 'ego_positon'") && e.contains("radius"), "{e}");
+    assert!(!sc.sensing.ego_position, "a refused setting changes nothing");
+    let e = Setting::parse("scenario.sensing.nothere.x=1")
+        .unwrap()
+        .apply_to(&mut sc)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown key 'nothere'"), "{e}");
+    let mut cfg = TrainConfig {
+        critic_neighbors: 2,
+        ..TrainConfig::default()
+    };
+    let e = cfg.resolve_for(&sc).unwrap_err().to_string();
+    assert!(e.contains("critic_neighbors") && e.contains("ego_position"), "{e}");
+}

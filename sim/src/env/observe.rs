@@ -26,6 +26,8 @@ struct Scales {
     plan_dx: f64,
     /// Only the lateral deviation is observed (x deviation 0).
     lateral: bool,
+    /// The ego block holds the position (`sensing.ego_position`), else the arena's centre.
+    ego_position: bool,
 }
 
 impl MacaEnv {
@@ -127,6 +129,7 @@ impl MacaEnv {
             inv_h: 1.0 / sc.arena_height,
             plan_dx: sc.uav_speed * sc.dt * f64::from(self.t),
             lateral: sc.reward.deviation == Deviation::Lateral,
+            ego_position: sc.sensing.ego_position,
         };
         self.obs.fill(0.0);
         for i in 0..self.sc.n_uavs {
@@ -153,9 +156,14 @@ impl MacaEnv {
         let dev_y = u.pos.y - u.start.y;
         // The velocity of the last move points along the heading.
         let (c, sin) = (u.vel.x * s.inv_v, u.vel.y * s.inv_v);
+        let (x, y) = if s.ego_position {
+            ((u.pos.x * s.inv_w) as f32, (u.pos.y * s.inv_h) as f32)
+        } else {
+            (0.5, 0.5)
+        };
         row[..8].copy_from_slice(&[
-            (u.pos.x * s.inv_w) as f32,
-            (u.pos.y * s.inv_h) as f32,
+            x,
+            y,
             c as f32,
             sin as f32,
             1.0,

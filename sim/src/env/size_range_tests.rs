@@ -117,3 +117,39 @@ fn a_range_episode_is_the_swarm_n_episode_of_its_seed() {
         assert_eq!(mb.n_uavs as usize, n);
     }
 }
+
+#[test]
+fn without_ego_positions_only_x_over_w_and_y_over_h_change() {
+    let with = Scenario::named("swarm-8").unwrap();
+    let mut without = with.clone();
+    without.sensing.ego_position = false;
+    // Left out of a serialised scenario at its default, written when false.
+    assert!(!toml::to_string(&with).unwrap().contains("ego_position"));
+    assert!(
+        toml::to_string(&without)
+            .unwrap()
+            .contains("ego_position = false")
+    );
+    let (mut a, mut b) = (MacaEnv::new(with).unwrap(), MacaEnv::new(without).unwrap());
+    let d = a.layout().dim;
+    for seed in 0..4 {
+        a.reset(seed);
+        b.reset(seed);
+        for _ in 0..30 {
+            for (ra, rb) in a.observations().chunks(d).zip(b.observations().chunks(d)) {
+                if ra.iter().all(|&v| v == 0.0) {
+                    assert!(rb.iter().all(|&v| v == 0.0), "a removed row stays zero");
+                    continue;
+                }
+                assert_eq!(&rb[..2], &[0.5, 0.5]);
+                assert_eq!(&ra[2..], &rb[2..]);
+            }
+            let acts = vec![0.3f32; 8];
+            let done = a.step(&acts).map(|s| s.terminated || s.truncated).unwrap();
+            b.step(&acts).unwrap();
+            if done {
+                break;
+            }
+        }
+    }
+}
