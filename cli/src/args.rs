@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-pub(crate) use maca_cli::flags::{Toggle, TrainFlags};
+pub(crate) use maca_cli::eas_flags::EasFlags;
+pub(crate) use maca_cli::flags::TrainFlags;
 use maca_cli::flags::{actor_update_parser, credit_parser};
 use maca_learner::ActorUpdate;
 use maca_policy::Credit;
@@ -190,9 +191,8 @@ pub(crate) struct BaselineE2coopArgs {
     /// Planner settings.
     #[arg(long, value_enum, default_value_t = E2coopPreset::Full)]
     pub(crate) preset: E2coopPreset,
-    /// Filter the planner's actions with the emergency avoidance scheme (EAS).
-    #[arg(long, value_enum, default_value_t = Toggle::Off)]
-    pub(crate) eas: Toggle,
+    #[command(flatten)]
+    pub(crate) eas: EasFlags,
     /// Print the eval JSON on stdout instead of the table.
     #[arg(long)]
     pub(crate) json: bool,
@@ -213,9 +213,8 @@ pub(crate) struct RolloutArgs {
     /// Fly a trained policy instead: a run directory, its checkpoint/ or best/, or a step-*.
     #[arg(long)]
     pub(crate) checkpoint: Option<PathBuf>,
-    /// Filter the policy's actions with the emergency avoidance scheme (EAS).
-    #[arg(long, value_enum, default_value_t = Toggle::Off)]
-    pub(crate) eas: Toggle,
+    #[command(flatten)]
+    pub(crate) eas: EasFlags,
     /// Write the trace JSON (every step: UAVs, obstacles, actions, EAS flags) here.
     #[arg(long)]
     pub(crate) trace: Option<PathBuf>,
@@ -329,9 +328,8 @@ pub(crate) struct EvalArgs {
     /// Seed of the first episode.
     #[arg(long, default_value_t = 0)]
     pub(crate) first_seed: u64,
-    /// Filter the policy's actions with the emergency avoidance scheme (EAS).
-    #[arg(long, value_enum, default_value_t = Toggle::Off)]
-    pub(crate) eas: Toggle,
+    #[command(flatten)]
+    pub(crate) eas: EasFlags,
     /// With a checkpoint of a run with `actor_average`: evaluate the training actor
     /// (`actor.*`) instead of the averaged one the run deploys (docs/training.md "Averaging
     /// the actor"); elsewhere the same actor either way.

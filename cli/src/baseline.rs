@@ -14,7 +14,7 @@ use crate::episodes::{evaluate_with_progress, resolve};
 
 pub(crate) fn e2coop(args: &BaselineE2coopArgs) -> Result<()> {
     let scenario = resolve(&args.run)?;
-    let scenario = e2coop::with_comm_power(&scenario);
+    let scenario = args.eas.apply(&e2coop::with_comm_power(&scenario))?;
     let preset = match args.preset {
         E2coopPreset::Full => Preset::Full,
         E2coopPreset::Light => Preset::Light,

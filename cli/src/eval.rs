@@ -19,6 +19,7 @@ pub(crate) fn run(args: &EvalArgs) -> Result<()> {
         args.policy.unwrap_or(crate::args::PolicyKind::Straight),
         which,
     )?;
+    let scenario = args.eas.apply(&scenario)?;
     let (report, episodes) = evaluate(
         &scenario,
         policy.as_mut(),
@@ -41,7 +42,7 @@ pub(crate) fn print_table(scenario: &Scenario, r: &EvalReport, episodes: &[Episo
         "{} · {} · EAS {} · {} episodes (seeds {}..={last})",
         r.scenario,
         r.method,
-        if r.eas { "on" } else { "off" },
+        maca_cli::eas_flags::describe(r.eas.then(|| r.eas_reading.unwrap_or_default()), scenario),
         r.episodes,
         r.first_seed
     );

@@ -79,6 +79,7 @@ pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
         args.checkpoint.as_deref(),
         args.policy,
     )?;
+    let scenario = args.eas.apply(&scenario)?;
     let mut env = MacaEnv::new(scenario.clone())?;
     let run = run_episode(&mut env, policy.as_mut(), args.seed, args.eas.is_on(), true)?;
     if let (Some(path), Some(trace)) = (&args.trace, &run.trace) {
@@ -87,7 +88,8 @@ pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&run.metrics)?);
     } else {
-        print_summary(&scenario, policy.name(), args.eas.is_on(), &run.metrics);
+        let eas = maca_cli::eas_flags::describe(args.eas.reading(&scenario), &scenario);
+        print_summary(&scenario, policy.name(), &eas, &run.metrics);
         if let Some(path) = &args.trace {
             println!("trace written to {}", path.display());
         }
@@ -95,16 +97,13 @@ pub(crate) fn run(args: &RolloutArgs) -> Result<()> {
     Ok(())
 }
 
-fn print_summary(scenario: &Scenario, policy: &str, eas: bool, m: &EpisodeMetrics) {
+fn print_summary(scenario: &Scenario, policy: &str, eas: &str, m: &EpisodeMetrics) {
     let outcome = m
         .outcome
         .map_or("running".to_owned(), |o| format!("{o:?}").to_lowercase());
     println!(
         "{} seed {} · policy {policy} · EAS {}: {outcome} after {} steps",
-        scenario.name,
-        m.seed,
-        if eas { "on" } else { "off" },
-        m.length
+        scenario.name, m.seed, eas, m.length
     );
     println!("  return               {:.3}", m.episode_return);
     println!(

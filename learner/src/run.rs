@@ -130,6 +130,22 @@ fn usage(m: impl Into<String>) -> LearnerError {
     LearnerError::Usage(m.into())
 }
 
+/// Refuses EAS in training with the `authors` reading: its emergency turns (up to +-90 deg)
+/// execute actions outside [-1, 1], which replay, the chunk check and the critic's action
+/// input do not hold. The `paper` and `horizon` readings stay inside [-1, 1] and are served.
+fn check_eas_reading(cfg: &TrainConfig, scenario: &Scenario) -> Result<(), LearnerError> {
+    if cfg.eas_in_training && scenario.eas.reading == maca_sim::scenario::EasReading::Authors {
+        return Err(usage(
+            "EAS in training (--eas on, eas_in_training) cannot run the `authors` reading \
+             (scenario.eas.reading): its +-90 deg emergency turns are actions outside [-1, 1], \
+             which replay cannot hold; train with the paper or horizon reading, or without EAS, \
+             and evaluate with `maca eval --eas authors`"
+                .to_owned(),
+        ));
+    }
+    Ok(())
+}
+
 /// Refuses a replay ring that would not fit in the memory this machine has available (it
 /// would be killed by the OOM killer hours into the run, once the ring fills).
 fn check_replay_memory(cfg: &TrainConfig, n: usize, dim: usize) -> Result<(), LearnerError> {
@@ -332,6 +348,7 @@ pub fn prepare(flags: &RunRequest) -> Result<Prepared, LearnerError> {
     let (scenario, cfg) = resolve_config(flags, resumed.as_ref(), scenario_arg)?;
     let (n, dim) = (scenario.n_uavs, scenario.layout().dim);
     check_replay_memory(&cfg, n, dim)?;
+    check_eas_reading(&cfg, &scenario)?;
     // Resolved (or refused) before the run directory is claimed, so nothing is left behind.
     let mirror = crate::core::mirror_of(&cfg, &scenario)?;
     let net = net_config(&cfg, &scenario);

@@ -1,6 +1,6 @@
 //! Config files, `--set` and run ids.
 
-use super::{RunRequest, build_config, default_run_id, read_config_file};
+use super::{RunRequest, build_config, check_eas_reading, default_run_id, read_config_file};
 use crate::config::TrainConfig;
 use crate::config::TrainOverrides;
 
@@ -175,4 +175,30 @@ fn legacy_experimental_keys_still_read() {
     let (cfg, scenario) = read_config_file(&path).unwrap();
     assert_eq!(cfg.experimental.collision_focus, 0.25);
     assert_eq!(scenario.map(|s| s.name), Some("2u1o".to_owned()));
+}
+
+/// EAS in training serves the paper and horizon readings and refuses the authors' (its
+/// emergency turns leave [-1, 1]); without EAS in training any reading is fine.
+#[test]
+fn training_eas_refuses_the_authors_reading() {
+    use maca_sim::scenario::EasReading;
+    let mut cfg = TrainConfig {
+        eas_in_training: true,
+        ..TrainConfig::default()
+    };
+    let mut sc = maca_sim::Scenario::default();
+    for (reading, ok) in [
+        (EasReading::Paper, true),
+        (EasReading::Horizon, true),
+        (EasReading::Authors, false),
+    ] {
+        sc.eas.reading = reading;
+        let got = check_eas_reading(&cfg, &sc);
+        assert_eq!(got.is_ok(), ok, "{reading}: {got:?}");
+        if let Err(e) = got {
+            assert!(e.to_string().contains("authors"), "{e}");
+        }
+    }
+    cfg.eas_in_training = false;
+    assert!(check_eas_reading(&cfg, &sc).is_ok());
 }
