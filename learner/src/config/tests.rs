@@ -149,8 +149,14 @@ fn set_reaches_fields_left_out_at_their_default_and_refuses_typos() {
         .apply_to(&mut sc)
         .unwrap_err()
         .to_string();
-    assert!(e.contains("unknown key 'ego_positon'") && e.contains("radius"), "{e}");
-    assert!(!sc.sensing.ego_position, "a refused setting changes nothing");
+    assert!(
+        e.contains("unknown key 'ego_positon'") && e.contains("radius"),
+        "{e}"
+    );
+    assert!(
+        !sc.sensing.ego_position,
+        "a refused setting changes nothing"
+    );
     let e = Setting::parse("scenario.sensing.nothere.x=1")
         .unwrap()
         .apply_to(&mut sc)
@@ -162,5 +168,8 @@ fn set_reaches_fields_left_out_at_their_default_and_refuses_typos() {
         ..TrainConfig::default()
     };
     let e = cfg.resolve_for(&sc).unwrap_err().to_string();
-    assert!(e.contains("critic_neighbors") && e.contains("ego_position"), "{e}");
+    assert!(
+        e.contains("critic_neighbors") && e.contains("ego_position"),
+        "{e}"
+    );
 }
