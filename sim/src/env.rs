@@ -210,21 +210,9 @@ pub struct MacaEnv {
 
 /// Checks a joint action before anything moves: `want` entries, each finite and in [-1, 1]
 /// (actions are never clipped silently). `agent` in the error is the index into `actions`.
+/// This is [`crate::eas::check_executed_actions`] with the limit 1 (the policy's range).
 pub fn check_actions(actions: &[f32], want: usize) -> Result<(), SimError> {
-    if actions.len() != want {
-        return Err(SimError::ActionLength {
-            got: actions.len(),
-            want,
-        });
-    }
-    match actions
-        .iter()
-        .enumerate()
-        .find(|(_, a)| !(a.is_finite() && a.abs() <= 1.0))
-    {
-        Some((agent, &value)) => Err(SimError::InvalidAction { agent, value }),
-        None => Ok(()),
-    }
+    crate::eas::check_executed_actions(actions, want, 1.0)
 }
 
 /// Wraps an angle to (-pi, pi].
