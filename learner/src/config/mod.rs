@@ -287,6 +287,29 @@ impl Default for TrainConfig {
     }
 }
 
+/// Why `critic_neighbors = k` cannot run on `scenario`, if it cannot: the neighbourhood critic
+/// finds a UAV's neighbours from the ego block's `x / W`, `y / H`, so a scene without them, or
+/// whose arena depends on the size each episode draws, cannot serve it (`None` for `k = 0`).
+fn neighbour_search_refusal(scenario: &maca_sim::Scenario, k: usize) -> Option<String> {
+    if k == 0 {
+        return None;
+    }
+    match scenario.swarm_sizes {
+        Some([lo, hi]) => Some(format!(
+            "critic_neighbors = {k} needs one arena, and the scene {} draws a size in \
+             {lo}..={hi} per episode (each with its own arena); set critic_neighbors = 0 or \
+             train on one size (swarm-{hi})",
+            scenario.name
+        )),
+        None if !scenario.sensing.ego_position => Some(format!(
+            "critic_neighbors = {k} finds each UAV's neighbours from the ego block's position, \
+             which sensing.ego_position = false leaves out; set critic_neighbors = 0 or \
+             sensing.ego_position = true"
+        )),
+        None => None,
+    }
+}
+
 impl TrainConfig {
     /// Decides what `auto` leaves to the scene (`critic_scope`: `local` where a collision
     /// removes a UAV, `joint` otherwise) and checks the result; refuses the neighbourhood
@@ -294,28 +317,10 @@ impl TrainConfig {
     /// `sensing.ego_position = false`).
     pub fn resolve_for(&mut self, scenario: &maca_sim::Scenario) -> Result<(), LearnerError> {
         let removes = scenario.on_collision == maca_sim::scenario::OnCollision::RemoveUav;
-        // The neighbourhood critic finds a UAV's neighbours from the ego block's `x / W`,
-        // `y / H`, and the arena of a size range's episode depends on the size it drew.
-        if let (Some([lo, hi]), k @ 1..) = (scenario.swarm_sizes, self.critic_neighbors) {
+        if let Some(reason) = neighbour_search_refusal(scenario, self.critic_neighbors) {
             return Err(LearnerError::Config {
                 field: "critic_neighbors".to_owned(),
-                reason: format!(
-                    "critic_neighbors = {k} needs one arena, and the scene {} draws a size in \
-                     {lo}..={hi} per episode (each with its own arena); set critic_neighbors = \
-                     0 or train on one size (swarm-{hi})",
-                    scenario.name
-                ),
-            });
-        }
-        if !scenario.sensing.ego_position && self.critic_neighbors > 0 {
-            return Err(LearnerError::Config {
-                field: "critic_neighbors".to_owned(),
-                reason: format!(
-                    "critic_neighbors = {} finds each UAV's neighbours from the ego block's \
-                     position, which sensing.ego_position = false leaves out; set \
-                     critic_neighbors = 0 or sensing.ego_position = true",
-                    self.critic_neighbors
-                ),
+                reason,
             });
         }
         let scope = self.critic_scope.resolve(removes);
